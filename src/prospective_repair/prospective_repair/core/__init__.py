@@ -1,0 +1,1 @@
+"""The pure core: world, learners, repair algorithm, curriculum, experiments. Never imports rclpy."""

@@ -1,0 +1,129 @@
+"""Typed configuration objects, one per component, filled from ``config/*.yaml`` or node parameters.
+
+Each field is documented where it is declared and carries its valid range, so a YAML file and a
+ROS parameter are validated by the same code and a bad value is named with where it came from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, of the wrong type or out of range."""
+
+
+def _spec(default: Any, lo: float | None = None, hi: float | None = None, doc: str = '') -> Any:
+    return field(default=default, metadata={'lo': lo, 'hi': hi, 'doc': doc})
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The world's rewards and episode limit."""
+
+    step_cap: int = _spec(2000, 1, None, 'steps after which an episode ends as a failure')
+    step_reward: float = _spec(-0.01, None, None, 'reward of every action')
+    goal_reward: float = _spec(1.0, None, None, 'reward added on entering the goal')
+    indicators_per_cell: int = _spec(3, 0, 9, 'door-status indicator bits shown in every cell')
+
+
+@dataclass(frozen=True)
+class QConfig:
+    """Tabular epsilon-greedy Q-learning (the paper's parameters by default)."""
+
+    gamma: float = _spec(1.0, 0.0, 1.0, 'discount factor')
+    alpha: float = _spec(0.1, 0.0, 1.0, 'learning rate')
+    epsilon: float = _spec(0.1, 0.0, 1.0, 'exploration probability')
+    q_init_scale: float = _spec(1e-4, 0.0, None, 'initial Q values are uniform in [0, scale)')
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """The final evaluation over every door configuration (SPEC section 5)."""
+
+    epsilon: float = _spec(0.1, 0.0, 1.0, 'exploration of the epsilon-greedy evaluation')
+    episodes_per_config: int = _spec(10, 1, None, 'epsilon-greedy episodes per configuration')
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """Everything ``config/learning.yaml`` holds."""
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    q_learning: QConfig = field(default_factory=QConfig)
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+
+
+T = TypeVar('T')
+
+
+def from_mapping(cls: type[T], data: Any, where: str) -> T:
+    """Build dataclass ``cls`` from a mapping, validating names, types and ranges."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f'{where}: expected a mapping, got {type(data).__name__}')
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f'{where}: unknown key {unknown[0]!r} (known: {", ".join(fields)})')
+    values = {}
+    for name, value in data.items():
+        f = fields[name]
+        key = f'{where}.{name}'
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if dataclasses.is_dataclass(default):
+            values[name] = from_mapping(type(default), value, key)
+        else:
+            values[name] = check_value(key, value, type(default), f.metadata)
+    return cls(**values)
+
+
+def check_value(key: str, value: Any, kind: type, meta: Any) -> Any:
+    """Coerce ``value`` to ``kind`` (int, float, bool or str) and check its range."""
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f'{key}: expected true or false, got {value!r}')
+        return value
+    if kind in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f'{key}: expected a number, got {value!r}')
+        if kind is int:
+            if float(value) != int(value):
+                raise ConfigError(f'{key}: expected an integer, got {value!r}')
+            value = int(value)
+        value = kind(value)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f'{key}: expected a finite number, got {value!r}')
+        lo, hi = meta.get('lo'), meta.get('hi')
+        if lo is not None and value < lo or hi is not None and value > hi:
+            raise ConfigError(f'{key}: {value!r} is outside [{lo}, {"inf" if hi is None else hi}]')
+        return value
+    if not isinstance(value, kind):
+        raise ConfigError(f'{key}: expected {kind.__name__}, got {value!r}')
+    return value
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file, turning every read or parse problem into a ConfigError naming the file."""
+    path = Path(path)
+    try:
+        with path.open(encoding='utf-8') as fh:
+            return yaml.safe_load(fh)
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot read: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        at = f':{mark.line + 1}:{mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc)
+        raise ConfigError(f'{path}{at}: invalid YAML: {problem}') from None
+
+
+def load_learning_config(path: str | Path) -> LearningConfig:
+    return from_mapping(LearningConfig, load_yaml(path), str(path))

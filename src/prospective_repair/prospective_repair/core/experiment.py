@@ -1,0 +1,239 @@
+"""Batch experiments: many trials of one method on all cores, raw results to files.
+
+``run_experiment`` computes; ``write_results`` writes ``curves.npz`` (byte-identical for the same
+seed) and ``summary.json`` atomically; ``plots.learning_curve`` draws from the saved file.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+import zipfile
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import measures
+from .config import LearningConfig
+from .flat import FLAT_ENCODING, run_flat_trial
+from .gridmap import GridMap
+from .oracle import optimal_steps
+
+TrialRunner = Callable[..., dict]
+CURVE_KEYS = ('reward', 'steps', 'success')
+
+
+def trial_runners() -> dict[str, TrialRunner]:
+    """Method name -> function(method, gmap, cfg, seed, trial, episodes, progress, **extra)."""
+    runners: dict[str, TrialRunner] = {m: run_flat_trial for m in FLAT_ENCODING}
+    try:
+        from .prospective import run_prospective_trial
+    except ImportError:  # pragma: no cover - before the repair module exists
+        pass
+    else:
+        runners['prospective'] = run_prospective_trial
+    return runners
+
+
+@dataclass
+class Experiment:
+    """What to run."""
+
+    method: str
+    gmap: GridMap
+    cfg: LearningConfig
+    trials: int
+    episodes: int
+    seed: int
+    map_path: str
+    extra: dict = field(default_factory=dict)  # method-specific inputs (the curriculum)
+
+
+@dataclass
+class ExperimentResult:
+    experiment: Experiment
+    trials: list[dict]
+    wall_s: float
+
+
+_progress_queue = None
+
+
+def _init_worker(queue) -> None:
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _run_trial(args: tuple) -> tuple[int, dict]:
+    exp_method, gmap, cfg, seed, trial, episodes, extra = args
+    queue = _progress_queue
+    progress = (lambda n: queue.put(n)) if queue is not None else None
+    runner = trial_runners()[exp_method]
+    return trial, runner(exp_method, gmap, cfg, seed, trial, episodes, progress=progress, **extra)
+
+
+class Progress:
+    """A one-line progress bar on stderr: trials done and episodes done."""
+
+    def __init__(self, trials: int, episodes: int, label: str, enabled: bool = True):
+        self.trials, self.total = trials, trials * episodes
+        self.label, self.enabled = label, enabled
+        self.done_trials = self.done_episodes = 0
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+
+    def add(self, episodes: int = 0, trials: int = 0) -> None:
+        self.done_episodes += episodes
+        self.done_trials += trials
+        now = time.perf_counter()
+        if self.enabled and (now - self._last > 0.2 or self.done_trials == self.trials):
+            self._last = now
+            frac = self.done_episodes / self.total if self.total else 1.0
+            bar = '#' * int(30 * frac)
+            sys.stderr.write(f'\r{self.label} [{bar:<30}] trials {self.done_trials}/{self.trials}'
+                             f'  episodes {self.done_episodes}/{self.total}'
+                             f'  {now - self.t0:6.1f}s')
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write('\n')
+
+
+def run_experiment(exp: Experiment, workers: int | None = None,
+                   show_progress: bool = True) -> ExperimentResult:
+    """Run all trials, in parallel on ``workers`` processes (all cores by default)."""
+    runners = trial_runners()
+    if exp.method not in runners:
+        raise ValueError(f'unknown method {exp.method!r} (known: {", ".join(runners)})')
+    workers = max(1, min(workers or os.cpu_count() or 1, exp.trials))
+    jobs = [(exp.method, exp.gmap, exp.cfg, exp.seed, t, exp.episodes, exp.extra)
+            for t in range(exp.trials)]
+    bar = Progress(exp.trials, exp.episodes, exp.method, show_progress)
+    t0 = time.perf_counter()
+    results: dict[int, dict] = {}
+    if workers == 1:
+        global _progress_queue
+        _progress_queue = None
+        for job in jobs:
+            trial, res = _run_trial_inline(job, bar)
+            results[trial] = res
+            bar.add(trials=1)
+    else:
+        _warm_up(exp)
+        ctx = mp.get_context('fork')
+        queue = ctx.SimpleQueue()
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(queue,)) as pool:
+            pending = {pool.submit(_run_trial, job) for job in jobs}
+            while pending:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    bar.add(episodes=queue.get())
+                for fut in finished:
+                    trial, res = fut.result()
+                    results[trial] = res
+                    bar.add(trials=1)
+            while not queue.empty():
+                bar.add(episodes=queue.get())
+    bar.close()
+    return ExperimentResult(exp, [results[t] for t in range(exp.trials)],
+                            time.perf_counter() - t0)
+
+
+def _run_trial_inline(job: tuple, bar: Progress) -> tuple[int, dict]:
+    method, gmap, cfg, seed, trial, episodes, extra = job
+    runner = trial_runners()[method]
+    return trial, runner(method, gmap, cfg, seed, trial, episodes,
+                         progress=lambda n: bar.add(episodes=n), **extra)
+
+
+def _warm_up(exp: Experiment) -> None:
+    """Compile the kernel in the parent so forked workers do not each compile it."""
+    run_flat_trial('flat-paper', exp.gmap, exp.cfg, 0, 0, 1)
+
+
+def curves(result: ExperimentResult) -> dict[str, np.ndarray]:
+    """Per trial and episode arrays, shape (trials, episodes)."""
+    return {k: np.stack([t[k] for t in result.trials]) for k in CURVE_KEYS}
+
+
+def summarize(result: ExperimentResult) -> dict:
+    exp = result.experiment
+    c = curves(result)
+    mean_reward = c['reward'].mean(axis=0)
+    optimum = optimal_steps(exp.gmap)
+    greedy_steps = np.stack([t['greedy_steps'] for t in result.trials])
+    greedy_ok = np.stack([t['greedy_success'] for t in result.trials])
+    eps_steps = np.stack([t['epsilon_steps'] for t in result.trials])
+    eps_ok = np.stack([t['epsilon_success'] for t in result.trials])
+    agent_steps = int(c['steps'].sum()) + sum(int(t.get('extra_steps', 0)) for t in result.trials)
+    summary = {
+        'method': exp.method,
+        'map': exp.map_path,
+        'trials': exp.trials,
+        'episodes': exp.episodes,
+        'seed': exp.seed,
+        'episode_cap': exp.cfg.world.step_cap,
+        'episodes_to_convergence': measures.episodes_to_convergence(mean_reward),
+        'final_mean_reward': measures.final_mean_reward(mean_reward),
+        'final_success_rate': float(c['success'][:, -max(1, exp.episodes // 10):].mean()),
+        'final_evaluation': {
+            'door_configurations': int(len(optimum)),
+            'mean_optimal_steps': float(optimum.mean()),
+            'greedy': measures.performance(
+                greedy_steps, greedy_ok, np.broadcast_to(optimum, greedy_steps.shape)).to_dict(),
+            'epsilon': {'epsilon': exp.cfg.evaluation.epsilon, **measures.performance(
+                eps_steps, eps_ok, np.broadcast_to(optimum[:, None], eps_steps.shape)).to_dict()},
+        },
+        'agent_steps': agent_steps,
+        'wall_s': round(result.wall_s, 3),
+        'steps_per_s': round(agent_steps / result.wall_s, 1) if result.wall_s > 0 else None,
+        'config': asdict(exp.cfg),
+    }
+    if 'details' in result.trials[0]:
+        summary.update(aggregate_details(exp, result))
+    return summary
+
+
+def aggregate_details(exp: Experiment, result: ExperimentResult) -> dict:
+    """Method-specific summary entries (the repair decisions), filled in by the method module."""
+    from .prospective import summarize_details
+    return summarize_details(exp, result)
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Like ``np.savez_compressed`` but with fixed zip timestamps, so equal arrays give equal
+    bytes (numpy stamps each member with the current time)."""
+    with zipfile.ZipFile(path, 'w', compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(f'{name}.npy', date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with zf.open(info, 'w', force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.ascontiguousarray(arrays[name]),
+                                          allow_pickle=False)
+
+
+def atomic_write(path: Path, writer: Callable[[Path], None]) -> None:
+    """Write through a temporary file in the same folder, then rename: never a half file."""
+    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_results(result: ExperimentResult, out: Path) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(result)
+    atomic_write(out / 'curves.npz', lambda p: write_npz(p, curves(result)))
+    atomic_write(out / 'summary.json',
+                 lambda p: p.write_text(json.dumps(summary, indent=1, allow_nan=False) + '\n', encoding='utf-8'))
+    return summary

@@ -1,0 +1,149 @@
+"""The compiled batch kernel: many episodes of Q-learning in one numba loop.
+
+It fuses the world step of ``world.GridWorld`` with the learner of ``qlearning`` and draws random
+numbers in exactly the same order, so it reproduces the reference path bit for bit (tested). The
+learner's state is ``cell * obs_stride + obs_table[cell, closed_mask]``, a lookup table that picks
+what the learner is allowed to distinguish:
+
+- ``xy``: nothing beyond the cell (the prospective learner's general policy pi);
+- ``indicators``: the cell's indicator bits (``flat-paper``);
+- ``doors``: every door bit (``flat-full``, the paper's "full state description").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .config import QConfig, WorldConfig
+from .gridmap import GridMap, N_ACTIONS
+
+ENCODINGS = ('xy', 'indicators', 'doors')
+
+
+def obs_table(gmap: GridMap, indicator_doors: np.ndarray, encoding: str) -> tuple[np.ndarray, int]:
+    """The state table int32[n_cells, 2**n_doors] and its stride for one encoding."""
+    n_masks = 1 << gmap.n_doors
+    masks = np.arange(n_masks)
+    if encoding == 'xy':
+        return np.zeros((gmap.n_cells, n_masks), dtype=np.int32), 1
+    if encoding == 'doors':
+        return np.broadcast_to(masks, (gmap.n_cells, n_masks)).astype(np.int32), n_masks
+    if encoding == 'indicators':
+        k = indicator_doors.shape[1]
+        bits = (masks[None, None, :] >> indicator_doors[:, :, None].astype(np.int64)) & 1
+        weights = (1 << np.arange(k))[None, :, None]
+        return (bits * weights).sum(axis=1).astype(np.int32), 1 << k
+    raise ValueError(f'unknown state encoding {encoding!r} (known: {", ".join(ENCODINGS)})')
+
+
+@dataclass(frozen=True)
+class KernelWorld:
+    """The arrays the kernel indexes into for one trial and one state encoding."""
+
+    move: np.ndarray
+    door_of: np.ndarray
+    button_of: np.ndarray
+    table: np.ndarray
+    stride: int
+    start: int
+    goal: int
+
+    @classmethod
+    def build(cls, gmap: GridMap, indicator_doors: np.ndarray, encoding: str) -> KernelWorld:
+        table, stride = obs_table(gmap, indicator_doors, encoding)
+        return cls(move=gmap.move, door_of=gmap.door_of.astype(np.int64),
+                   button_of=gmap.button_of.astype(np.int64), table=table, stride=stride,
+                   start=gmap.start, goal=gmap.goal)
+
+    @property
+    def n_states(self) -> int:
+        return self.table.shape[0] * self.stride
+
+
+def run_episodes(kw: KernelWorld, q: np.ndarray, rng: np.random.Generator,
+                 start_masks: np.ndarray, buttons_live: bool, world: WorldConfig, qc: QConfig,
+                 epsilon: float | None = None, learn: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run one episode per entry of ``start_masks``; returns (reward, steps, reached_goal)."""
+    n = len(start_masks)
+    reward = np.empty(n, dtype=np.float64)
+    steps = np.empty(n, dtype=np.int32)
+    success = np.empty(n, dtype=np.bool_)
+    _episodes(q, rng, np.ascontiguousarray(start_masks, dtype=np.int64), buttons_live, kw.move,
+              kw.door_of, kw.button_of, kw.table, kw.stride, kw.start, kw.goal, world.step_cap,
+              qc.alpha, qc.gamma, qc.epsilon if epsilon is None else epsilon, world.step_reward,
+              world.goal_reward, learn, reward, steps, success)
+    return reward, steps, success
+
+
+@numba.njit(cache=True, nogil=True)
+def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table, stride, start,
+              goal, step_cap, alpha, gamma, epsilon, step_reward, goal_reward, learn,
+              out_reward, out_steps, out_success):  # pragma: no cover - compiled
+    for e in range(start_masks.shape[0]):
+        mask = start_masks[e]
+        cell = start
+        s = cell * stride + table[cell, mask]
+        ret = 0.0
+        steps = 0
+        at_goal = False
+        while True:
+            # Action selection: the order of draws matches qlearning.epsilon_greedy.
+            if rng.random() < epsilon:
+                a = int(rng.random() * N_ACTIONS)
+            else:
+                best = q[s, 0]
+                a = 0
+                n_ties = 1
+                for b in range(1, N_ACTIONS):
+                    v = q[s, b]
+                    if v > best:
+                        best = v
+                        a = b
+                        n_ties = 1
+                    elif v == best:
+                        n_ties += 1
+                if n_ties > 1:
+                    pick = int(rng.random() * n_ties)
+                    for b in range(N_ACTIONS):
+                        if q[s, b] == best:
+                            if pick == 0:
+                                a = b
+                                break
+                            pick -= 1
+            # World step: the order of checks matches world.GridWorld.step.
+            nxt = move[cell, a]
+            d = door_of[nxt]
+            if d >= 0 and (mask >> d) & 1:
+                nxt = cell
+            if nxt != cell and buttons_live:
+                btn = button_of[nxt]
+                if btn >= 0:
+                    mask ^= 1 << btn
+            cell = nxt
+            steps += 1
+            r = step_reward
+            at_goal = cell == goal
+            if at_goal:
+                r += goal_reward
+            s2 = cell * stride + table[cell, mask]
+            if learn:
+                if at_goal:
+                    target = r
+                else:
+                    m = q[s2, 0]
+                    for b in range(1, N_ACTIONS):
+                        if q[s2, b] > m:
+                            m = q[s2, b]
+                    target = r + gamma * m
+                q[s, a] += alpha * (target - q[s, a])
+            ret += r
+            s = s2
+            if at_goal or steps >= step_cap:
+                break
+        out_reward[e] = ret
+        out_steps[e] = steps
+        out_success[e] = at_goal

@@ -1,0 +1,148 @@
+"""The grid world: dynamics, indicators, rewards, and the split between percepts and hidden state.
+
+This is the plain reference step. The simulator node calls it, the prospective learner is driven
+through it in batch runs, and the compiled kernel (``kernel.py``) must agree with it exactly.
+
+What a learner may see is a ``Percept`` (SPEC section 2): its (x, y), the indicator bits of its
+cell, the reward, episode start and end, whether the move was blocked, and the reading of the one
+indicator it asked to watch. Everything else (door states, which door an indicator shows, where
+doors and buttons are) lives in ``HiddenState`` and is never handed to a learner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import WorldConfig
+from .gridmap import GridMap, N_ACTIONS
+
+
+@dataclass(frozen=True, slots=True)
+class Watch:
+    """An indicator the learner keeps in view: cell (x, y) and bit index 0..k-1 (SPEC P1)."""
+
+    x: int
+    y: int
+    bit: int
+
+
+@dataclass(frozen=True, slots=True)
+class Percept:
+    """Everything a learner may observe after a reset or a step. Nothing hidden is in here."""
+
+    x: int
+    y: int
+    indicators: tuple[int, ...]  # the current cell's indicator bits, 1 = that door is closed
+    reward: float  # reward of the last step (0.0 after a reset)
+    episode_start: bool  # True right after a reset
+    episode_end: bool  # True when the goal was reached or the step cap was hit
+    reached_goal: bool  # True when the episode ended at the goal
+    bumped: bool  # True when the last move was blocked by a wall or a closed door
+    watched: int  # reading of the watched indicator, -1 when nothing is watched
+    episode: int  # episode counter, from 0
+    step: int  # steps taken in this episode
+
+
+@dataclass(slots=True)
+class HiddenState:
+    """The simulator's private state. Only the simulator, the oracle and flat-full read it."""
+
+    cell: int
+    closed_mask: int  # bit k set = door index k is closed
+    buttons_live: bool
+    step: int = 0
+    episode: int = -1
+    done: bool = True
+
+
+def draw_indicators(gmap: GridMap, rng: np.random.Generator, per_cell: int) -> np.ndarray:
+    """Each cell's indicator doors: ``per_cell`` of the map's doors, without replacement, in
+    random order, drawn once per trial. Returns int8[n_cells, k] with k = min(per_cell, n_doors)."""
+    k = min(per_cell, gmap.n_doors)
+    if k == 0:
+        return np.zeros((gmap.n_cells, 0), dtype=np.int8)
+    keys = rng.random((gmap.n_cells, gmap.n_doors))
+    return np.argsort(keys, axis=1, kind='stable')[:, :k].astype(np.int8)
+
+
+def indicator_bits(indicator_doors: np.ndarray, cell: int, closed_mask: int) -> tuple[int, ...]:
+    """The indicator bits a cell shows under a door configuration."""
+    return tuple((closed_mask >> int(d)) & 1 for d in indicator_doors[cell])
+
+
+def pack_bits(bits: tuple[int, ...]) -> int:
+    """Indicator bits as one integer, bit i = indicator i (the kernels use the same packing)."""
+    out = 0
+    for i, b in enumerate(bits):
+        out |= b << i
+    return out
+
+
+class GridWorld:
+    """One trial's world. ``reset`` starts an episode with a door configuration; ``step`` moves."""
+
+    def __init__(self, gmap: GridMap, indicator_doors: np.ndarray, cfg: WorldConfig):
+        self.map = gmap
+        self.indicator_doors = indicator_doors
+        self.cfg = cfg
+        self._hidden = HiddenState(cell=gmap.start, closed_mask=0, buttons_live=False)
+
+    @property
+    def n_indicators(self) -> int:
+        return self.indicator_doors.shape[1]
+
+    def hidden_state(self) -> HiddenState:
+        """The hidden state, for the simulator's own use, the oracle and the flat-full baseline."""
+        return self._hidden
+
+    def reset(self, closed_mask: int, buttons_live: bool) -> Percept:
+        if not 0 <= closed_mask < (1 << self.map.n_doors):
+            raise ValueError(f'door mask {closed_mask} out of range for {self.map.n_doors} doors')
+        h = self._hidden
+        h.cell, h.closed_mask, h.buttons_live = self.map.start, closed_mask, buttons_live
+        h.step, h.done = 0, False
+        h.episode += 1
+        return self._percept(0.0, bumped=False, watch=None, start=True)
+
+    def step(self, action: int, watch: Watch | None = None) -> Percept:
+        h = self._hidden
+        if h.done:
+            raise RuntimeError('step() called on a finished episode; call reset() first')
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f'action {action} out of range 0..{N_ACTIONS - 1}')
+        gmap = self.map
+        nxt = int(gmap.move[h.cell, action])
+        door = gmap.door_of[nxt]
+        if door >= 0 and (h.closed_mask >> door) & 1:
+            nxt = h.cell
+        bumped = nxt == h.cell
+        if not bumped and h.buttons_live and gmap.button_of[nxt] >= 0:
+            h.closed_mask ^= 1 << int(gmap.button_of[nxt])
+        h.cell = nxt
+        h.step += 1
+        reward = self.cfg.step_reward
+        at_goal = nxt == gmap.goal
+        if at_goal:
+            reward += self.cfg.goal_reward
+        h.done = at_goal or h.step >= self.cfg.step_cap
+        return self._percept(reward, bumped=bumped, watch=watch, start=False)
+
+    def read_indicator(self, watch: Watch) -> int:
+        """The current reading of a watched indicator (SPEC P1: one bit the robot already saw)."""
+        if not (0 <= watch.x < self.map.width and 0 <= watch.y < self.map.height
+                and 0 <= watch.bit < self.n_indicators):
+            raise ValueError(f'watch {watch} is outside the map or its indicator bits')
+        door = int(self.indicator_doors[self.map.cell(watch.x, watch.y), watch.bit])
+        return (self._hidden.closed_mask >> door) & 1
+
+    def _percept(self, reward: float, bumped: bool, watch: Watch | None, start: bool) -> Percept:
+        h = self._hidden
+        x, y = self.map.xy(h.cell)
+        return Percept(
+            x=x, y=y, indicators=indicator_bits(self.indicator_doors, h.cell, h.closed_mask),
+            reward=reward, episode_start=start, episode_end=h.done,
+            reached_goal=h.done and h.cell == self.map.goal, bumped=bumped,
+            watched=-1 if watch is None else self.read_indicator(watch),
+            episode=h.episode, step=h.step)
