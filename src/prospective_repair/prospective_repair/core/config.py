@@ -52,12 +52,37 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class RepairConfig:
+    """Prospective repair (Algorithm 1): the failure rule, the data set D, the classifier g and
+    the search for the compensatory policy pi_g."""
+
+    failure_factor: float = _spec(
+        3.0, 1.0, None, 'an episode fails when it takes more than this times the mean steps of '
+        "the schema's recent successes, exploration on (SPEC P8)")
+    repeated_failures: int = _spec(3, 1, None, 'consecutive failures that start a repair')
+    baseline_window: int = _spec(50, 1, None, 'recent successes averaged for the failure budget')
+    snapshot: int = _spec(50, 1, None, 'successes of the first context kept for D')
+    success_memory: int = _spec(100, 1, None, 'later successes kept for D')
+    coverage: float = _spec(0.6, 0.0, 1.0,
+                            'a cell is a feature of D if visited in this share of the failures')
+    success_coverage: float = _spec(0.25, 0.0, 1.0, '... and in this share of the successes')
+    tree_max_depth: int = _spec(3, 1, None, 'depth limit of the C4.5-style tree')
+    max_candidates: int = _spec(8, 1, None, 'most candidate triggers pi_g is learned from')
+    rounds: int = _spec(5, 1, None, 'learning episodes per candidate trigger')
+    measure_last: int = _spec(2, 1, None, 'last sub-episodes averaged to measure a candidate')
+    patience: int = _spec(2, 1, None, 'candidates in a row no better than the best: stop')
+    subgoal_reward: float = _spec(1.0, None, None, "R': reward for restoring the percept")
+    replay: bool = _spec(True, None, None, 'replay a successful pi_g sub-episode backwards')
+
+
+@dataclass(frozen=True)
 class LearningConfig:
     """Everything ``config/learning.yaml`` holds."""
 
     world: WorldConfig = field(default_factory=WorldConfig)
     q_learning: QConfig = field(default_factory=QConfig)
     evaluation: EvalConfig = field(default_factory=EvalConfig)
+    repair: RepairConfig = field(default_factory=RepairConfig)
 
 
 T = TypeVar('T')

@@ -65,27 +65,47 @@ class KernelWorld:
 
 def run_episodes(kw: KernelWorld, q: np.ndarray, rng: np.random.Generator,
                  start_masks: np.ndarray, buttons_live: bool, world: WorldConfig, qc: QConfig,
-                 epsilon: float | None = None, learn: bool = True
+                 epsilon: float | None = None, learn: bool = True,
+                 record: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run one episode per entry of ``start_masks``; returns (reward, steps, reached_goal)."""
+    """Run one episode per entry of ``start_masks``; returns (reward, steps, reached_goal).
+
+    With ``record`` (an indicator table from ``obs_table(..., 'indicators')``) it also returns,
+    per episode and cell, the step of the first visit and the packed indicator bits seen then
+    (-1 where not visited): what the prospective learner keeps for its data set D.
+    """
     n = len(start_masks)
     reward = np.empty(n, dtype=np.float64)
     steps = np.empty(n, dtype=np.int32)
     success = np.empty(n, dtype=np.bool_)
+    if record is None:
+        ind_table = np.zeros((1, 1), dtype=np.int32)
+        first_step = first_bits = np.zeros((1, 1), dtype=np.int32)
+    else:
+        ind_table = record
+        first_step = np.full((n, kw.table.shape[0]), -1, dtype=np.int32)
+        first_bits = np.full((n, kw.table.shape[0]), -1, dtype=np.int32)
     _episodes(q, rng, np.ascontiguousarray(start_masks, dtype=np.int64), buttons_live, kw.move,
               kw.door_of, kw.button_of, kw.table, kw.stride, kw.start, kw.goal, world.step_cap,
               qc.alpha, qc.gamma, qc.epsilon if epsilon is None else epsilon, world.step_reward,
-              world.goal_reward, learn, reward, steps, success)
-    return reward, steps, success
+              world.goal_reward, learn, reward, steps, success, record is not None, ind_table,
+              first_step, first_bits)
+    if record is None:
+        return reward, steps, success
+    return reward, steps, success, first_step, first_bits
 
 
 @numba.njit(cache=True, nogil=True)
 def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table, stride, start,
               goal, step_cap, alpha, gamma, epsilon, step_reward, goal_reward, learn,
-              out_reward, out_steps, out_success):  # pragma: no cover - compiled
+              out_reward, out_steps, out_success, record, ind_table, out_first_step,
+              out_first_bits):  # pragma: no cover - compiled
     for e in range(start_masks.shape[0]):
         mask = start_masks[e]
         cell = start
+        if record:
+            out_first_step[e, cell] = 0
+            out_first_bits[e, cell] = ind_table[cell, mask]
         s = cell * stride + table[cell, mask]
         ret = 0.0
         steps = 0
@@ -125,6 +145,9 @@ def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table
                     mask ^= 1 << btn
             cell = nxt
             steps += 1
+            if record and out_first_step[e, cell] < 0:
+                out_first_step[e, cell] = steps
+                out_first_bits[e, cell] = ind_table[cell, mask]
             r = step_reward
             at_goal = cell == goal
             if at_goal:

@@ -1,0 +1,183 @@
+"""The teacher's curriculum (SPEC section 3) and its advancement rule, shared by the batch runner
+and the teacher node.
+
+A curriculum is a list of stages; each fixes how an episode's doors start and whether buttons
+work. The teacher advances when the learner's performance in the stage has settled (the last
+window's success rate is high, its mean steps no longer improve on the window before, and their
+spread is small) or the stage's episode cap is hit. The last stage runs until the experiment's episode budget is spent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, check_value, load_yaml
+from .gridmap import GridMap
+from .seeding import random_door_mask
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One context the teacher sets up."""
+
+    name: str
+    closed: tuple[int, ...] = ()  # door indices closed at every episode start
+    p_closed: float | None = None  # if set: each door closed with this probability instead
+    buttons_live: bool = True
+    min_episodes: int = 50
+    max_episodes: int = 1000
+
+
+@dataclass(frozen=True)
+class AdvanceRule:
+    """When a stage has settled."""
+
+    window: int = 50  # episodes per comparison window
+    success_rate: float = 0.95  # required success rate in the last window
+    max_improvement: float = 0.05  # relative drop of mean steps, previous -> last window
+    max_spread: float = 0.5  # std / mean of the last window's steps
+
+    def settled(self, steps: np.ndarray, success: np.ndarray) -> bool:
+        w = self.window
+        if len(steps) < 2 * w:
+            return False
+        last, prev = steps[-w:], steps[-2 * w:-w]
+        if success[-w:].mean() < self.success_rate or last.std() > self.max_spread * last.mean():
+            return False
+        return (prev.mean() - last.mean()) <= self.max_improvement * prev.mean()
+
+
+@dataclass(frozen=True)
+class Curriculum:
+    name: str
+    stages: tuple[Stage, ...]
+    rule: AdvanceRule
+    episodes: int  # the whole run's episode budget (the last stage fills it)
+    source: str = ''
+
+    def total_episode_cap(self) -> int:
+        return self.episodes
+
+
+@dataclass
+class Teacher:
+    """Decides each episode's start configuration and when to advance; same code in batch and
+    in the teacher node. ``doors_rng`` is the trial's door stream (random stages only)."""
+
+    curriculum: Curriculum
+    n_doors: int
+    doors_rng: np.random.Generator
+    stage_index: int = 0
+    stage_starts: list[int] = field(default_factory=lambda: [0])
+    _steps: list[int] = field(default_factory=list)
+    _success: list[bool] = field(default_factory=list)
+    episodes: int = 0
+
+    @property
+    def stage(self) -> Stage:
+        return self.curriculum.stages[self.stage_index]
+
+    @property
+    def finished(self) -> bool:
+        """True once the last stage has been reached."""
+        return self.stage_index == len(self.curriculum.stages) - 1
+
+    def episode_config(self) -> tuple[int, bool]:
+        """(closed door mask, buttons live) for the next episode."""
+        st = self.stage
+        if st.p_closed is not None:
+            return random_door_mask(self.doors_rng, self.n_doors, st.p_closed), st.buttons_live
+        mask = 0
+        for k in st.closed:
+            mask |= 1 << k
+        return mask, st.buttons_live
+
+    def record(self, steps: int, success: bool) -> bool:
+        """Record an episode's outcome; returns True if the teacher advanced to a new stage."""
+        self.episodes += 1
+        self._steps.append(steps)
+        self._success.append(success)
+        n = len(self._steps)
+        st = self.stage
+        if self.finished or n < st.min_episodes:
+            return False
+        if n >= st.max_episodes or self.curriculum.rule.settled(
+                np.asarray(self._steps), np.asarray(self._success)):
+            self.stage_index += 1
+            self.stage_starts.append(self.episodes)
+            self._steps, self._success = [], []
+            return True
+        return False
+
+
+def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
+    """Build and validate a curriculum from its YAML data against a map's doors."""
+    if not isinstance(data, dict):
+        raise ConfigError(f'{where}: expected a mapping with stages, advance and episodes')
+    unknown = sorted(set(data) - {'name', 'stages', 'advance', 'episodes', 'defaults'})
+    if unknown:
+        raise ConfigError(f'{where}: unknown key {unknown[0]!r}')
+    adv = data.get('advance') or {}
+    if not isinstance(adv, dict):
+        raise ConfigError(f'{where}.advance: expected a mapping')
+    bad = sorted(set(adv) - {'window', 'success_rate', 'max_improvement', 'max_spread'})
+    if bad:
+        raise ConfigError(f'{where}.advance: unknown key {bad[0]!r}')
+    rule = AdvanceRule(
+        window=check_value(f'{where}.advance.window', adv.get('window', 50), int, {'lo': 1}),
+        success_rate=check_value(f'{where}.advance.success_rate', adv.get('success_rate', 0.95),
+                                 float, {'lo': 0.0, 'hi': 1.0}),
+        max_improvement=check_value(f'{where}.advance.max_improvement',
+                                    adv.get('max_improvement', 0.05), float, {'lo': 0.0}),
+        max_spread=check_value(f'{where}.advance.max_spread', adv.get('max_spread', 0.5), float,
+                               {'lo': 0.0}))
+    episodes = check_value(f'{where}.episodes', data.get('episodes'), int, {'lo': 1})
+    defaults = data.get('defaults') or {}
+    raw = data.get('stages')
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(f'{where}.stages: expected a non-empty list of stages')
+    stages = []
+    for i, item in enumerate(raw):
+        key = f'{where}.stages[{i}]'
+        if not isinstance(item, dict):
+            raise ConfigError(f'{key}: expected a mapping')
+        item = {**defaults, **item}
+        bad = sorted(set(item) - {'name', 'closed', 'p_closed', 'buttons_live', 'min_episodes',
+                                  'max_episodes'})
+        if bad:
+            raise ConfigError(f'{key}: unknown key {bad[0]!r}')
+        name = item.get('name')
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f'{key}.name: expected a stage name')
+        closed = item.get('closed', [])
+        if closed == 'all':
+            closed = list(gmap.door_labels)
+        if not isinstance(closed, list):
+            raise ConfigError(f'{key}.closed: expected a list of door digits or "all"')
+        idx = []
+        for d in closed:
+            label = str(d)
+            if label not in gmap.door_labels:
+                raise ConfigError(f'{key}.closed: door {label!r} is not on map {gmap.name} '
+                                  f'(doors: {", ".join(gmap.door_labels) or "none"})')
+            idx.append(gmap.door_labels.index(label))
+        p = item.get('p_closed')
+        if p is not None:
+            p = check_value(f'{key}.p_closed', p, float, {'lo': 0.0, 'hi': 1.0})
+            if idx:
+                raise ConfigError(f'{key}: give closed or p_closed, not both')
+        lo = check_value(f'{key}.min_episodes', item.get('min_episodes', 50), int, {'lo': 1})
+        hi = check_value(f'{key}.max_episodes', item.get('max_episodes', 1000), int, {'lo': lo})
+        stages.append(Stage(name=name, closed=tuple(sorted(idx)), p_closed=p,
+                            buttons_live=check_value(f'{key}.buttons_live',
+                                                     item.get('buttons_live', True), bool, {}),
+                            min_episodes=lo, max_episodes=hi))
+    return Curriculum(name=str(data.get('name', Path(where).stem)), stages=tuple(stages),
+                      rule=rule, episodes=episodes, source=where)
+
+
+def load_curriculum(path: str | Path, gmap: GridMap) -> Curriculum:
+    return parse_curriculum(load_yaml(path), gmap, str(path))

@@ -1,0 +1,179 @@
+"""Batch runs of prospective repair: the teacher, the world and the learner in one process.
+
+The loop is the one the ROS nodes run across processes: the teacher picks each episode's doors,
+the world steps, the learner sees percepts only. While the learner is still acquiring its
+general policy pi (the first, all-open context), episodes run in the compiled kernel, which is
+exact (tested against the Python step), and their traces are handed to the learner.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from . import measures
+from .config import LearningConfig
+from .curriculum import Curriculum, Teacher
+from .gridmap import GridMap
+from .kernel import KernelWorld, obs_table, run_episodes
+from .oracle import optimal_steps
+from .repair import ACQUIRE, EpisodeTrace, ProspectiveLearner
+from .seeding import TrialStreams
+from .world import GridWorld, draw_indicators
+
+
+def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int,
+                buttons_live: bool) -> tuple[float, int, bool]:
+    """One episode through the reference world step; returns (reward, steps, reached goal)."""
+    p = world.reset(mask, buttons_live)
+    d = learner.start_episode(p)
+    ret = 0.0
+    while d is not None:
+        p = world.step(d.action, d.watch)
+        ret += p.reward
+        d = learner.step(p)
+    return ret, p.step, p.reached_goal
+
+
+class FastAcquire:
+    """Episodes of the first context in the compiled kernel, on the learner's own pi and rng."""
+
+    def __init__(self, gmap: GridMap, indicators: np.ndarray, cfg: LearningConfig):
+        self.kw = KernelWorld.build(gmap, indicators, 'xy')
+        self.ind_table = obs_table(gmap, indicators, 'indicators')[0]
+        self.cfg = cfg
+
+    def run(self, learner: ProspectiveLearner, mask: int, buttons_live: bool
+            ) -> tuple[float, int, bool]:
+        learner.episode += 1
+        reward, steps, ok, first_step, first_bits = run_episodes(
+            self.kw, learner.pi, learner.rng, np.array([mask]), buttons_live, self.cfg.world,
+            self.cfg.q_learning, record=self.ind_table)
+        seen = np.nonzero(first_step[0] >= 0)[0]
+        trace = EpisodeTrace(int(steps[0]), bool(ok[0]), not bool(ok[0]),
+                             dict(zip(seen.tolist(), first_step[0, seen].tolist())),
+                             dict(zip(seen.tolist(), first_bits[0, seen].tolist())))
+        learner.absorb(trace)
+        return float(reward[0]), int(steps[0]), bool(ok[0])
+
+
+def evaluate_learner(world: GridWorld, learner: ProspectiveLearner, cfg: LearningConfig,
+                     rng: np.random.Generator, n_doors: int) -> dict[str, np.ndarray]:
+    """Final performance of pi' from the start in every door configuration (SPEC section 5)."""
+    masks = np.arange(1 << n_doors)
+    out = {}
+    for name, eps, reps in (('greedy', 0.0, 1),
+                            ('epsilon', cfg.evaluation.epsilon, cfg.evaluation.episodes_per_config)):
+        policy = learner.frozen(rng, eps)
+        steps = np.empty((len(masks), reps), dtype=np.int32)
+        ok = np.empty((len(masks), reps), dtype=bool)
+        for i, m in enumerate(masks):
+            for r in range(reps):
+                _, steps[i, r], ok[i, r] = run_episode(world, policy, int(m), True)
+        out[f'{name}_steps'] = steps[:, 0] if reps == 1 else steps
+        out[f'{name}_success'] = ok[:, 0] if reps == 1 else ok
+    return out
+
+
+def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed: int, trial: int,
+                          episodes: int, progress: Callable[[int], None] | None = None,
+                          curriculum: Curriculum | None = None, fast: bool = True,
+                          evaluate: bool = True) -> dict:
+    """One trial of the whole curriculum; returns curves, evaluation and the repair decisions."""
+    if curriculum is None:
+        raise ValueError('prospective needs a curriculum')
+    streams = TrialStreams.make(seed, trial)
+    indicators = draw_indicators(gmap, streams.layout, cfg.world.indicators_per_cell)
+    world = GridWorld(gmap, indicators, cfg.world)
+    learner = ProspectiveLearner(gmap.width, gmap.height, world.n_indicators, cfg, streams.agent)
+    teacher = Teacher(curriculum, gmap.n_doors, streams.doors)
+    fast_path = FastAcquire(gmap, indicators, cfg) if fast else None
+    reward = np.empty(episodes)
+    steps = np.empty(episodes, dtype=np.int32)
+    success = np.empty(episodes, dtype=bool)
+    stage = np.empty(episodes, dtype=np.int16)
+    learner.set_stage(0)
+    for e in range(episodes):
+        mask, live = teacher.episode_config()
+        stage[e] = teacher.stage_index
+        if fast_path is not None and learner.mode == ACQUIRE:
+            reward[e], steps[e], success[e] = fast_path.run(learner, mask, live)
+        else:
+            reward[e], steps[e], success[e] = run_episode(world, learner, mask, live)
+        if teacher.record(int(steps[e]), bool(success[e])):
+            learner.set_stage(teacher.stage_index)
+        if progress is not None and (e + 1) % 100 == 0:
+            progress(100)
+    if progress is not None and episodes % 100:
+        progress(episodes % 100)
+    result = {'reward': reward, 'steps': steps, 'success': success, 'stage': stage}
+    if evaluate:
+        result.update(evaluate_learner(world, learner, cfg, streams.evaluation, gmap.n_doors))
+    result['details'] = {
+        'stage_starts': teacher.stage_starts,
+        'curriculum_finished': teacher.finished,
+        'learner': learner.summary(),
+        'events': learner.events,
+        'pi': learner.pi,
+        'pi_g': [c.q for c in learner.contingencies],
+        'indicators': indicators,
+        'candidate_paths': [[c.last_path for c in r.candidates] for r in learner.repairs],
+    }
+    return result
+
+
+def summarize_details(exp, result) -> dict:
+    """The prospective entries of summary.json: stages, dips, contingencies, convergence."""
+    stages = [s.name for s in exp.extra['curriculum'].stages]
+    per_stage = []
+    for t in result.trials:
+        starts = t['details']['stage_starts']
+        ends = [*starts[1:], exp.episodes]
+        per_stage.append({stages[i]: ends[i] - starts[i] for i in range(len(starts))})
+    mean_per_stage = {s: float(np.mean([p.get(s, 0) for p in per_stage])) for s in stages}
+    reached = {s: int(sum(s in p for p in per_stage)) for s in stages}
+    repairs = [t['details']['learner']['repairs'] for t in result.trials]
+    contingencies = [t['details']['learner']['contingencies'] for t in result.trials]
+    mean_reward = np.stack([t['reward'] for t in result.trials]).mean(axis=0)
+    dips = find_dips(mean_reward, [int(np.median([t['details']['stage_starts'][i]
+                                                  for t in result.trials
+                                                  if len(t['details']['stage_starts']) > i]))
+                                   for i in range(len(stages))], stages)
+    learn_eps = [r['episodes_learn'] for rs in repairs for r in rs if r['episodes_learn']]
+    return {
+        'curriculum': exp.extra['curriculum'].source,
+        'stages': stages,
+        'episodes_per_stage_mean': mean_per_stage,
+        'trials_reaching_stage': reached,
+        'trials_finishing_curriculum': int(sum(t['details']['curriculum_finished']
+                                               for t in result.trials)),
+        'curriculum_episodes_mean': float(np.mean([t['details']['stage_starts'][-1]
+                                                   for t in result.trials])),
+        'dips': dips,
+        'contingencies_per_trial_mean': float(np.mean([len(c) for c in contingencies])),
+        'contingencies_per_trial': [len(c) for c in contingencies],
+        'repairs_per_trial_mean': float(np.mean([len(r) for r in repairs])),
+        'repair_learning_episodes_mean': float(np.mean(learn_eps)) if learn_eps else None,
+        'trial_0': {'contingencies': contingencies[0], 'repairs': repairs[0],
+                    'stage_starts': result.trials[0]['details']['stage_starts']},
+    }
+
+
+def find_dips(mean_reward: np.ndarray, stage_starts: list[int], stages: list[str],
+              threshold: float = 1.0) -> list[dict]:
+    """Stages whose start makes the trial-averaged reward fall by more than ``threshold``."""
+    dips = []
+    ma = measures.moving_average(mean_reward, 10)
+    for i, start in enumerate(stage_starts[1:], start=1):
+        if start <= 0 or start >= len(mean_reward):
+            continue
+        end = stage_starts[i + 1] if i + 1 < len(stage_starts) else len(mean_reward)
+        before = float(ma[start - 1])
+        low = float(ma[start:max(start + 1, end)].min())
+        if before - low > threshold:
+            dips.append({'stage': stages[i], 'episode': int(start), 'before': before,
+                         'low': low, 'depth': before - low})
+    return dips
+
+
