@@ -23,6 +23,8 @@ def config_files():
 
 CONSOLE_SCRIPTS = [
     'prospective-experiment = prospective_repair.cli.experiment:main',
+    'prospective-figures = prospective_repair.cli.figures:main',
+    'prospective-bench = prospective_repair.cli.bench:main',
 ]
 
 setup(

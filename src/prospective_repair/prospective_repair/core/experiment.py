@@ -160,8 +160,9 @@ def _warm_up(exp: Experiment) -> None:
 
 
 def curves(result: ExperimentResult) -> dict[str, np.ndarray]:
-    """Per trial and episode arrays, shape (trials, episodes)."""
-    return {k: np.stack([t[k] for t in result.trials]) for k in CURVE_KEYS}
+    """Per trial and episode arrays, shape (trials, episodes); ``stage`` for curricula."""
+    keys = [*CURVE_KEYS, *(['stage'] if 'stage' in result.trials[0] else [])]
+    return {k: np.stack([t[k] for t in result.trials]) for k in keys}
 
 
 def summarize(result: ExperimentResult) -> dict:
@@ -234,6 +235,12 @@ def write_results(result: ExperimentResult, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(result)
     atomic_write(out / 'curves.npz', lambda p: write_npz(p, curves(result)))
-    atomic_write(out / 'summary.json',
-                 lambda p: p.write_text(json.dumps(summary, indent=1, allow_nan=False) + '\n', encoding='utf-8'))
+    if 'details' in result.trials[0]:
+        from .prospective import write_details
+        write_details(result, out)
+    atomic_write(out / 'summary.json', lambda p: write_json(p, summary))
     return summary
+
+
+def write_json(path: Path, data) -> None:
+    path.write_text(json.dumps(data, indent=1, allow_nan=False) + '\n', encoding='utf-8')

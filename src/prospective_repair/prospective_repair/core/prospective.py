@@ -118,7 +118,8 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
         'pi': learner.pi,
         'pi_g': [c.q for c in learner.contingencies],
         'indicators': indicators,
-        'candidate_paths': [[c.last_path for c in r.candidates] for r in learner.repairs],
+        'candidate_paths': [[[list(xy) for xy in c.last_path] for c in r.candidates]
+                            for r in learner.repairs],
     }
     return result
 
@@ -177,3 +178,23 @@ def find_dips(mean_reward: np.ndarray, stage_starts: list[int], stages: list[str
     return dips
 
 
+
+
+def write_details(result, out) -> None:
+    """Beside curves.npz: ``repairs.json`` (every trial's decisions and events) and
+    ``schema_trial0.npz`` (trial 0's pi, each pi_g and its indicator layout) for the figures."""
+    from .experiment import atomic_write, write_json, write_npz
+    trials = []
+    for i, t in enumerate(result.trials):
+        d = t['details']
+        trials.append({'trial': i, 'stage_starts': d['stage_starts'],
+                       'curriculum_finished': d['curriculum_finished'], **d['learner'],
+                       'events': d['events']})
+    d0 = result.trials[0]['details']
+    doc = {'stages': [s.name for s in result.experiment.extra['curriculum'].stages],
+           'trial_0_candidate_paths': d0['candidate_paths'], 'trials': trials}
+    atomic_write(out / 'repairs.json', lambda p: write_json(p, doc))
+    arrays = {'pi': d0['pi'], 'indicators': d0['indicators']}
+    for k, q in enumerate(d0['pi_g']):
+        arrays[f'pi_g_{k}'] = q
+    atomic_write(out / 'schema_trial0.npz', lambda p: write_npz(p, arrays))

@@ -1,0 +1,82 @@
+"""Shared fixtures: the repository's paths, the paper map, small maps written to ``tmp_path``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+import sys
+
+import pytest
+
+from prospective_repair.core.config import LearningConfig, load_learning_config
+from prospective_repair.core.gridmap import GridMap, load_map, parse_map
+
+TESTS_DIR = Path(__file__).resolve().parent
+REPO_ROOT = TESTS_DIR.parent
+PAPER_MAP = REPO_ROOT / 'config' / 'maps' / 'paper_30x30.txt'
+LEARNING_YAML = REPO_ROOT / 'config' / 'learning.yaml'
+# The design folder sits beside the repository (../shared/design from the repo root).
+SHARED_DESIGN = REPO_ROOT.parent / 'shared' / 'design'
+OPTIMAL_JSON = SHARED_DESIGN / 'paper_30x30.optimal.json'
+# The interpreter running the tests is the venv's; subprocesses use the same one.
+PYTHON = sys.executable
+
+# 6 x 5, one inner wall: the shortest path S -> G is 6 steps (down, down, right x3, up).
+TINY_MAP = '\n'.join([
+    '######',
+    '#S.#.#',
+    '#..#G#',
+    '#....#',
+    '######',
+]) + '\n'
+
+# 8 x 5, door 1 in the wall column x = 4, its button a in the bottom-left corner.
+# All open: 6 steps (never touching the button); door 1 closed: 8 steps via the button.
+DOOR_MAP = '\n'.join([
+    '########',
+    '#S..#..#',
+    '#...1.G#',
+    '#a..#..#',
+    '########',
+]) + '\n'
+
+
+@pytest.fixture(scope='session')
+def paper_map_path() -> Path:
+    return PAPER_MAP
+
+
+@pytest.fixture(scope='session')
+def paper_map() -> GridMap:
+    return load_map(PAPER_MAP)
+
+
+@pytest.fixture(scope='session')
+def tiny_map() -> GridMap:
+    return parse_map(TINY_MAP, name='tiny.txt')
+
+
+@pytest.fixture(scope='session')
+def door_map() -> GridMap:
+    return parse_map(DOOR_MAP, name='door.txt')
+
+
+@pytest.fixture(scope='session')
+def cfg() -> LearningConfig:
+    """The shipped learning parameters (the paper's)."""
+    return load_learning_config(LEARNING_YAML)
+
+
+@pytest.fixture
+def write_file(tmp_path: Path) -> Callable[[str, str | bytes], Path]:
+    """Write text (or bytes) to ``tmp_path / name`` and return the path."""
+
+    def write(name: str, content: str | bytes) -> Path:
+        path = tmp_path / name
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content, encoding='utf-8')
+        return path
+
+    return write
