@@ -119,13 +119,13 @@ def check_value(key: str, value: Any, kind: type, meta: Any) -> Any:
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{key}: expected a number, got {value!r}')
+        if not math.isfinite(value):
+            raise ConfigError(f'{key}: expected a finite number, got {value!r}')
         if kind is int:
             if float(value) != int(value):
                 raise ConfigError(f'{key}: expected an integer, got {value!r}')
             value = int(value)
         value = kind(value)
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f'{key}: expected a finite number, got {value!r}')
         lo, hi = meta.get('lo'), meta.get('hi')
         if lo is not None and value < lo or hi is not None and value > hi:
             raise ConfigError(f'{key}: {value!r} is outside [{lo}, {"inf" if hi is None else hi}]')

@@ -22,18 +22,12 @@ def init_q(n_states: int, cfg: QConfig, rng: np.random.Generator) -> np.ndarray:
 
 def greedy_action(q_row: np.ndarray, rng: np.random.Generator) -> int:
     """Argmax with random tie-breaks (draws a number only when there is a tie)."""
-    best = q_row[0]
-    n_ties = 1
-    for a in range(1, N_ACTIONS):
-        v = q_row[a]
-        if v > best:
-            best, n_ties = v, 1
-        elif v == best:
-            n_ties += 1
-    if n_ties == 1:
-        return int(np.argmax(q_row))
-    ties = [a for a in range(N_ACTIONS) if q_row[a] == best]
-    return ties[int(rng.random() * n_ties)]
+    values = q_row.tolist()
+    best = max(values)
+    ties = [a for a, v in enumerate(values) if v == best]
+    if len(ties) == 1:
+        return ties[0]
+    return ties[int(rng.random() * len(ties))]
 
 
 def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:

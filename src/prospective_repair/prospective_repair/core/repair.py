@@ -194,7 +194,7 @@ class ProspectiveLearner:
     # -- stepping ---------------------------------------------------------------------------------
     def start_episode(self, p: Percept) -> Decision:
         self.episode += 1
-        self._ep = _EpisodeState()
+        self._ep = _EpisodeState(budget=self.failure_budget())
         if self.mode == REPAIR:
             self._ep.designated = self._repair.next_designated()
         self._record(p)
@@ -224,7 +224,7 @@ class ProspectiveLearner:
         if p.episode_end:
             self._end_episode(p)
             return None
-        if not ep.failed and p.step > self.failure_budget() and self.mode == EXECUTE:
+        if not ep.failed and p.step > ep.budget and self.mode == EXECUTE:
             ep.failed = True
         return self._decide(p)
 
@@ -436,6 +436,7 @@ class _EpisodeState:
     fired: bool = False
     measured: bool = False
     designated: int = 0
+    budget: float = math.inf
     first_step: dict[int, int] = field(default_factory=dict)
     first_bits: dict[int, int] = field(default_factory=dict)
 

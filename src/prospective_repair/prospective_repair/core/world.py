@@ -86,6 +86,7 @@ class GridWorld:
     def __init__(self, gmap: GridMap, indicator_doors: np.ndarray, cfg: WorldConfig):
         self.map = gmap
         self.indicator_doors = indicator_doors
+        self._cell_doors = [tuple(int(d) for d in row) for row in indicator_doors]
         self.cfg = cfg
         self._hidden = HiddenState(cell=gmap.start, closed_mask=0, buttons_live=False)
 
@@ -141,7 +142,7 @@ class GridWorld:
         h = self._hidden
         x, y = self.map.xy(h.cell)
         return Percept(
-            x=x, y=y, indicators=indicator_bits(self.indicator_doors, h.cell, h.closed_mask),
+            x=x, y=y, indicators=tuple((h.closed_mask >> d) & 1 for d in self._cell_doors[h.cell]),
             reward=reward, episode_start=start, episode_end=h.done,
             reached_goal=h.done and h.cell == self.map.goal, bumped=bumped,
             watched=-1 if watch is None else self.read_indicator(watch),
