@@ -10,7 +10,7 @@ from prospective_repair.core import flat, measures
 from prospective_repair.core.config import LearningConfig, WorldConfig
 from prospective_repair.core.kernel import KernelWorld, obs_table, run_episodes
 from prospective_repair.core.qlearning import init_q, QLearner
-from prospective_repair.core.seeding import random_door_masks, TrialStreams
+from prospective_repair.core.seeding import random_door_mask, random_door_masks, TrialStreams
 from prospective_repair.core.world import draw_indicators, GridWorld
 
 
@@ -158,7 +158,6 @@ def test_flat_trial_evaluation_shapes(door_map, cfg):
 def test_random_door_masks_match_single_draws():
     a = random_door_masks(np.random.default_rng(3), 50, 6)
     rng = np.random.default_rng(3)
-    from prospective_repair.core.seeding import random_door_mask
     b = [random_door_mask(rng, 6) for _ in range(50)]
     assert a.tolist() == b
     assert a.min() >= 0 and a.max() < 64

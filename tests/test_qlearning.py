@@ -215,9 +215,14 @@ def test_missing_config_file(tmp_path):
         load_learning_config(path)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason='core bug: config.check_value calls int(inf) before the finiteness '
-                          'check, so an infinite integer field escapes as OverflowError')
 def test_infinite_integer_is_a_config_error(write_file):
-    with pytest.raises(ConfigError, match='world.step_cap'):
+    with pytest.raises(ConfigError, match='world.step_cap: expected a finite number'):
         load_learning_config(write_file('learning.yaml', 'world:\n  step_cap: .inf\n'))
+    with pytest.raises(ConfigError, match='world.step_cap'):
+        load_learning_config(write_file('learning.yaml', 'world:\n  step_cap: .nan\n'))
+
+
+def test_huge_integer_is_a_config_error(write_file):
+    text = 'world:\n  step_cap: 1' + '0' * 400 + '\n'
+    with pytest.raises(ConfigError, match='world.step_cap'):
+        load_learning_config(write_file('learning.yaml', text))

@@ -1,6 +1,8 @@
 # The paper's curriculum (SPEC section 3), for prospective_repair.core.curriculum.
 # Doors are named by their map digit. A stage sets `closed` (doors closed at every episode start,
-# or "all") or `p_closed` (each door closed with this probability), and `buttons_live`.
+# or "all") or `p_closed` (each door closed with this probability), and `buttons_live`;
+# `require_event` holds the stage until the learner has reported that event (here: a greedy
+# probe of its general policy reached the goal, SPEC P7).
 name: paper
 episodes: 2000            # the run's episode budget; the last stage fills what is left
 advance:                  # a stage has settled when, over its last two windows of episodes,
@@ -12,7 +14,7 @@ defaults:
   min_episodes: 60        # never advance before this many episodes in a stage
   max_episodes: 1500      # advance anyway after this many (the per-stage cap)
 stages:
-  - {name: all_open, closed: [], buttons_live: false}
+  - {name: all_open, closed: [], buttons_live: false, require_event: general_policy_acquired}
   - {name: close_door_1, closed: [1]}
   - {name: close_door_2, closed: [2]}
   - {name: close_door_3, closed: [3]}

@@ -63,16 +63,21 @@ class RepairConfig:
     baseline_window: int = _spec(50, 1, None, 'recent successes averaged for the failure budget')
     snapshot: int = _spec(50, 1, None, 'successes of the first context kept for D')
     success_memory: int = _spec(100, 1, None, 'later successes kept for D')
-    coverage: float = _spec(0.6, 0.0, 1.0,
+    coverage: float = _spec(0.5, 0.0, 1.0,
                             'a cell is a feature of D if visited in this share of the failures')
-    success_coverage: float = _spec(0.25, 0.0, 1.0, '... and in this share of the successes')
+    success_coverage: float = _spec(0.1, 0.0, 1.0, '... and in this share of the successes')
     tree_max_depth: int = _spec(3, 1, None, 'depth limit of the C4.5-style tree')
     max_candidates: int = _spec(8, 1, None, 'most candidate triggers pi_g is learned from')
     rounds: int = _spec(5, 1, None, 'learning episodes per candidate trigger')
     measure_last: int = _spec(2, 1, None, 'last sub-episodes averaged to measure a candidate')
     patience: int = _spec(2, 1, None, 'candidates in a row no better than the best: stop')
     subgoal_reward: float = _spec(1.0, None, None, "R': reward for restoring the percept")
-    replay: bool = _spec(True, None, None, 'replay a successful pi_g sub-episode backwards')
+    replay_sweeps: int = _spec(3, 0, None,
+                               'backward replays of a successful pi_g sub-episode (0: none)')
+    replay_alpha: float = _spec(1.0, 0.0, 1.0, 'learning rate of those replays')
+    probe_after: int = _spec(30, 1, None, 'successes in a row before pi is probed greedily')
+    probe_every: int = _spec(20, 1, None, 'episodes between greedy probes of pi (P7)')
+    max_repair_episodes: int = _spec(120, 1, None, 'most episodes one repair may take')
 
 
 @dataclass(frozen=True)
@@ -119,13 +124,18 @@ def check_value(key: str, value: Any, kind: type, meta: Any) -> Any:
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{key}: expected a number, got {value!r}')
-        if not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f'{key}: expected a finite number, got {value!r}')
         if kind is int:
-            if float(value) != int(value):
+            if value != int(value):
                 raise ConfigError(f'{key}: expected an integer, got {value!r}')
             value = int(value)
-        value = kind(value)
+            if abs(value) >= 2**63:
+                raise ConfigError(f'{key}: {value} does not fit a 64-bit integer')
+        try:
+            value = kind(value)
+        except OverflowError:
+            raise ConfigError(f'{key}: {value!r} is too large') from None
         lo, hi = meta.get('lo'), meta.get('hi')
         if lo is not None and value < lo or hi is not None and value > hi:
             raise ConfigError(f'{key}: {value!r} is outside [{lo}, {"inf" if hi is None else hi}]')

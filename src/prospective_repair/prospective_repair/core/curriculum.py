@@ -9,6 +9,7 @@ spread is small) or the stage's episode cap is hit. The last stage runs until th
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +30,7 @@ class Stage:
     buttons_live: bool = True
     min_episodes: int = 50
     max_episodes: int = 1000
+    require_event: str | None = None  # a learner event needed before the stage may settle
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,7 @@ class Teacher:
     stage_starts: list[int] = field(default_factory=lambda: [0])
     _steps: list[int] = field(default_factory=list)
     _success: list[bool] = field(default_factory=list)
+    _required_seen: bool = False
     episodes: int = 0
 
     @property
@@ -95,20 +98,25 @@ class Teacher:
             mask |= 1 << k
         return mask, st.buttons_live
 
-    def record(self, steps: int, success: bool) -> bool:
-        """Record an episode's outcome; returns True if the teacher advanced to a new stage."""
+    def record(self, steps: int, success: bool, events: Iterable[str] = ()) -> bool:
+        """Record an episode's outcome and the learner events it raised; returns True if the
+        teacher advanced to a new stage."""
         self.episodes += 1
         self._steps.append(steps)
         self._success.append(success)
-        n = len(self._steps)
         st = self.stage
+        if st.require_event is not None and st.require_event in events:
+            self._required_seen = True
+        n = len(self._steps)
         if self.finished or n < st.min_episodes:
             return False
-        if n >= st.max_episodes or self.curriculum.rule.settled(
+        ready = st.require_event is None or self._required_seen
+        if n >= st.max_episodes or ready and self.curriculum.rule.settled(
                 np.asarray(self._steps), np.asarray(self._success)):
             self.stage_index += 1
             self.stage_starts.append(self.episodes)
             self._steps, self._success = [], []
+            self._required_seen = False
             return True
         return False
 
@@ -146,7 +154,7 @@ def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
             raise ConfigError(f'{key}: expected a mapping')
         item = {**defaults, **item}
         bad = sorted(set(item) - {'name', 'closed', 'p_closed', 'buttons_live', 'min_episodes',
-                                  'max_episodes'})
+                                  'max_episodes', 'require_event'})
         if bad:
             raise ConfigError(f'{key}: unknown key {bad[0]!r}')
         name = item.get('name')
@@ -174,9 +182,23 @@ def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
         stages.append(Stage(name=name, closed=tuple(sorted(idx)), p_closed=p,
                             buttons_live=check_value(f'{key}.buttons_live',
                                                      item.get('buttons_live', True), bool, {}),
-                            min_episodes=lo, max_episodes=hi))
+                            min_episodes=lo, max_episodes=hi,
+                            require_event=_event_name(f'{key}.require_event',
+                                                      item.get('require_event'))))
     return Curriculum(name=str(data.get('name', Path(where).stem)), stages=tuple(stages),
                       rule=rule, episodes=episodes, source=where)
+
+
+LEARNER_EVENTS = ('general_policy_acquired', 'tree_learned', 'contingency_added')
+
+
+def _event_name(key: str, value: object) -> str | None:
+    if value is None:
+        return None
+    if value not in LEARNER_EVENTS:
+        raise ConfigError(f'{key}: unknown learner event {value!r} '
+                          f'(known: {", ".join(LEARNER_EVENTS)})')
+    return str(value)
 
 
 def load_curriculum(path: str | Path, gmap: GridMap) -> Curriculum:

@@ -46,15 +46,16 @@ class FastAcquire:
 
     def run(self, learner: ProspectiveLearner, mask: int, buttons_live: bool
             ) -> tuple[float, int, bool]:
-        learner.episode += 1
+        probe = learner.begin_episode()
         reward, steps, ok, first_step, first_bits = run_episodes(
             self.kw, learner.pi, learner.rng, np.array([mask]), buttons_live, self.cfg.world,
-            self.cfg.q_learning, record=self.ind_table)
+            self.cfg.q_learning, epsilon=0.0 if probe else None, learn=not probe,
+            record=self.ind_table)
         seen = np.nonzero(first_step[0] >= 0)[0]
         trace = EpisodeTrace(int(steps[0]), bool(ok[0]), not bool(ok[0]),
                              dict(zip(seen.tolist(), first_step[0, seen].tolist())),
                              dict(zip(seen.tolist(), first_bits[0, seen].tolist())))
-        learner.absorb(trace)
+        learner.absorb(trace, probe=probe)
         return float(reward[0]), int(steps[0]), bool(ok[0])
 
 
@@ -94,6 +95,7 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
     success = np.empty(episodes, dtype=bool)
     stage = np.empty(episodes, dtype=np.int16)
     learner.set_stage(0)
+    seen_events = 0
     for e in range(episodes):
         mask, live = teacher.episode_config()
         stage[e] = teacher.stage_index
@@ -101,7 +103,9 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
             reward[e], steps[e], success[e] = fast_path.run(learner, mask, live)
         else:
             reward[e], steps[e], success[e] = run_episode(world, learner, mask, live)
-        if teacher.record(int(steps[e]), bool(success[e])):
+        new_events = [ev['event'] for ev in learner.events[seen_events:]]
+        seen_events = len(learner.events)
+        if teacher.record(int(steps[e]), bool(success[e]), new_events):
             learner.set_stage(teacher.stage_index)
         if progress is not None and (e + 1) % 100 == 0:
             progress(100)

@@ -25,6 +25,7 @@ percept (SPEC P10).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -167,7 +168,10 @@ class ProspectiveLearner:
         self.stage = 0
         self.episode = -1
         self.learning = True
+        self.acquired = False  # a greedy probe of pi reached the goal
         self.epsilon = self.qc.epsilon
+        self._streak = 0
+        self._last_probe = -10**9
         self._snapshot: deque[EpisodeTrace] = deque(maxlen=self.rc.snapshot)
         self._recent: deque[EpisodeTrace] = deque(maxlen=self.rc.success_memory)
         self._baseline: deque[int] = deque(maxlen=self.rc.baseline_window)
@@ -182,8 +186,20 @@ class ProspectiveLearner:
         self.stage = index
         if index > 0 and self.mode == ACQUIRE:
             self.mode = EXECUTE
-            self._event('general_policy_acquired', baseline_steps=float(np.mean(self._baseline))
+            self._event('general_policy_frozen', baseline_steps=float(np.mean(self._baseline))
                         if self._baseline else None)
+
+    def begin_episode(self) -> bool:
+        """Count a new episode; True if it is a greedy probe of pi (P7): in the first context,
+        once ``probe_after`` episodes in a row succeeded, every ``probe_every``-th episode runs
+        pi greedily without learning, to tell the teacher whether pi itself reaches the goal."""
+        self.episode += 1
+        probe = (self.mode == ACQUIRE and self.learning and not self.acquired
+                 and self._streak >= self.rc.probe_after
+                 and self.episode - self._last_probe >= self.rc.probe_every)
+        if probe:
+            self._last_probe = self.episode
+        return probe
 
     def failure_budget(self) -> float:
         """Steps after which an episode counts as a failure (SPEC P8)."""
@@ -193,8 +209,7 @@ class ProspectiveLearner:
 
     # -- stepping ---------------------------------------------------------------------------------
     def start_episode(self, p: Percept) -> Decision:
-        self.episode += 1
-        self._ep = _EpisodeState(budget=self.failure_budget())
+        self._ep = _EpisodeState(budget=self.failure_budget(), probe=self.begin_episode())
         if self.mode == REPAIR:
             self._ep.designated = self._repair.next_designated()
         self._record(p)
@@ -208,7 +223,8 @@ class ProspectiveLearner:
         if top is None:
             # pi learns in the first context, and after a contingency restored its percept
             # while no contingency is armed (a door pi knows nothing of may be shut, P10).
-            if self.learning and (self.mode == ACQUIRE or (ep.pi_learns and not ep.armed)):
+            if self.learning and not ep.probe and (
+                    self.mode == ACQUIRE or (ep.pi_learns and not ep.armed)):
                 q_update(self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal, self.qc)
         else:
             restored = p.watched >= 0 and p.watched != top.contingency.reject_value
@@ -234,7 +250,7 @@ class ProspectiveLearner:
         self._maybe_fire(p, cell)
         top = ep.stack[-1] if ep.stack else None
         q = self.pi if top is None else top.contingency.q
-        a = epsilon_greedy(q[cell], self.epsilon, self.rng)
+        a = epsilon_greedy(q[cell], 0.0 if ep.probe else self.epsilon, self.rng)
         ep.s, ep.a, ep.controller = cell, a, top
         if top is not None:
             return Decision(a, top.watch)
@@ -252,6 +268,10 @@ class ProspectiveLearner:
             ep.stack.append(_Active(mon.contingency, mon.watch, p.step))
             return
         running = {id(a.contingency) for a in ep.stack}
+        # Only a contingency learned before the running one may interrupt it: pi_g of the running
+        # one was learned in a world where the older percepts accepted (a button behind a door),
+        # never the other way round.
+        below = ep.stack[-1].contingency.index if ep.stack else None
         fire = None
         for c in self._firing_order():
             bit = c.features.get(cell)
@@ -261,7 +281,7 @@ class ProspectiveLearner:
                 else:
                     ep.armed.pop(id(c), None)
             if (fire is None and id(c) not in running and id(c) in ep.armed
-                    and cell in self._zone(c)):
+                    and cell in self._zone(c) and (below is None or c.index < below)):
                 fire = c
         if fire is not None:
             act = _Active(fire, ep.armed[id(fire)], p.step)
@@ -289,9 +309,11 @@ class ProspectiveLearner:
         # Contingencies this one interrupted are dropped: they fire again from their own zone,
         # which pi passes on its way, rather than running pi_g from where this one left off.
         ep.stack.clear()
-        if self.learning and self.rc.replay:
-            for i, (s, a, r, s2) in enumerate(reversed(act.transitions)):
-                q_update(act.contingency.q, s, a, r, s2, i == 0, self.qc)
+        if self.learning and self.rc.replay_sweeps:
+            replay = dataclasses.replace(self.qc, alpha=self.rc.replay_alpha)
+            for _ in range(self.rc.replay_sweeps):
+                for i, (s, a, r, s2) in enumerate(reversed(act.transitions)):
+                    q_update(act.contingency.q, s, a, r, s2, i == 0, replay)
         if act.candidate is not None and not ep.measured:
             act.candidate.lengths.append(p.step - act.start_step)
             act.candidate.restore_steps.append(p.step)
@@ -324,14 +346,23 @@ class ProspectiveLearner:
         failed = ep.failed or not p.reached_goal
         trace = EpisodeTrace(p.step, p.reached_goal, failed, ep.first_step, ep.first_bits)
         # A failure in an episode where a contingency fired is that contingency's, not pi's.
-        self.absorb(trace, pi_failed=failed and not ep.fired)
+        self.absorb(trace, pi_failed=failed and not ep.fired, probe=ep.probe)
 
-    def absorb(self, trace: EpisodeTrace, pi_failed: bool | None = None) -> None:
+    def absorb(self, trace: EpisodeTrace, pi_failed: bool | None = None,
+               probe: bool = False) -> None:
         """Bookkeeping at an episode's end (also used for episodes run by the fast kernel)."""
         if self.mode == ACQUIRE:
-            if trace.success:
+            if probe:
+                self._event('greedy_probe', success=trace.success, steps=trace.steps)
+                if trace.success:
+                    self.acquired = True
+                    self._event('general_policy_acquired', greedy_steps=trace.steps)
+            elif trace.success:
+                self._streak += 1
                 self._snapshot.append(trace)
                 self._baseline.append(trace.steps)
+            else:
+                self._streak = 0
         elif self.mode == EXECUTE:
             if not trace.failed:
                 self._recent.append(trace)
@@ -342,7 +373,7 @@ class ProspectiveLearner:
                 self._event('failure', steps=trace.steps, budget=self.failure_budget(),
                             consecutive=len(self._failures))
                 if len(self._failures) >= self.rc.repeated_failures:
-                    self._start_repair()
+                    self._start_repair()  # again after every further failure until g is found
             else:
                 self._event('contingency_failed', steps=trace.steps)
         elif self.mode == REPAIR:
@@ -357,12 +388,14 @@ class ProspectiveLearner:
                               tree_episode=self.episode)
         self.repairs.append(record)
         failures = [t for _, t in self._failures]
-        self._failures = []
         found = fit_classifier([*self._snapshot, *self._recent], failures, self.width,
                                self.n_indicators, self.rc, self.rng)
         if found is None:
-            self._event('no_percept_found', repair=record.index)
+            # Keep the failures: D grows until some percept separates it (step 3 goes on).
+            self.repairs.pop()
+            self._event('no_percept_found', failures=len(failures))
             return
+        self._failures = []
         record.tree, record.candidates, order = found
         self._event('tree_learned', repair=record.index, **asdict(record.tree),
                     candidates=len(record.candidates))
@@ -373,7 +406,8 @@ class ProspectiveLearner:
                            features=features, zone=frozenset(),
                            trigger=(record.tree.x, record.tree.y, record.tree.bit),
                            q=init_q(self.n_cells, self.qc, self.rng))
-        self._repair = _RepairState(record, pi_g, order, self.width, self.rc)
+        self._repair = _RepairState(record, pi_g, order, self.width, self.rc,
+                                    good_enough=self.failure_budget())
         record.schedule = self._repair.schedule
         self.mode = REPAIR
 
@@ -437,6 +471,7 @@ class _EpisodeState:
     measured: bool = False
     designated: int = 0
     budget: float = math.inf
+    probe: bool = False
     first_step: dict[int, int] = field(default_factory=dict)
     first_bits: dict[int, int] = field(default_factory=dict)
 
@@ -445,11 +480,14 @@ class _RepairState:
     """Steps 6-8 in progress: "local adjustments whose scope expands" (the paper). pi_g is
     learned from the candidate nearest the failure first, then from candidates further back
     along pi, ``rounds`` episodes each, until ``patience`` candidates in a row measure no better
-    than the best so far (or ``max_candidates`` were tried)."""
+    than the best so far and the best repairs within the failure budget. Without such a best
+    after ``max_candidates`` candidates, the search starts again from the nearest, up to
+    ``max_repair_episodes`` in all."""
 
     def __init__(self, record: RepairRecord, contingency: Contingency, order: dict[int, float],
-                 width: int, rc):
+                 width: int, rc, good_enough: float = math.inf):
         self.record, self.contingency, self.rc = record, contingency, rc
+        self.good_enough = good_enough
         self.candidates = record.candidates
         # The zone of candidate i: every cell of D whose place along pi is not before it.
         self.zones = [frozenset(cell for cell, o in order.items() if o >= c.order)
@@ -459,6 +497,7 @@ class _RepairState:
         self._episodes_here = 0
         self._best = math.inf
         self._worse = 0
+        self.episodes = 0
         self._done = not self.candidates
 
     def next_designated(self) -> int:
@@ -478,8 +517,13 @@ class _RepairState:
             self._worse += 1
         self._next -= 1
         self._episodes_here = 0
-        self._done = (self._worse >= self.rc.patience or self._next < 0
-                      or len(self.schedule) >= self.rc.max_candidates)
+        self.episodes += self.rc.rounds
+        settled = self._worse >= self.rc.patience and self._best <= self.good_enough
+        exhausted = self._next < 0 or len(self.schedule) % self.rc.max_candidates == 0
+        if exhausted and not settled:
+            self._next, self._worse = len(self.candidates) - 1, 0  # widen again, from the start
+        self._done = (settled or self.episodes >= self.rc.max_repair_episodes
+                      or (exhausted and self._best <= self.good_enough))
 
     def done(self) -> bool:
         return self._done
@@ -523,6 +567,14 @@ def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], 
             if bits is not None:
                 for b in range(n_indicators):
                     X[r, j * n_indicators + b] = (bits >> b) & 1
+    # A reading that never changes carries no signal; left in, the tree splits on whether the
+    # cell was visited at all (its missing values), not on what its indicator showed.
+    for j in range(X.shape[1]):
+        seen = X[~np.isnan(X[:, j]), j]
+        if seen.size == 0 or seen.min() == seen.max():
+            X[:, j] = np.nan
+    if np.isnan(X).all():
+        return None
     tree = DecisionTreeClassifier(criterion='entropy', max_depth=rc.tree_max_depth,
                                   random_state=int(rng.integers(2**31 - 1)))
     tree.fit(X, y)
@@ -535,6 +587,9 @@ def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], 
     fail_share = [t.value[c][0][0] / t.value[c][0].sum() for c in (left, right)]
     reject_value = 0 if fail_share[0] > fail_share[1] else 1
     best = stump_accuracy(X[:, root], y, reject_value)
+    seen = ~np.isnan(X[:, root])
+    if best <= max(np.mean(y[seen] == 0), np.mean(y[seen] == 1)):
+        return None  # g predicts no better than "always the majority": no percept found
     order = {}  # a cell's place along pi: its mean first-visit step when pi succeeds
     for cell in cells:
         steps = [s.first_step[cell] for s in successes if cell in s.first_step]

@@ -1,0 +1,253 @@
+"""The teacher's curriculum (``core/curriculum.py``): the advancement rule on synthetic curves,
+when the teacher advances, each stage's episode configuration, and how a curriculum file is
+validated against a map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prospective_repair.core.config import ConfigError
+from prospective_repair.core.curriculum import (AdvanceRule, Curriculum, load_curriculum,
+                                                parse_curriculum, Stage, Teacher)
+from prospective_repair.core.gridmap import parse_map
+from prospective_repair.core.seeding import random_door_mask
+
+from conftest import REPO_ROOT
+
+# Three doors on row 1 (row 2 is an open corridor, so the goal is reachable); buttons a, b, c.
+THREE_DOORS = '\n'.join([
+    '#########',
+    '#S1.2.3G#',
+    '#abc....#',
+    '#########',
+]) + '\n'
+
+# Doors 1 and 3 only: door indices stay dense (door 3 is index 1).
+SKIPPED_DIGIT = '\n'.join([
+    '#######',
+    '#S1.3G#',
+    '#a.c..#',
+    '#######',
+]) + '\n'
+
+
+@pytest.fixture(scope='module')
+def three_doors():
+    return parse_map(THREE_DOORS, 'three.txt')
+
+
+# --- the advancement rule ------------------------------------------------------------------------
+
+RULE = AdvanceRule(window=10, success_rate=0.95, max_improvement=0.05, max_spread=0.5)
+
+
+def curve(*windows: list[float]) -> np.ndarray:
+    return np.concatenate([np.asarray(w, dtype=float) for w in windows])
+
+
+def test_settled_flat_curve():
+    steps = curve([12] * 10, [11, 13] * 5)
+    assert RULE.settled(steps, np.ones(20, bool))
+
+
+def test_not_settled_before_two_windows():
+    assert not RULE.settled(np.full(19, 12.0), np.ones(19, bool))
+
+
+def test_not_settled_while_improving():
+    steps = curve([30] * 10, [12] * 10)
+    assert not RULE.settled(steps, np.ones(20, bool))
+
+
+def test_improvement_threshold_is_relative():
+    ok = curve([20] * 10, [19] * 10)  # 5% better: within max_improvement
+    assert RULE.settled(ok, np.ones(20, bool))
+    still = curve([20] * 10, [18.5] * 10)  # 7.5% better: still improving
+    assert not RULE.settled(still, np.ones(20, bool))
+
+
+def test_not_settled_with_low_success():
+    steps = np.full(20, 12.0)
+    success = np.ones(20, bool)
+    success[-2:] = False  # 80% in the last window
+    assert not RULE.settled(steps, success)
+    # Failures before the last window do not count.
+    success = np.ones(20, bool)
+    success[:10] = False
+    assert RULE.settled(steps, success)
+
+
+def test_not_settled_with_high_spread():
+    steps = curve([2, 40] * 5, [2, 40] * 5)  # no improvement, but std 19 > 0.5 * mean 21
+    assert not RULE.settled(steps, np.ones(20, bool))
+
+
+def test_a_worse_window_counts_as_no_longer_improving():
+    steps = curve([12] * 10, [14] * 10)
+    assert RULE.settled(steps, np.ones(20, bool))
+
+
+# --- the teacher ---------------------------------------------------------------------------------
+
+def make_teacher(stages, rule=RULE, n_doors=3, seed=0):
+    cur = Curriculum(name='t', stages=tuple(stages), rule=rule, episodes=10_000)
+    return Teacher(cur, n_doors, np.random.default_rng(seed))
+
+
+def test_teacher_advances_at_max_episodes():
+    never = AdvanceRule(window=5, success_rate=1.0)
+    t = make_teacher([Stage('a', min_episodes=3, max_episodes=12), Stage('b', closed=(0,))],
+                     rule=never)
+    advanced = [t.record(500, False) for _ in range(12)]
+    assert advanced == [False] * 11 + [True]
+    assert t.stage_index == 1 and t.stage.name == 'b'
+    assert t.stage_starts == [0, 12]
+    assert t.finished
+
+
+def test_teacher_advances_when_settled_but_not_before_min_episodes():
+    t = make_teacher([Stage('a', min_episodes=1, max_episodes=100),
+                      Stage('b', min_episodes=30, max_episodes=100), Stage('c')],
+                     rule=AdvanceRule(window=3))
+    # Settled as soon as two windows of 3 are flat and successful.
+    assert [t.record(10, True) for _ in range(6)] == [False] * 5 + [True]
+    assert t.stage_starts == [0, 6]
+    # In stage b the rule is met after 6 episodes but min_episodes is 30.
+    assert [t.record(10, True) for _ in range(30)] == [False] * 29 + [True]
+    assert t.stage_starts == [0, 6, 36]
+    assert t.episodes == 36
+
+
+def test_teacher_stays_in_the_last_stage():
+    t = make_teacher([Stage('only', min_episodes=1, max_episodes=2)])
+    assert t.finished
+    assert not any(t.record(10, True) for _ in range(10))
+    assert t.stage_index == 0 and t.stage_starts == [0]
+
+
+def test_stage_history_resets_on_advance():
+    """A new stage is judged on its own episodes only."""
+    t = make_teacher([Stage('a', min_episodes=1, max_episodes=4), Stage('b', max_episodes=100,
+                                                                     min_episodes=1),
+                      Stage('c')], rule=AdvanceRule(window=2))
+    for _ in range(4):
+        t.record(50, False)
+    assert t.stage_index == 1
+    # Two windows of 2 settled episodes in stage b suffice; stage a's failures are forgotten.
+    assert [t.record(10, True) for _ in range(4)] == [False, False, False, True]
+
+
+def test_episode_config_closed_stage():
+    t = make_teacher([Stage('c13', closed=(0, 2), buttons_live=True),
+                      Stage('open', buttons_live=False)])
+    assert t.episode_config() == (0b101, True)
+    t.stage_index = 1
+    assert t.episode_config() == (0, False)
+
+
+def test_episode_config_p_closed_stage():
+    t = make_teacher([Stage('random', p_closed=0.5)], seed=5)
+    rng = np.random.default_rng(5)
+    masks = [t.episode_config() for _ in range(2000)]
+    assert all(live for _, live in masks)
+    # The teacher's draws are the trial's door stream, one random_door_mask per episode.
+    assert [m for m, _ in masks[:50]] == [random_door_mask(rng, 3, 0.5) for _ in range(50)]
+    bits = np.array([[(m >> k) & 1 for k in range(3)] for m, _ in masks])
+    assert np.all(np.abs(bits.mean(axis=0) - 0.5) < 0.05)
+    assert len({m for m, _ in masks}) == 8
+    never = make_teacher([Stage('r0', p_closed=0.0)])
+    assert {never.episode_config()[0] for _ in range(50)} == {0}
+    always = make_teacher([Stage('r1', p_closed=1.0)])
+    assert {always.episode_config()[0] for _ in range(50)} == {0b111}
+
+
+# --- parse_curriculum and load_curriculum ------------------------------------------------------
+
+def doc(**over):
+    base = {'episodes': 100, 'stages': [{'name': 'all_open', 'buttons_live': False},
+                                        {'name': 'close_1', 'closed': [1]}]}
+    base.update(over)
+    return base
+
+
+def test_parse_builds_stages_and_rule(three_doors):
+    cur = parse_curriculum({
+        'name': 'mine', 'episodes': 900,
+        'advance': {'window': 7, 'success_rate': 0.9, 'max_improvement': 0.1, 'max_spread': 1},
+        'defaults': {'min_episodes': 5, 'max_episodes': 80},
+        'stages': [{'name': 'all_open', 'buttons_live': False},
+                   {'name': 'c31', 'closed': [3, 1], 'max_episodes': 40},
+                   {'name': 'every', 'closed': 'all'},
+                   {'name': 'random', 'p_closed': 0.5}]}, three_doors, 'mine.yaml')
+    assert cur.name == 'mine' and cur.episodes == cur.total_episode_cap() == 900
+    assert cur.rule == AdvanceRule(window=7, success_rate=0.9, max_improvement=0.1,
+                                   max_spread=1.0)
+    s0, s1, s2, s3 = cur.stages
+    assert (s0.closed, s0.buttons_live, s0.p_closed) == ((), False, None)
+    assert (s1.closed, s1.min_episodes, s1.max_episodes) == ((0, 2), 5, 40)
+    assert s2.closed == (0, 1, 2) and s2.buttons_live
+    assert (s3.closed, s3.p_closed, s3.max_episodes) == ((), 0.5, 80)
+    assert cur.source == 'mine.yaml'
+
+
+def test_door_labels_map_to_dense_indices():
+    gmap = parse_map(SKIPPED_DIGIT, 'skip.txt')
+    cur = parse_curriculum({'episodes': 10, 'stages': [{'name': 'c3', 'closed': [3]}]}, gmap,
+                           'skip.yaml')
+    assert cur.stages[0].closed == (1,)
+    t = Teacher(cur, gmap.n_doors, np.random.default_rng(0))
+    assert t.episode_config() == (0b10, True)
+
+
+def test_name_defaults_to_the_file_stem(three_doors):
+    assert parse_curriculum(doc(), three_doors, 'conf/easy.yaml').name == 'easy'
+
+
+@pytest.mark.parametrize('data, message', [
+    (doc(bogus=1), "cur.yaml: unknown key 'bogus'"),
+    (doc(advance={'windw': 3}), "cur.yaml.advance: unknown key 'windw'"),
+    (doc(stages=[{'name': 'x', 'colsed': [1]}]), "cur.yaml.stages[0]: unknown key 'colsed'"),
+    (doc(stages=[{'name': 'ok'}, {'name': 'x', 'closed': [4]}]),
+     "cur.yaml.stages[1].closed: door '4' is not on map three.txt (doors: 1, 2, 3)"),
+    (doc(stages=[{'name': 'x', 'closed': [1], 'p_closed': 0.5}]),
+     'cur.yaml.stages[0]: give closed or p_closed, not both'),
+    (doc(stages=[{'name': 'x', 'min_episodes': 100, 'max_episodes': 50}]),
+     'cur.yaml.stages[0].max_episodes: 50 is outside [100, inf]'),
+    ({'stages': [{'name': 'x'}]}, 'cur.yaml.episodes: expected a number, got None'),
+    (doc(stages=[]), 'cur.yaml.stages: expected a non-empty list'),
+    (doc(stages=[{'closed': [1]}]), 'cur.yaml.stages[0].name: expected a stage name'),
+    (doc(stages=[{'name': 'x', 'p_closed': 1.5}]), 'cur.yaml.stages[0].p_closed: 1.5 is outside'),
+    (doc(stages=[{'name': 'x', 'closed': 2}]), 'cur.yaml.stages[0].closed: expected a list'),
+    (doc(advance={'success_rate': 2}), 'cur.yaml.advance.success_rate: 2.0 is outside'),
+    (doc(defaults={'min_episodes': 0}), 'cur.yaml.stages[0].min_episodes: 0 is outside'),
+    ([1, 2], 'cur.yaml: expected a mapping'),
+])
+def test_parse_errors_name_the_file_and_key(three_doors, data, message):
+    with pytest.raises(ConfigError) as exc:
+        parse_curriculum(data, three_doors, 'cur.yaml')
+    assert message in str(exc.value)
+
+
+def test_load_curriculum_errors_name_the_file(three_doors, write_file):
+    path = write_file('bad.yaml', 'episodes: 10\nstages:\n  - {name: x, closed: [7]}\n')
+    with pytest.raises(ConfigError, match=r'bad\.yaml\.stages\[0\]\.closed: door .7.'):
+        load_curriculum(path, three_doors)
+    path = write_file('broken.yaml', 'episodes: 10\nstages: [\n')
+    with pytest.raises(ConfigError, match=r'broken\.yaml:\d+:\d+: invalid YAML'):
+        load_curriculum(path, three_doors)
+    with pytest.raises(ConfigError, match='missing.yaml: cannot read'):
+        load_curriculum(path.with_name('missing.yaml'), three_doors)
+
+
+def test_paper_curriculum(paper_map):
+    cur = load_curriculum(REPO_ROOT / 'config' / 'curriculum' / 'paper.yaml', paper_map)
+    names = [s.name for s in cur.stages]
+    assert names == ['all_open', *[f'close_door_{k}' for k in range(1, 7)], 'random']
+    assert not cur.stages[0].buttons_live and cur.stages[0].closed == ()
+    for k in range(1, 7):
+        st = cur.stages[k]
+        assert st.closed == (paper_map.door_labels.index(str(k)),) and st.buttons_live
+    assert cur.stages[-1].p_closed == 0.5 and cur.stages[-1].buttons_live
+    assert cur.episodes == 2000
+    assert all(s.min_episodes <= s.max_episodes for s in cur.stages)

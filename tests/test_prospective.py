@@ -1,0 +1,237 @@
+"""Batch runs of prospective repair (``core/prospective.py`` and ``prospective-experiment
+--method prospective``): a small map end to end through the command line, reproducibility, the
+fast path's parity with the reference step, the dips finder, and a core free of rclpy."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+import subprocess
+
+import numpy as np
+import pytest
+
+from prospective_repair.core import prospective
+from prospective_repair.core.curriculum import parse_curriculum
+from prospective_repair.core.gridmap import parse_map
+from prospective_repair.core.repair import ProspectiveLearner
+from prospective_repair.core.world import Percept
+
+from conftest import DOOR_MAP, PYTHON, REPO_ROOT
+
+# Two doors in series on the start-goal path, both buttons off it in the start room.
+SERIES_MAP = '\n'.join([
+    '#############',
+    '#S...#...#..#',
+    '#....1...2.G#',
+    '#....#...#..#',
+    '#a..b#...#..#',
+    '#############',
+]) + '\n'
+
+CURRICULUM_YAML = """\
+name: small
+episodes: 500
+advance: {window: 20}
+defaults: {min_episodes: 40, max_episodes: 300}
+stages:
+  - {name: all_open, buttons_live: false}
+  - {name: close_door_1, closed: [1]}
+  - {name: close_door_2, closed: [2]}
+  - {name: random, p_closed: 0.5}
+"""
+STAGES = ['all_open', 'close_door_1', 'close_door_2', 'random']
+PNGS = ['learning_curve.png', 'figure4_prospective.png', 'figure5_general_policy.png',
+        'figure6_compensatory_paths.png']
+
+
+def run_cli(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([PYTHON, '-m', 'prospective_repair.cli.experiment', *map(str, args)],
+                          capture_output=True, text=True, timeout=180, cwd=REPO_ROOT)
+
+
+# --- end to end through the command line ---------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def cli_run(tmp_path_factory):
+    base = tmp_path_factory.mktemp('prospective_cli')
+    map_path = base / 'series.txt'
+    map_path.write_text(SERIES_MAP, encoding='utf-8')
+    cur_path = base / 'small.yaml'
+    cur_path.write_text(CURRICULUM_YAML, encoding='utf-8')
+    out = base / 'out'
+    proc = run_cli('--method', 'prospective', '--map', map_path, '--curriculum', cur_path,
+                   '--trials', '2', '--out', out, '--quiet')
+    assert proc.returncode == 0, proc.stderr
+    return {'out': out, 'map': map_path, 'curriculum': cur_path, 'stdout': proc.stdout}
+
+
+def test_cli_writes_every_output(cli_run):
+    out = cli_run['out']
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ['curves.npz', 'summary.json', 'repairs.json', 'schema_trial0.npz', *PNGS])
+    for name in PNGS:
+        assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert 'results in' in cli_run['stdout']
+    headline = json.loads(cli_run['stdout'][:cli_run['stdout'].rindex('}') + 1])
+    assert headline['method'] == 'prospective' and headline['greedy_success_rate'] == 1.0
+
+
+def test_cli_curves_have_stages(cli_run):
+    with np.load(cli_run['out'] / 'curves.npz') as c:
+        assert sorted(c.files) == ['reward', 'stage', 'steps', 'success']
+        stage, reward, steps = c['stage'], c['reward'], c['steps']
+    assert stage.shape == reward.shape == steps.shape == (2, 500)
+    # Each trial walks the stages in order and ends in the last one.
+    assert (np.diff(stage, axis=1) >= 0).all() and (np.diff(stage, axis=1) <= 1).all()
+    assert (stage[:, 0] == 0).all() and (stage[:, -1] == len(STAGES) - 1).all()
+
+
+def test_cli_summary_converges(cli_run):
+    s = json.loads((cli_run['out'] / 'summary.json').read_text(encoding='utf-8'))
+    assert s['method'] == 'prospective' and s['episodes'] == 500 and s['trials'] == 2
+    assert Path(s['map']) == cli_run['map'] and Path(s['curriculum']) == cli_run['curriculum']
+    assert s['stages'] == STAGES
+    per_stage = s['episodes_per_stage_mean']
+    assert list(per_stage) == STAGES and sum(per_stage.values()) == 500
+    assert all(v >= 40 for v in per_stage.values())  # min_episodes
+    assert s['trials_finishing_curriculum'] == 2
+    assert s['contingencies_per_trial'] == [2, 2]
+    assert s['dips'], 'closing a door should make the reward dip'
+    for dip in s['dips']:
+        assert dip['stage'] in ('close_door_1', 'close_door_2')
+        assert dip['depth'] > 1.0 and dip['low'] < dip['before']
+    assert s['episodes_to_convergence'] < s['episodes']
+    # Convergence comes after the last stage change: the dips are part of the run.
+    assert s['episodes_to_convergence'] > s['curriculum_episodes_mean']
+    ev = s['final_evaluation']
+    assert ev['door_configurations'] == 4
+    assert ev['greedy']['success_rate'] == 1.0
+    assert ev['greedy']['mean_steps_over_optimum'] >= 1.0
+    assert ev['epsilon']['success_rate'] > 0.9
+    contingencies = s['trial_0']['contingencies']
+    assert len(contingencies) == 2 and all(c['reject_value'] == 1 for c in contingencies)
+
+
+def test_cli_repairs_and_schema(cli_run):
+    out = cli_run['out']
+    doc = json.loads((out / 'repairs.json').read_text(encoding='utf-8'))
+    assert doc['stages'] == STAGES and len(doc['trials']) == 2
+    for t in doc['trials']:
+        kinds = [e['event'] for e in t['events']]
+        assert kinds.count('contingency_added') == 2
+        assert kinds.index('general_policy_acquired') < kinds.index('tree_learned')
+        for rec in t['repairs']:
+            assert rec['tree']['accuracy'] == 1.0
+            assert rec['chosen'] in rec['schedule']
+            assert rec['episodes_learn'] > 0 and rec['episodes_detect'] >= 3
+    paths = doc['trial_0_candidate_paths']
+    assert len(paths) == len(doc['trials'][0]['repairs'])
+    with np.load(out / 'schema_trial0.npz') as z:
+        assert sorted(z.files) == ['indicators', 'pi', 'pi_g_0', 'pi_g_1']
+        gmap = parse_map(SERIES_MAP)
+        assert z['pi'].shape == z['pi_g_0'].shape == (gmap.n_cells, 4)
+        assert z['indicators'].shape == (gmap.n_cells, 2)
+
+
+def test_cli_unknown_door_in_curriculum(tmp_path):
+    map_path = tmp_path / 'series.txt'
+    map_path.write_text(SERIES_MAP, encoding='utf-8')
+    cur_path = tmp_path / 'bad.yaml'
+    cur_path.write_text(CURRICULUM_YAML.replace('closed: [2]', 'closed: [3]'), encoding='utf-8')
+    out = tmp_path / 'out'
+    proc = run_cli('--method', 'prospective', '--map', map_path, '--curriculum', cur_path,
+                   '--trials', '1', '--out', out, '--quiet')
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert str(cur_path) in lines[0] and "door '3'" in lines[0]
+    assert not out.exists()
+
+
+# --- in process: reproducibility and the fast path ----------------------------------------------
+
+@pytest.fixture(scope='module')
+def small(cfg):
+    gmap = parse_map(DOOR_MAP, 'door.txt')
+    c = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, step_cap=300))
+    cur = parse_curriculum({'episodes': 250, 'advance': {'window': 20},
+                            'defaults': {'min_episodes': 40, 'max_episodes': 150},
+                            'stages': [{'name': 'all_open', 'buttons_live': False},
+                                       {'name': 'close_door_1', 'closed': [1]}]},
+                           gmap, 'small')
+    return gmap, c, cur
+
+
+def trial(small, seed, **kw):
+    gmap, c, cur = small
+    return prospective.run_prospective_trial('prospective', gmap, c, seed, 0, cur.episodes,
+                                             curriculum=cur, **kw)
+
+
+def test_same_seed_same_result(small):
+    a, b, other = trial(small, 3), trial(small, 3), trial(small, 4)
+    for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'epsilon_steps'):
+        np.testing.assert_array_equal(a[key], b[key])
+    assert a['details']['events'] == b['details']['events']
+    np.testing.assert_array_equal(a['details']['pi'], b['details']['pi'])
+    assert not np.array_equal(a['reward'], other['reward'])
+
+
+def test_fast_path_parity(small):
+    fast, ref = trial(small, 5, fast=True), trial(small, 5, fast=False)
+    for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
+                'epsilon_steps'):
+        np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+    assert fast['details']['events'] == ref['details']['events']
+    assert fast['details']['stage_starts'] == ref['details']['stage_starts']
+    np.testing.assert_array_equal(fast['details']['pi'], ref['details']['pi'])
+    assert len(fast['details']['pi_g']) == len(ref['details']['pi_g']) == 1
+    for qf, qr in zip(fast['details']['pi_g'], ref['details']['pi_g']):
+        np.testing.assert_array_equal(qf, qr)
+
+
+def test_learner_is_handed_percepts_only(small):
+    """Every call into the learner carries a Percept and nothing else."""
+    seen = []
+
+    class Checking(ProspectiveLearner):
+        def start_episode(self, *args, **kwargs):
+            seen.append((args, kwargs))
+            return super().start_episode(*args, **kwargs)
+
+        def step(self, *args, **kwargs):
+            seen.append((args, kwargs))
+            return super().step(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(prospective, 'ProspectiveLearner', Checking)
+        result = trial(small, 0, fast=False, evaluate=False)
+    assert len(seen) == int(result['steps'].sum()) + len(result['steps'])
+    assert all(not kw and len(args) == 1 and type(args[0]) is Percept for args, kw in seen)
+
+
+def test_find_dips():
+    reward = np.full(300, 0.9)
+    reward[100:110] = -5.0  # stage 1 starts with a deep dip
+    reward[200:205] = 0.5  # stage 2 barely moves the curve
+    dips = prospective.find_dips(reward, [0, 100, 200], ['a', 'b', 'c'])
+    assert [d['stage'] for d in dips] == ['b']
+    assert dips[0]['episode'] == 100
+    assert dips[0]['before'] == pytest.approx(0.9)
+    assert dips[0]['low'] == pytest.approx(-5.0)
+    assert dips[0]['depth'] == pytest.approx(5.9)
+
+
+def test_core_does_not_import_rclpy():
+    code = ('import sys\n'
+            'import prospective_repair.core.prospective\n'
+            'import prospective_repair.core.repair\n'
+            'import prospective_repair.core.curriculum\n'
+            'assert "rclpy" not in sys.modules, "rclpy imported"\n'
+            'print("clean")\n')
+    proc = subprocess.run([PYTHON, '-c', code], capture_output=True, text=True, timeout=60,
+                          cwd=REPO_ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == 'clean'

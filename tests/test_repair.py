@@ -1,0 +1,570 @@
+"""Prospective repair (Algorithm 1, ``core/repair.py``) step by step on small maps: the classifier
+g on a synthetic data set D, a contingency's arming, zone and firing on hand-fed percepts, a
+compensatory policy reaching its button, contingencies composing and nesting, and the learner
+seeing percepts only."""
+
+from __future__ import annotations
+
+import ast
+from collections import deque
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prospective_repair.core import prospective, repair
+from prospective_repair.core.config import RepairConfig
+from prospective_repair.core.curriculum import parse_curriculum
+from prospective_repair.core.gridmap import Action, GridMap, parse_map
+from prospective_repair.core.oracle import optimal_steps
+from prospective_repair.core.repair import (Contingency, Decision, EpisodeTrace, EXECUTE,
+                                            fit_classifier, ProspectiveLearner)
+from prospective_repair.core.world import GridWorld, HiddenState, Percept, Watch
+
+from conftest import DOOR_MAP
+
+U, D, L, R = (int(a) for a in Action)
+
+# 13 x 6, doors 1 and 2 in series on the start-goal path; both buttons in the start room, off the
+# path (the all-open path is 11 steps along row 2).
+SERIES_MAP = '\n'.join([
+    '#############',
+    '#S...#...#..#',
+    '#....1...2.G#',
+    '#....#...#..#',
+    '#a..b#...#..#',
+    '#############',
+]) + '\n'
+
+# The same rooms, but button b lies behind door 1 (the paper map's layout: each button sits
+# beyond the door before it): with both doors closed, b can only be reached once door 1 is open.
+NESTED_MAP = '\n'.join([
+    '#############',
+    '#S...#...#..#',
+    '#....1...2.G#',
+    '#....#...#..#',
+    '#a...#..b#..#',
+    '#############',
+]) + '\n'
+
+# Door 2 cuts the start-goal path; door 1 does not, but it guards the room of button b: door 1
+# matters only inside the compensatory policy of door 2.
+OFF_PATH_NESTED_MAP = '\n'.join([
+    '###########',
+    '#S....2..G#',
+    '#.....#...#',
+    '#a....#...#',
+    '###1#######',
+    '#..b#######',
+    '###########',
+]) + '\n'
+
+
+# --- helpers -----------------------------------------------------------------------------------
+
+def small_cfg(cfg, step_cap: int = 300, indicators_per_cell: int | None = None):
+    """The shipped parameters with a small step cap (failures end sooner on small maps)."""
+    world = dataclasses.replace(cfg.world, step_cap=step_cap)
+    if indicators_per_cell is not None:
+        world = dataclasses.replace(world, indicators_per_cell=indicators_per_cell)
+    return dataclasses.replace(cfg, world=world)
+
+
+def make_curriculum(gmap: GridMap, stages: list[dict], episodes: int):
+    return parse_curriculum({'name': 'test', 'episodes': episodes, 'advance': {'window': 20},
+                             'defaults': {'min_episodes': 40, 'max_episodes': 300},
+                             'stages': stages}, gmap, 'test-curriculum')
+
+
+ALL_OPEN = {'name': 'all_open', 'buttons_live': False}
+
+
+def run_keeping_learner(gmap, cfg, seed, curriculum, evaluate=True):
+    """``run_prospective_trial`` as the batch runner calls it, keeping its learner object."""
+    made: list[ProspectiveLearner] = []
+
+    class Recording(ProspectiveLearner):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(prospective, 'ProspectiveLearner', Recording)
+        result = prospective.run_prospective_trial('prospective', gmap, cfg, seed, 0,
+                                                   curriculum.episodes, curriculum=curriculum,
+                                                   evaluate=evaluate)
+    assert len(made) == 1
+    return result, made[0]
+
+
+@dataclasses.dataclass
+class Rollout:
+    cells: list[int]
+    decisions: list[Decision]
+    reached_goal: bool
+    steps: int
+    policy: ProspectiveLearner
+
+
+def rollout(gmap, cfg, indicators, learner, mask, epsilon=0.0, seed=0) -> Rollout:
+    """One episode of the frozen hybrid policy pi' from the start, buttons live."""
+    policy = learner.frozen(np.random.default_rng(seed), epsilon)
+    world = GridWorld(gmap, indicators, cfg.world)
+    p = world.reset(mask, True)
+    d = policy.start_episode(p)
+    cells, decisions = [gmap.cell(p.x, p.y)], []
+    while d is not None:
+        decisions.append(d)
+        p = world.step(d.action, d.watch)
+        cells.append(gmap.cell(p.x, p.y))
+        d = policy.step(p)
+    return Rollout(cells, decisions, p.reached_goal, p.step, policy)
+
+
+def event_kinds(events: list[dict]) -> list[str]:
+    return [e['event'] for e in events]
+
+
+def first_index(kinds: list[str], kind: str) -> int:
+    assert kind in kinds, f'no {kind!r} event in {kinds}'
+    return kinds.index(kind)
+
+
+# --- step 4: the classifier g on a synthetic data set D ----------------------------------------
+
+W = 6  # width of the synthetic grid: cell = y * W + x
+N_IND = 3
+
+
+def synthetic_d(rng, signal: dict[int, tuple[int, int]], noise: list[int], n_success=40,
+                n_failure=12, reject_value=1):
+    """D with ``signal`` cells (cell -> (bit, mean first-visit step)) whose bit reads
+    ``1 - reject_value`` in every success and ``reject_value`` in every failure; their other bits
+    and every bit of the ``noise`` cells are random."""
+    def trace(success: bool) -> EpisodeTrace:
+        first_step, first_bits = {}, {}
+        for cell, (bit, at) in signal.items():
+            bits = int(rng.integers(0, 1 << N_IND)) & ~(1 << bit)
+            if (reject_value == 1) != success:
+                bits |= 1 << bit
+            first_bits[cell] = bits
+            first_step[cell] = at + int(rng.integers(-1, 2))
+        for k, cell in enumerate(noise):
+            first_bits[cell] = int(rng.integers(0, 1 << N_IND))
+            first_step[cell] = 20 + k
+        return EpisodeTrace(steps=30 if success else 300, success=success, failed=not success,
+                            first_step=first_step, first_bits=first_bits)
+
+    return [trace(True) for _ in range(n_success)], [trace(False) for _ in range(n_failure)]
+
+
+A = 1 * W + 2  # cell (2, 1)
+NOISE = [2 * W + 1, 3 * W + 4, 4 * W + 2, 1 * W + 5]
+
+
+@pytest.mark.parametrize('reject_value', [1, 0])
+def test_tree_picks_the_cell_and_bit_that_carry_the_signal(reject_value):
+    rng = np.random.default_rng(3)
+    successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE, reject_value=reject_value)
+    found = fit_classifier(successes, failures, W, N_IND, RepairConfig(),
+                           np.random.default_rng(0))
+    assert found is not None
+    tree, candidates, order = found
+    assert (tree.x, tree.y, tree.bit) == (2, 1, 1)
+    assert tree.reject_value == reject_value
+    assert tree.accuracy == 1.0
+    assert tree.depth == 1 and tree.leaves == 2  # one split separates D
+    assert (tree.n_success, tree.n_failure) == (40, 12)
+    assert tree.n_features == (1 + len(NOISE)) * N_IND
+    # The only candidate is g itself: no noise cell or noise bit splits D like g.
+    assert [(c.x, c.y, c.bit) for c in candidates] == [(2, 1, 1)]
+    assert set(order) == {A, *NOISE}
+
+
+def test_candidates_are_every_feature_with_the_same_signal_in_path_order():
+    rng = np.random.default_rng(7)
+    # Three cells carry the signal on different bits; first visits at steps ~9, ~2 and ~5.
+    signal = {A: (1, 9), 3 * W + 1: (2, 2), 2 * W + 4: (0, 5)}
+    successes, failures = synthetic_d(rng, signal, NOISE)
+    tree, candidates, order = fit_classifier(successes, failures, W, N_IND, RepairConfig(),
+                                             np.random.default_rng(0))
+    picked = (tree.y * W + tree.x, tree.bit)
+    assert picked in {(cell, bit) for cell, (bit, _) in signal.items()}
+    assert tree.reject_value == 1 and tree.accuracy == 1.0
+    assert [(c.y * W + c.x, c.bit) for c in candidates] == [(3 * W + 1, 2), (2 * W + 4, 0),
+                                                            (A, 1)]
+    # Each candidate's place along pi is its mean first-visit step in the successes.
+    for c in candidates:
+        cell = c.y * W + c.x
+        assert c.order == pytest.approx(np.mean([s.first_step[cell] for s in successes]))
+        assert order[cell] == c.order
+    assert [c.order for c in candidates] == sorted(c.order for c in candidates)
+
+
+def test_cells_rarely_visited_in_failures_are_not_features():
+    rng = np.random.default_rng(11)
+    successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)
+    rare = 4 * W + 4  # carries the signal perfectly, but seen in only 2 of the 12 failures
+    for t in successes:
+        t.first_bits[rare], t.first_step[rare] = 0, 3
+    for t in failures[:2]:
+        t.first_bits[rare], t.first_step[rare] = 7, 3
+    tree, candidates, order = fit_classifier(successes, failures, W, N_IND, RepairConfig(),
+                                             np.random.default_rng(0))
+    assert rare not in order
+    assert (tree.x, tree.y, tree.bit) == (2, 1, 1)
+    assert all(c.y * W + c.x != rare for c in candidates)
+
+
+def test_no_failures_no_successes_or_no_indicators_give_none():
+    rng = np.random.default_rng(0)
+    successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)
+    rc = RepairConfig()
+    assert fit_classifier(successes, [], W, N_IND, rc, rng) is None
+    assert fit_classifier([], failures, W, N_IND, rc, rng) is None
+    assert fit_classifier(successes, failures, W, 0, rc, rng) is None
+
+
+def test_identical_readings_give_none():
+    """Successes and failures that read the same bits everywhere: nothing separates them."""
+    def trace(success):
+        return EpisodeTrace(10 if success else 300, success, not success,
+                            {A: 2, 2 * W + 3: 5}, {A: 0b010, 2 * W + 3: 0b101})
+    assert fit_classifier([trace(True)] * 30, [trace(False)] * 5, W, N_IND, RepairConfig(),
+                          np.random.default_rng(0)) is None
+
+
+def test_a_constant_reading_seen_more_often_in_failures_is_not_g():
+    """Cell A always reads 0 (its door is open); failures wander and always pass it, successes
+    pass it a third of the time. Its bits carry no signal, only its visits do."""
+    successes = []
+    for i in range(50):
+        first_step, first_bits = {0: 0, 1: 1, 2: 2}, {0: 0, 1: 0, 2: 0}
+        if i % 3 == 0:
+            first_step[A], first_bits[A] = 3, 0
+        successes.append(EpisodeTrace(3, True, False, first_step, first_bits))
+    failures = [EpisodeTrace(300, False, True, {0: 0, 1: 1, 2: 2, A: 3},
+                             {0: 0, 1: 0, 2: 0, A: 0}) for _ in range(3)]
+    assert fit_classifier(successes, failures, W, N_IND, RepairConfig(),
+                          np.random.default_rng(0)) is None
+
+
+# --- a contingency on hand-fed percepts: arming, zone, firing (steps 5 and 9) -----------------
+
+def percept(x, y, bits, step, watched=-1, end=False, goal=False) -> Percept:
+    return Percept(x=x, y=y, indicators=tuple(bits), reward=0.0 if step == 0 else -0.01,
+                   episode_start=step == 0, episode_end=end, reached_goal=goal, bumped=False,
+                   watched=watched, episode=0, step=step)
+
+
+def hand_built(cfg, contingencies: list[dict], n_indicators=1, width=8, height=5):
+    """A frozen learner whose pi always goes right and whose contingencies are given: each dict
+    has features {cell: bit}, zone cells and the action its pi_g always takes."""
+    learner = ProspectiveLearner(width, height, n_indicators, cfg, np.random.default_rng(0))
+    learner.pi[:] = 0.0
+    learner.pi[:, R] = 1.0
+    for i, spec in enumerate(contingencies):
+        q = np.zeros((width * height, 4))
+        q[:, spec['action']] = 1.0
+        learner.contingencies.append(Contingency(
+            index=i, reject_value=1, features=spec['features'], zone=frozenset(spec['zone']),
+            trigger=(0, 0, 0), q=q))
+    learner.mode = EXECUTE
+    return learner.frozen(np.random.default_rng(1), 0.0)
+
+
+def cell8(x, y):
+    return y * 8 + x
+
+
+def test_contingency_arms_on_a_rejecting_reading_and_fires_in_its_zone(cfg):
+    policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(3, 1), cell8(3, 2)],
+                               'action': D}])
+    c = policy.contingencies[0]
+    # The start cell is not a feature: nothing armed, pi acts.
+    assert policy.start_episode(percept(1, 1, [1], 0)) == Decision(R, None)
+    # The feature reads the rejecting value: armed, but this cell is outside the zone.
+    assert policy.step(percept(2, 1, [1], 1)) == Decision(R, None)
+    assert c.activations == 0
+    # Armed and in the zone: pi_g takes over, watching the indicator that armed it (P1).
+    assert policy.step(percept(3, 1, [0], 2)) == Decision(D, Watch(2, 1, 0))
+    assert c.activations == 1
+    # Still rejecting: pi_g keeps control.
+    assert policy.step(percept(3, 2, [0], 3, watched=1)) == Decision(D, Watch(2, 1, 0))
+    # Restored: pi acts again, and the restored indicator stays in view.
+    assert policy.step(percept(3, 3, [0], 4, watched=0)) == Decision(R, Watch(2, 1, 0))
+    # Lost again (a step back onto the button, P9): the contingency fires again.
+    assert policy.step(percept(4, 3, [0], 5, watched=1)) == Decision(D, Watch(2, 1, 0))
+    assert c.activations == 2
+
+
+def test_contingency_does_not_fire_when_its_percept_accepts(cfg):
+    policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(2, 1), cell8(3, 1)],
+                               'action': D}])
+    assert policy.start_episode(percept(1, 1, [0], 0)) == Decision(R, None)
+    assert policy.step(percept(2, 1, [0], 1)) == Decision(R, None)
+    assert policy.step(percept(3, 1, [0], 2)) == Decision(R, None)
+    assert policy.contingencies[0].activations == 0
+
+
+def test_accepting_reading_disarms_before_the_zone(cfg):
+    policy = hand_built(cfg, [{'features': {cell8(2, 1): 0, cell8(2, 2): 0},
+                               'zone': [cell8(3, 2)], 'action': D}])
+    policy.start_episode(percept(1, 1, [0], 0))
+    assert policy.step(percept(2, 1, [1], 1)) == Decision(R, None)  # armed
+    assert policy.step(percept(2, 2, [0], 2)) == Decision(R, None)  # disarmed
+    assert policy.step(percept(3, 2, [0], 3)) == Decision(R, None)  # in the zone: no fire
+    assert policy.contingencies[0].activations == 0
+
+
+def test_older_contingency_fires_on_top_of_a_running_one(cfg):
+    """A button behind a door: pi_g of contingency 1 walks into contingency 0's zone with its
+    percept rejecting; contingency 0 runs first, then control returns to pi."""
+    policy = hand_built(cfg, [
+        {'features': {cell8(3, 1): 0}, 'zone': [cell8(3, 1)], 'action': U},
+        {'features': {cell8(1, 1): 1}, 'zone': [cell8(1, 1)], 'action': D},
+    ], n_indicators=2)
+    c0, c1 = policy.contingencies
+    assert policy.start_episode(percept(1, 1, [0, 1], 0)) == Decision(D, Watch(1, 1, 1))
+    assert policy.step(percept(3, 1, [1, 1], 1, watched=1)) == Decision(U, Watch(3, 1, 0))
+    assert (c0.activations, c1.activations) == (1, 1)
+    # Contingency 0 restores its percept: the stack is dropped and pi acts, still watching.
+    assert policy.step(percept(3, 0, [0, 0], 2, watched=0)) == Decision(R, Watch(3, 1, 0))
+
+
+def test_newer_contingency_does_not_interrupt_an_older_one(cfg):
+    policy = hand_built(cfg, [
+        {'features': {cell8(1, 1): 0}, 'zone': [cell8(1, 1), cell8(2, 1)], 'action': D},
+        {'features': {cell8(2, 1): 1}, 'zone': [cell8(2, 1)], 'action': U},
+    ], n_indicators=2)
+    assert policy.start_episode(percept(1, 1, [1, 0], 0)) == Decision(D, Watch(1, 1, 0))
+    # Contingency 1's percept rejects in its zone while contingency 0 has not restored its own:
+    # contingency 0 keeps control.
+    assert policy.step(percept(2, 1, [1, 1], 1, watched=1)) == Decision(D, Watch(1, 1, 0))
+
+
+# --- one door: a compensatory policy reaches its button ----------------------------------------
+
+@pytest.fixture(scope='module')
+def one_door(cfg):
+    gmap = parse_map(DOOR_MAP, 'door.txt')
+    c = small_cfg(cfg)
+    cur = make_curriculum(gmap, [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]}], 300)
+    result, learner = run_keeping_learner(gmap, c, 0, cur)
+    return gmap, c, result, learner
+
+
+def test_one_door_repair_events_in_order(one_door):
+    gmap, _, result, learner = one_door
+    kinds = event_kinds(result['details']['events'])
+    order = [first_index(kinds, k) for k in ('general_policy_acquired', 'failure',
+                                             'tree_learned', 'contingency_added')]
+    assert order == sorted(order) and len(set(order)) == 4
+    assert kinds.count('contingency_added') == 1
+    assert len(learner.contingencies) == 1
+    # The tree found an indicator of the door (the map's only door) and rejects "closed".
+    tree = next(e for e in result['details']['events'] if e['event'] == 'tree_learned')
+    assert tree['reject_value'] == 1 and tree['accuracy'] == 1.0
+    ind = result['details']['indicators']
+    assert ind[gmap.cell(tree['x'], tree['y']), tree['bit']] == 0
+    rec = learner.repairs[0]
+    assert rec.chosen in rec.schedule and rec.tree is not None
+    assert rec.candidates[rec.chosen].restore_steps  # the chosen trigger was measured
+    assert result['details']['stage_starts'][1] > 0
+    # Stage 1 learned pi (the fast kernel) before the door closed; the teacher moved on.
+    assert result['stage'][0] == 0 and result['stage'][-1] == 1
+
+
+def test_compensatory_policy_reaches_its_button(one_door):
+    gmap, c, result, learner = one_door
+    run = rollout(gmap, c, result['details']['indicators'], learner, mask=1)
+    assert run.reached_goal
+    button, door = gmap.button_cells[0], gmap.door_cells[0]
+    assert button in run.cells
+    assert run.cells.index(button) < run.cells.index(door)  # pressed before passing the door
+    assert run.steps <= 2 * optimal_steps(gmap)[1]
+    # The final evaluation (every door configuration, greedy) agrees.
+    assert result['greedy_success'].all()
+
+
+def test_contingency_fires_only_when_its_percept_rejects(one_door):
+    gmap, c, result, learner = one_door
+    ind = result['details']['indicators']
+    before = learner.contingencies[0].activations
+    # Door open: pi alone, greedy, the shortest path; no watch, no activation, no button.
+    run = rollout(gmap, c, ind, learner, mask=0)
+    assert run.reached_goal and run.steps == optimal_steps(gmap)[0]
+    assert all(d.watch is None for d in run.decisions)
+    assert run.policy.contingencies[0].activations == before
+    assert gmap.button_cells[0] not in run.cells
+    for cell, d in zip(run.cells, run.decisions):
+        assert d.action == int(np.argmax(learner.pi[cell]))
+    # Door closed: the contingency fires, watching one of its features.
+    run = rollout(gmap, c, ind, learner, mask=1)
+    watches = [d.watch for d in run.decisions if d.watch is not None]
+    assert watches
+    cont = run.policy.contingencies[0]
+    assert cont.activations > before
+    w = watches[0]
+    assert cont.features.get(gmap.cell(w.x, w.y)) == w.bit
+    fired_at = run.cells[next(i for i, d in enumerate(run.decisions) if d.watch is not None)]
+    assert fired_at in cont.zone
+
+
+# --- two doors: contingencies compose; a button behind another door ---------------------------
+
+TWO_DOOR_STAGES = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
+                   {'name': 'close_door_2', 'closed': [2]}, {'name': 'random', 'p_closed': 0.5}]
+
+
+def two_door_run(cfg, text, name, seed, indicators_per_cell=None, stages=TWO_DOOR_STAGES,
+                 episodes=600):
+    gmap = parse_map(text, name)
+    c = small_cfg(cfg, indicators_per_cell=indicators_per_cell)
+    result, learner = run_keeping_learner(gmap, c, seed, make_curriculum(gmap, stages, episodes))
+    return gmap, c, result, learner
+
+
+@pytest.fixture(scope='module')
+def series(cfg):
+    return two_door_run(cfg, SERIES_MAP, 'series.txt', 1)
+
+
+@pytest.fixture(scope='module')
+def nested(cfg):
+    return two_door_run(cfg, NESTED_MAP, 'nested.txt', 1)
+
+
+def check_both_closed(gmap, c, result, learner):
+    assert len(learner.contingencies) == 2
+    assert result['details']['curriculum_finished']
+    run = rollout(gmap, c, result['details']['indicators'], learner, mask=0b11)
+    assert run.reached_goal
+    for button in gmap.button_cells:
+        assert button in run.cells
+    # Both percepts were watched on the way: each contingency fired.
+    for frozen, learned in zip(run.policy.contingencies, learner.contingencies):
+        assert frozen.activations > learned.activations
+    # Each repair's classifier g watches an indicator of its own door (doors 1, 2 in order).
+    ind = result['details']['indicators']
+    for k, rec in enumerate(learner.repairs):
+        assert ind[gmap.cell(rec.tree.x, rec.tree.y), rec.tree.bit] == k
+        assert rec.tree.reject_value == 1
+    assert result['greedy_success'].all()  # every door configuration, greedy
+    return run
+
+
+def test_two_contingencies_compose(series):
+    gmap, c, result, learner = series
+    run = check_both_closed(gmap, c, result, learner)
+    a, b = gmap.button_cells
+    d1, d2 = gmap.door_cells
+    assert run.cells.index(a) < run.cells.index(d1)
+    assert run.cells.index(b) < run.cells.index(d2)
+
+
+def test_nested_button_behind_another_door(nested):
+    gmap, c, result, learner = nested
+    run = check_both_closed(gmap, c, result, learner)
+    a, b = gmap.button_cells
+    d1, d2 = gmap.door_cells
+    # a opens door 1, then the robot passes door 1 to reach b, then passes door 2.
+    assert run.cells.index(a) < run.cells.index(d1) < run.cells.index(b) < run.cells.index(d2)
+    # With exploration on, most episodes still reach the goal.
+    ok = [rollout(gmap, c, result['details']['indicators'], learner, 0b11, 0.1, seed).reached_goal
+          for seed in range(5)]
+    assert sum(ok) >= 4
+
+
+def test_nested_with_one_indicator_per_cell(cfg):
+    failed = []
+    for seed in range(6):
+        gmap, c, result, learner = two_door_run(cfg, NESTED_MAP, 'nested.txt', seed,
+                                                indicators_per_cell=1)
+        run = rollout(gmap, c, result['details']['indicators'], learner, mask=0b11)
+        if not run.reached_goal:
+            failed.append(seed)
+    assert failed == []
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'algorithm limitation: a door that matters only inside a compensatory policy (door 1 guards '
+    'the room of button b but not the path) is never repaired: its close_door stage does not '
+    'fail pi, and failures of episodes where a contingency fired count as contingency_failed, '
+    'which never starts a repair'))
+def test_nested_door_off_the_path(cfg):
+    stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
+              {'name': 'close_door_2', 'closed': [2]},
+              {'name': 'close_both', 'closed': [1, 2]}, {'name': 'random', 'p_closed': 0.5}]
+    gmap, c, result, learner = two_door_run(cfg, OFF_PATH_NESTED_MAP, 'off_path.txt', 1,
+                                            stages=stages, episodes=800)
+    run = rollout(gmap, c, result['details']['indicators'], learner, mask=0b11)
+    assert run.reached_goal
+
+
+# --- the learner sees percepts only (SPEC section 2) --------------------------------------------
+
+REPAIR_SOURCE = Path(repair.__file__)
+HIDDEN_NAMES = {'GridWorld', 'HiddenState', 'hidden_state', 'GridMap', 'door_of', 'button_of',
+                'door_cells', 'button_cells', 'closed_mask', 'indicator_doors', 'read_indicator',
+                'optimal_steps'}
+
+
+def test_repair_module_imports_only_percepts_from_the_world():
+    tree = ast.parse(REPAIR_SOURCE.read_text(encoding='utf-8'))
+    local = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                assert 'prospective_repair' not in alias.name, alias.name
+                assert alias.name != 'rclpy'
+        elif isinstance(node, ast.ImportFrom):
+            module = node.module or ''
+            assert not module.startswith('prospective_repair'), 'use relative imports'
+            if node.level:
+                local.setdefault(module, set()).update(a.name for a in node.names)
+    assert local['world'] == {'Percept', 'Watch'}
+    assert set(local) <= {'config', 'qlearning', 'world'}
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+    assert not used & HIDDEN_NAMES
+
+
+def reachable_objects(root, limit=200_000):
+    """Every object reachable from ``root`` through attributes, slots and containers."""
+    seen, stack, out = set(), [root], []
+    while stack and len(seen) < limit:
+        obj = stack.pop()
+        if id(obj) in seen or isinstance(obj, (int, float, str, bytes, bool, type(None),
+                                               np.ndarray, np.generic)):
+            continue
+        seen.add(id(obj))
+        out.append(obj)
+        if isinstance(obj, dict):
+            stack.extend(obj.keys())
+            stack.extend(obj.values())
+        elif isinstance(obj, (list, tuple, set, frozenset, deque)):
+            stack.extend(obj)
+        elif isinstance(obj, np.random.Generator) or callable(obj):
+            continue
+        else:
+            if hasattr(obj, '__dict__'):
+                stack.extend(vars(obj).values())
+            for slot in getattr(type(obj), '__slots__', ()):
+                if hasattr(obj, slot):
+                    stack.append(getattr(obj, slot))
+    return out
+
+
+def test_learner_holds_no_world_after_a_run(one_door):
+    gmap, c, _, learner = one_door
+    for root in (learner, learner.frozen(np.random.default_rng(0), 0.0)):
+        objs = reachable_objects(root)
+        assert any(isinstance(o, Contingency) for o in objs)  # the walk does reach inside
+        leaked = [type(o).__name__ for o in objs
+                  if isinstance(o, (GridWorld, HiddenState, GridMap))]
+        assert leaked == []
+    # What it keeps of a run is sized by the map, not by its contents.
+    assert learner.pi.shape == (gmap.n_cells, 4)
+    assert learner.n_indicators == min(c.world.indicators_per_cell, gmap.n_doors)
