@@ -184,7 +184,7 @@ def test_convergence_of_a_step_curve():
     # index 500 on and first reaches 1.96 (within 0.05 of 2) at index 597.
     curve = np.r_[np.zeros(500), np.full(1500, 2.0)]
     assert measures.episodes_to_convergence(curve) == 597
-    assert measures.final_mean_reward(curve) == 2.0
+    assert measures.final_value(curve) == 2.0
     # A shorter window settles sooner; a wider tolerance too.
     assert measures.episodes_to_convergence(curve, window=10) == 509
     assert measures.episodes_to_convergence(curve, tolerance=1.01) == 549

@@ -27,7 +27,7 @@ def _spec(default: Any, lo: float | None = None, hi: float | None = None, doc: s
 class WorldConfig:
     """The world's rewards and episode limit."""
 
-    step_cap: int = _spec(2000, 1, None, 'steps after which an episode ends as a failure')
+    step_cap: int = _spec(2000, 1, 2**31 - 1, 'steps after which an episode ends as a failure')
     step_reward: float = _spec(-0.01, None, None, 'reward of every action')
     goal_reward: float = _spec(1.0, None, None, 'reward added on entering the goal')
     indicators_per_cell: int = _spec(3, 0, 9, 'door-status indicator bits shown in every cell')
@@ -122,6 +122,11 @@ def check_value(key: str, value: Any, kind: type, meta: Any) -> Any:
             raise ConfigError(f'{key}: expected true or false, got {value!r}')
         return value
     if kind in (int, float):
+        if kind is float and isinstance(value, str):
+            try:  # YAML 1.1 reads 1e-4 (no dot) as a string
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{key}: expected a number, got {value!r}')
         if isinstance(value, float) and not math.isfinite(value):

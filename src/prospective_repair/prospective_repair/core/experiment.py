@@ -87,22 +87,34 @@ class Progress:
         self.done_trials = self.done_episodes = 0
         self.t0 = time.perf_counter()
         self._last = 0.0
+        self._tty = sys.stderr.isatty()
+        self._last_tenth = -1
 
     def add(self, episodes: int = 0, trials: int = 0) -> None:
         self.done_episodes += episodes
         self.done_trials += trials
         now = time.perf_counter()
-        if self.enabled and (now - self._last > 0.2 or self.done_trials == self.trials):
-            self._last = now
-            frac = self.done_episodes / self.total if self.total else 1.0
-            bar = '#' * int(30 * frac)
-            sys.stderr.write(f'\r{self.label} [{bar:<30}] trials {self.done_trials}/{self.trials}'
-                             f'  episodes {self.done_episodes}/{self.total}'
-                             f'  {now - self.t0:6.1f}s')
-            sys.stderr.flush()
+        frac = self.done_episodes / self.total if self.total else 1.0
+        if not self.enabled:
+            return
+        if self._tty:  # redraw in place at most five times a second
+            if now - self._last < 0.2 and self.done_trials < self.trials:
+                return
+            end = '\r'
+        else:  # a log file: one line per tenth
+            if int(10 * frac) == self._last_tenth and self.done_trials < self.trials:
+                return
+            self._last_tenth = int(10 * frac)
+            end = '\n'
+        self._last = now
+        bar = '#' * int(30 * frac)
+        line = (f'{self.label} [{bar:<30}] trials {self.done_trials}/{self.trials}'
+                f'  episodes {self.done_episodes}/{self.total}  {now - self.t0:6.1f}s')
+        sys.stderr.write(f'\r{line}' if end == '\r' else f'{line}\n')
+        sys.stderr.flush()
 
     def close(self) -> None:
-        if self.enabled:
+        if self.enabled and self._tty:
             sys.stderr.write('\n')
 
 
@@ -183,8 +195,8 @@ def summarize(result: ExperimentResult) -> dict:
         'seed': exp.seed,
         'episode_cap': exp.cfg.world.step_cap,
         'episodes_to_convergence': measures.episodes_to_convergence(mean_reward),
-        'final_mean_reward': measures.final_mean_reward(mean_reward),
-        'final_success_rate': float(c['success'][:, -max(1, exp.episodes // 10):].mean()),
+        'final_mean_reward': measures.final_value(mean_reward),
+        'final_success_rate': measures.final_value(c['success'].mean(axis=0)),
         'final_evaluation': {
             'door_configurations': int(len(optimum)),
             'mean_optimal_steps': float(optimum.mean()),

@@ -27,15 +27,16 @@ def episodes_to_convergence(mean_reward: np.ndarray, window: int = CONVERGENCE_W
     n = len(mean_reward)
     if n == 0:
         return 0
-    final = float(np.mean(mean_reward[-max(1, int(round(n * FINAL_FRACTION))):]))
+    final = final_value(mean_reward)
     ma = moving_average(mean_reward, window)
     outside = np.nonzero(np.abs(ma - final) > tolerance)[0]
     return 0 if len(outside) == 0 else int(outside[-1]) + 1
 
 
-def final_mean_reward(mean_reward: np.ndarray) -> float:
-    n = len(mean_reward)
-    return float(np.mean(mean_reward[-max(1, int(round(n * FINAL_FRACTION))):])) if n else 0.0
+def final_value(curve: np.ndarray) -> float:
+    """The mean over the last 10% of a curve's episodes (its "final value", SPEC section 5)."""
+    n = len(curve)
+    return float(np.mean(curve[-max(1, int(round(n * FINAL_FRACTION))):])) if n else 0.0
 
 
 def band95(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
