@@ -101,7 +101,7 @@ def test_cli_summary_converges(cli_run):
     assert s['dips'], 'closing a door should make the reward dip'
     for dip in s['dips']:
         assert dip['stage'] in ('close_door_1', 'close_door_2')
-        assert dip['depth'] > 1.0 and dip['low'] < dip['before']
+        assert dip['mean_depth'] > 1.0 and dip['trials_with_dip'] >= 0.5
     assert s['episodes_to_convergence'] < s['episodes']
     # Convergence comes after the last stage change: the dips are part of the run.
     assert s['episodes_to_convergence'] > s['curriculum_episodes_mean']
@@ -213,15 +213,16 @@ def test_learner_is_handed_percepts_only(small):
 
 
 def test_find_dips():
-    reward = np.full(300, 0.9)
-    reward[100:110] = -5.0  # stage 1 starts with a deep dip
-    reward[200:205] = 0.5  # stage 2 barely moves the curve
-    dips = prospective.find_dips(reward, [0, 100, 200], ['a', 'b', 'c'])
+    reward = np.full((4, 300), 0.9)
+    reward[:3, 100:103] = -5.0  # stage b starts with a deep dip in 3 of 4 trials
+    reward[:, 200:205] = 0.5  # stage c barely moves the curve
+    dips = prospective.find_dips(reward, [[0, 100, 200]] * 4, ['a', 'b', 'c'])
     assert [d['stage'] for d in dips] == ['b']
-    assert dips[0]['episode'] == 100
-    assert dips[0]['before'] == pytest.approx(0.9)
-    assert dips[0]['low'] == pytest.approx(-5.0)
-    assert dips[0]['depth'] == pytest.approx(5.9)
+    assert dips[0]['trials_with_dip'] == 0.75
+    assert dips[0]['median_episode'] == 100
+    assert dips[0]['mean_depth'] == pytest.approx(5.9)
+    reward[1:, 100:103] = 0.9  # now only 1 of 4 trials dips: not a dip of the average
+    assert prospective.find_dips(reward, [[0, 100, 200]] * 4, ['a', 'b', 'c']) == []
 
 
 def test_core_does_not_import_rclpy():

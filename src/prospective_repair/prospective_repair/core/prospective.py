@@ -140,11 +140,8 @@ def summarize_details(exp, result) -> dict:
     reached = {s: int(sum(s in p for p in per_stage)) for s in stages}
     repairs = [t['details']['learner']['repairs'] for t in result.trials]
     contingencies = [t['details']['learner']['contingencies'] for t in result.trials]
-    mean_reward = np.stack([t['reward'] for t in result.trials]).mean(axis=0)
-    dips = find_dips(mean_reward, [int(np.median([t['details']['stage_starts'][i]
-                                                  for t in result.trials
-                                                  if len(t['details']['stage_starts']) > i]))
-                                   for i in range(len(stages))], stages)
+    dips = find_dips(np.stack([t['reward'] for t in result.trials]),
+                     [t['details']['stage_starts'] for t in result.trials], stages)
     learn_eps = [r['episodes_learn'] for rs in repairs for r in rs if r['episodes_learn']]
     return {
         'curriculum': exp.extra['curriculum'].source,
@@ -165,23 +162,23 @@ def summarize_details(exp, result) -> dict:
     }
 
 
-def find_dips(mean_reward: np.ndarray, stage_starts: list[int], stages: list[str],
-              threshold: float = 1.0) -> list[dict]:
-    """Stages whose start makes the trial-averaged reward fall by more than ``threshold``."""
-    dips = []
-    ma = measures.moving_average(mean_reward, 10)
-    for i, start in enumerate(stage_starts[1:], start=1):
-        if start <= 0 or start >= len(mean_reward):
-            continue
-        end = stage_starts[i + 1] if i + 1 < len(stage_starts) else len(mean_reward)
-        before = float(ma[start - 1])
-        low = float(ma[start:max(start + 1, end)].min())
-        if before - low > threshold:
-            dips.append({'stage': stages[i], 'episode': int(start), 'before': before,
-                         'low': low, 'depth': before - low})
-    return dips
-
-
+def find_dips(reward: np.ndarray, stage_starts: list[list[int]], stages: list[str],
+              threshold: float = 1.0, before: int = 10, after: int = 3) -> list[dict]:
+    """The dips of Figure 4, per trial: a stage whose first ``after`` episodes average more
+    than ``threshold`` below the ``before`` episodes that preceded it. Returns, for each stage
+    with a dip in at least half of the trials, the share of trials and the mean depth."""
+    depths: dict[int, list[float]] = {}
+    for t, starts in enumerate(stage_starts):
+        for i, start in enumerate(starts[1:], start=1):
+            if start < before or start + after > reward.shape[1]:
+                continue
+            drop = reward[t, start - before:start].mean() - reward[t, start:start + after].mean()
+            if drop > threshold:
+                depths.setdefault(i, []).append(float(drop))
+    n = len(stage_starts)
+    return [{'stage': stages[i], 'trials_with_dip': len(d) / n, 'mean_depth': float(np.mean(d)),
+             'median_episode': int(np.median([s[i] for s in stage_starts if len(s) > i]))}
+            for i, d in sorted(depths.items()) if len(d) >= n / 2]
 
 
 def write_details(result, out) -> None:
