@@ -17,7 +17,10 @@ PAPER_MAP = REPO_ROOT / 'config' / 'maps' / 'paper_30x30.txt'
 LEARNING_YAML = REPO_ROOT / 'config' / 'learning.yaml'
 # The design folder sits beside the repository (../shared/design from the repo root).
 SHARED_DESIGN = REPO_ROOT.parent / 'shared' / 'design'
-OPTIMAL_JSON = SHARED_DESIGN / 'paper_30x30.optimal.json'
+# A copy is kept in tests/data so a clone without the design folder still checks the oracle.
+OPTIMAL_JSON = next((p for p in (SHARED_DESIGN / 'paper_30x30.optimal.json',
+                                 REPO_ROOT / 'tests' / 'data' / 'paper_30x30.optimal.json')
+                     if p.is_file()), SHARED_DESIGN / 'paper_30x30.optimal.json')
 # The interpreter running the tests is the venv's; subprocesses use the same one.
 PYTHON = sys.executable
 
