@@ -129,7 +129,7 @@ def test_cli_repairs_and_schema(cli_run):
     paths = doc['trial_0_candidate_paths']
     assert len(paths) == len(doc['trials'][0]['repairs'])
     with np.load(out / 'schema_trial0.npz') as z:
-        assert sorted(z.files) == ['indicators', 'pi', 'pi_g_0', 'pi_g_1']
+        assert sorted(z.files) == ['indicators', 'pi', 'pi_g_0', 'pi_g_1', 'pi_stage1']
         gmap = parse_map(SERIES_MAP)
         assert z['pi'].shape == z['pi_g_0'].shape == (gmap.n_cells, 4)
         assert z['indicators'].shape == (gmap.n_cells, 2)

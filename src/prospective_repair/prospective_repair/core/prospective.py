@@ -120,6 +120,7 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
         'learner': learner.summary(),
         'events': learner.events,
         'pi': learner.pi,
+        'pi_stage1': learner.pi if learner.pi_frozen is None else learner.pi_frozen,
         'pi_g': [c.q for c in learner.contingencies],
         'indicators': indicators,
         'candidate_paths': [[[list(xy) for xy in c.last_path] for c in r.candidates]
@@ -195,7 +196,7 @@ def write_details(result, out) -> None:
     doc = {'stages': [s.name for s in result.experiment.extra['curriculum'].stages],
            'trial_0_candidate_paths': d0['candidate_paths'], 'trials': trials}
     atomic_write(out / 'repairs.json', lambda p: write_json(p, doc))
-    arrays = {'pi': d0['pi'], 'indicators': d0['indicators']}
+    arrays = {'pi': d0['pi'], 'pi_stage1': d0['pi_stage1'], 'indicators': d0['indicators']}
     for k, q in enumerate(d0['pi_g']):
         arrays[f'pi_g_{k}'] = q
     atomic_write(out / 'schema_trial0.npz', lambda p: write_npz(p, arrays))

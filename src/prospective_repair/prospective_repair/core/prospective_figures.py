@@ -78,7 +78,7 @@ def figure5(out: Path, map_path: Path, png: Path) -> None:
     """The general policy pi of trial 0: greedy arrows on the visited cells and its route."""
     gmap = load_map(map_path)
     _, _, schema = _load(out)
-    pi = schema['pi']
+    pi = schema['pi_stage1'] if 'pi_stage1' in schema else schema['pi']
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     _draw_map(ax, gmap)
     visited = np.abs(pi).max(axis=1) > 1e-3
@@ -153,4 +153,5 @@ def comparison(runs: dict[str, Path], png: Path) -> None:
     for label, out in runs.items():
         with np.load(Path(out) / 'curves.npz') as c:
             data.append((label, c['reward']))
-    learning_curve(data, png, 'Average cumulative reward per episode (95% band)', xlog=True)
+    learning_curve(data, png, 'Average cumulative reward per episode (95% band)', xlog=True,
+                   ylim_low=-21.0)

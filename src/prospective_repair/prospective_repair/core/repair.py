@@ -161,6 +161,7 @@ class ProspectiveLearner:
         self.rng = rng
         self.n_cells = width * height
         self.pi = init_q(self.n_cells, self.qc, rng)  # the general policy pi
+        self.pi_frozen: np.ndarray | None = None
         self.contingencies: list[Contingency] = []
         self.repairs: list[RepairRecord] = []
         self.events: list[dict] = []
@@ -186,6 +187,7 @@ class ProspectiveLearner:
         self.stage = index
         if index > 0 and self.mode == ACQUIRE:
             self.mode = EXECUTE
+            self.pi_frozen = self.pi.copy()  # pi as step 2 left it (the paper's Figure 5)
             self._event('general_policy_frozen', baseline_steps=float(np.mean(self._baseline))
                         if self._baseline else None)
 
