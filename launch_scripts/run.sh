@@ -1,16 +1,9 @@
 #!/usr/bin/env bash
-# The main job. Until the ROS stack lands (issue 4), this runs the default batch experiment:
-# prospective repair on the paper map with the paper curriculum, 100 trials on all cores, and
-# says where its results and figures are. Arguments go to prospective-experiment and override
-# the defaults (argparse keeps the last value), e.g. --trials 10 --seed 3 --map F --out DIR.
+# The main job: the ROS 2 stack (gridworld_sim, teacher, learner as three processes on their own
+# ROS_DOMAIN_ID, localhost-only discovery) runs the whole paper curriculum on the paper map,
+# stops every process and prints a per-stage summary. Accepts --map, --curriculum, --seed, --out
+# (and the other flags of run_stack.sh, see launch_scripts/run_stack.sh --help).
+# The batch experiments (100 trials in minutes) are launch_scripts/reproduce_paper.sh.
 set -euo pipefail
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$ROOT/launch_scripts/setup.sh"
-OUT="$ROOT/results/prospective"
-prev=""
-for a in "$@"; do
-  [ "$prev" = "--out" ] && OUT="$a"
-  prev="$a"
-done
-"$ROOT/.venv/bin/prospective-experiment" --method prospective --trials 100 --out "$OUT" "$@"
-echo "learning curve: $OUT/learning_curve.png; figures: $OUT/figure*.png; summary: $OUT/summary.json"
+HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+exec "$HERE/run_stack.sh" "$@"

@@ -25,6 +25,11 @@ CONSOLE_SCRIPTS = [
     'prospective-experiment = prospective_repair.cli.experiment:main',
     'prospective-figures = prospective_repair.cli.figures:main',
     'prospective-bench = prospective_repair.cli.bench:main',
+    'gridworld_sim = prospective_repair.nodes.gridworld_sim:main',
+    'teacher = prospective_repair.nodes.teacher:main',
+    'learner = prospective_repair.nodes.learner:main',
+    'send_command = prospective_repair.cli.send_command:main',
+    'bench_ros = prospective_repair.cli.bench_ros:main',
 ]
 
 setup(

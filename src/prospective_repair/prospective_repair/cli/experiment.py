@@ -33,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--config', type=Path, default=None,
                    help='learning parameters (default config/learning.yaml)')
     p.add_argument('--curriculum', type=Path, default=None,
-                   help='teacher curriculum for prospective (default config/curriculum/paper.yaml)')
+                   help='teacher curriculum for prospective '
+                        '(default config/curriculum/paper.yaml)')
     p.add_argument('--out', type=Path, required=True, help='output folder')
     p.add_argument('--workers', type=int, default=None, help='processes (default: all cores)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')

@@ -1,1 +1,4 @@
-"""The pure core: world, learners, repair algorithm, curriculum, experiments. Never imports rclpy."""
+"""The pure core: world, learners, repair algorithm, curriculum, experiments.
+
+It never imports rclpy.
+"""

@@ -1,4 +1,5 @@
-"""Typed configuration objects, one per component, filled from ``config/*.yaml`` or node parameters.
+"""Typed configuration objects, one per component, filled from ``config/*.yaml`` or node
+parameters.
 
 Each field is documented where it is declared and carries its valid range, so a YAML file and a
 ROS parameter are validated by the same code and a bad value is named with where it came from.

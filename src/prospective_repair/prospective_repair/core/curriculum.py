@@ -4,7 +4,8 @@ and the teacher node.
 A curriculum is a list of stages; each fixes how an episode's doors start and whether buttons
 work. The teacher advances when the learner's performance in the stage has settled (the last
 window's success rate is high, its mean steps no longer improve on the window before, and their
-spread is small) or the stage's episode cap is hit. The last stage runs until the experiment's episode budget is spent.
+spread is small) or the stage's episode cap is hit. The last stage runs until the experiment's
+episode budget is spent.
 """
 
 from __future__ import annotations

@@ -63,7 +63,8 @@ def run_flat_reference(method: str, gmap: GridMap, cfg: LearningConfig, seed: in
                        episodes: int) -> dict:
     """The same trial in plain Python, one ``GridWorld.step`` at a time (the parity reference).
 
-    ``flat-full`` is given the door bits a priori (that is what the baseline is); it reads them from
+    ``flat-full`` is given the door bits a priori (that is what the baseline is); it reads them
+    from
     the world's hidden state, which no other learner does.
     """
     streams = TrialStreams.make(seed, trial)

@@ -80,7 +80,7 @@ class GridMap:
         return y * self.width + x
 
     def render_ascii(self, robot: int | None = None, closed_mask: int | None = None) -> str:
-        """The map as text; ``R`` marks the robot, open doors are drawn as ``_`` if a mask is given."""
+        """The map as text; ``R`` marks the robot; with a mask, open doors are drawn as ``_``."""
         chars = [list(row) for row in self.rows]
         if closed_mask is not None:
             for k, c in enumerate(self.door_cells):

@@ -9,7 +9,8 @@ PACKAGE = 'prospective_repair'
 
 
 def config_dir() -> Path:
-    """``$PROSPECTIVE_REPAIR_CONFIG``, else the checkout's ``config/``, else ``share/<pkg>/config``."""
+    """``$PROSPECTIVE_REPAIR_CONFIG``, else the checkout's ``config/``, else the installed
+    ``share/<pkg>/config``."""
     env = os.environ.get('PROSPECTIVE_REPAIR_CONFIG')
     if env:
         return Path(env)

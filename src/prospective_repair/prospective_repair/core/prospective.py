@@ -12,12 +12,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import measures
 from .config import LearningConfig
 from .curriculum import Curriculum, Teacher
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
-from .oracle import optimal_steps
 from .repair import ACQUIRE, EpisodeTrace, ProspectiveLearner
 from .seeding import TrialStreams
 from .world import GridWorld, draw_indicators
@@ -64,8 +62,8 @@ def evaluate_learner(world: GridWorld, learner: ProspectiveLearner, cfg: Learnin
     """Final performance of pi' from the start in every door configuration (SPEC section 5)."""
     masks = np.arange(1 << n_doors)
     out = {}
-    for name, eps, reps in (('greedy', 0.0, 1),
-                            ('epsilon', cfg.evaluation.epsilon, cfg.evaluation.episodes_per_config)):
+    ev = cfg.evaluation
+    for name, eps, reps in (('greedy', 0.0, 1), ('epsilon', ev.epsilon, ev.episodes_per_config)):
         policy = learner.frozen(rng, eps)
         steps = np.empty((len(masks), reps), dtype=np.int32)
         ok = np.empty((len(masks), reps), dtype=bool)

@@ -127,7 +127,8 @@ def figure6(out: Path, map_path: Path, png: Path, repair: int = 0) -> None:
         ax.plot(c['x'], c['y'], 's', mfc='none', mec='black', ms=5, mew=0.6)
     ax.legend(loc='lower left', fontsize=6, title='trigger: steps to restore', title_fontsize=6)
     tree = rec['tree']
-    ax.set_title(f"Figure 6: paths of pi_g from the candidate triggers (trial 0, repair {repair})\n"
+    ax.set_title(f"Figure 6: paths of pi_g from the candidate triggers (trial 0, "
+                 f"repair {repair})\n"
                  f"g: indicator ({tree['x']},{tree['y']}) bit {tree['bit']}, depth "
                  f"{tree['depth']}, accuracy {tree['accuracy']:.2f}; squares: all candidates",
                  fontsize=8)

@@ -59,7 +59,7 @@ class HiddenState:
 
 def draw_indicators(gmap: GridMap, rng: np.random.Generator, per_cell: int) -> np.ndarray:
     """Each cell's indicator doors: ``per_cell`` of the map's doors, without replacement, in
-    random order, drawn once per trial. Returns int8[n_cells, k] with k = min(per_cell, n_doors)."""
+    random order, drawn once per trial. Returns int8[n_cells, k], k = min(per_cell, n_doors)."""
     k = min(per_cell, gmap.n_doors)
     if k == 0:
         return np.zeros((gmap.n_cells, 0), dtype=np.int8)

@@ -1,0 +1,24 @@
+# Parameters of the learner node (a ROS 2 params file: --ros-args --params-file FILE).
+# launch_scripts/run_learner.sh passes this file; its options (--seed, --learning, ...) override
+# it. `learner --help` lists every parameter with its meaning and range. There is no map
+# parameter: the learner sees only the percepts on `observation`.
+learner:
+  ros__parameters:
+    seed: 0                   # root seed; Q init and exploration come from its stream AGENT
+    trial: 0                  # trial index of the seed streams
+    out_dir: ''               # folder for learner.json and learner_policy.npz at exit
+    policy_marker_period: 2.0 # s between policy_markers (0 = never)
+    log_period: 10.0          # s between progress lines (0 = none)
+    idle_log_period: 5.0      # s without an observation before "waiting for the simulator"
+    frame_id: map             # frame of the policy markers
+    observation_topic: observation
+    action_topic: action
+    events_topic: learner_events
+    policy_topic: policy_markers
+    learning_config: ''       # learning parameters file; '' = the shipped learning.yaml
+    # Every field of learning_config's `world`, `q_learning` and `repair` sections is a
+    # parameter too and defaults to the file's value; set one here to override it, e.g.
+    #   q_learning:
+    #     epsilon: 0.1
+    #   repair:
+    #     failure_factor: 3.0
