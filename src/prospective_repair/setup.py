@@ -30,6 +30,9 @@ CONSOLE_SCRIPTS = [
     'learner = prospective_repair.nodes.learner:main',
     'send_command = prospective_repair.cli.send_command:main',
     'bench_ros = prospective_repair.cli.bench_ros:main',
+    'recorder = prospective_repair.nodes.recorder:main',
+    'bag_player = prospective_repair.bag.player:main',
+    'prospective-analyze = prospective_repair.bag.analyze:main',
 ]
 
 setup(

@@ -1,0 +1,324 @@
+"""``recorder``: the project's topics recorded to a bag (MCAP, rosbag2 layout; ``bag.writer``).
+
+It subscribes to each topic with its serialized bytes and writes them as they are, with the
+middleware's receive time as log time and the publisher's source time as publish time (what
+rosbag2 records). Each subscription is reliable with a deep queue (``queue_depth``) and the
+durability of the nodes' publishers, so the latched map, markers, commands and learner events
+published before it joined are recorded too. A topic's channel is created at its first
+message or when a publisher of it is discovered, with the QoS profiles its publishers offer
+(rosbag2's ``offered_qos_profiles``).
+
+The subscriptions live in a second node, ``<name>_tap``, that no executor spins: a timer of the
+recorder takes what they hold every ``poll_period`` seconds (``take_message``, as rclpy's own
+executors do) and writes it in the order it was received. One callback per message through the
+EventsExecutor costs about three times the CPU here (SPEC section 6: 2 cores), and that CPU is
+taken from the simulator and the learner.
+
+The bag goes to ``output``, or ``<bags_dir>/<run_id>.mcap``. A chunk is written to the file
+when it holds ``chunk_size`` bytes of messages or is ``flush_period`` seconds old, so a SIGKILL
+loses at most the open chunk. On SIGINT or SIGTERM the recorder keeps taking what is still in
+flight until its topics are quiet for ``drain_time`` seconds (at most 1 s, or 2 x drain_time),
+then writes the summary section and logs the count of every topic; a second signal stops it
+at once (the bag is still finished).
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib
+import os
+from pathlib import Path
+import signal
+import time
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+
+from . import common
+from .common import Param
+from ..bag import BagError, PROJECT_TOPICS
+from ..bag.writer import BagWriter, COMPRESSIONS, DEFAULT_CHUNK_SIZE, qos_profile
+from ..core import paths
+from ..core.config import ConfigError
+
+NODE_NAME = 'recorder'
+DESCRIPTION = ("Records the project's topics to an MCAP bag in the rosbag2 layout "
+               '(bags/<run_id>.mcap); SIGINT or SIGTERM finishes the bag.')
+
+# The durability each topic's publishers offer (nodes/common.py): a subscription asking for
+# transient local would not match a volatile publisher, one asking for volatile would miss
+# what a latched publisher sent before it joined.
+TOPIC_QOS = {
+    'observation': common.LOCKSTEP_QOS, 'action': common.LOCKSTEP_QOS,
+    'command': common.LATCHED_QOS, 'episode_stats': common.REPORT_QOS,
+    'learner_events': common.EVENTS_QOS, 'curriculum_status': common.LATCHED_QOS,
+    'map': common.LATCHED_QOS, 'world_markers': common.LATCHED_QOS,
+    'policy_markers': common.LATCHED_QOS,
+}
+
+PARAMS = [
+    Param('output', '', "bag file to write; '' = <bags_dir>/<run_id>.mcap"),
+    Param('bags_dir', '', "folder for the bag when output is ''; '' = the checkout's bags/ "
+          '(else ./bags)'),
+    Param('run_id', '', "bag name when output is ''; '' = run_YYYY_MM_DD-HH_MM_SS"),
+    Param('topics', ','.join(PROJECT_TOPICS),
+          'comma-separated topics to record, relative names, any of: '
+          + ', '.join(PROJECT_TOPICS)),
+    Param('chunk_size', DEFAULT_CHUNK_SIZE,
+          'bytes of (uncompressed) messages per chunk; a SIGKILL loses at most one chunk',
+          1024, 2 ** 30),
+    Param('compression', 'zstd', 'chunk compression: ' + ', '.join(COMPRESSIONS)),
+    Param('flush_period', 1.0, 'seconds after which a chunk that is not full is written anyway '
+          '(0 = only full chunks); with chunk_size it bounds what a SIGKILL loses', 0.0, None),
+    Param('queue_depth', 10000, 'messages each subscription queues (KEEP_LAST) between two '
+          'polls', 1, 10 ** 6),
+    Param('poll_period', 0.005, 'seconds between two takes of what the subscriptions hold',
+          0.0005, 0.1),
+    Param('overwrite', False, 'replace an existing bag file (false: refuse to start)'),
+    Param('drain_time', 0.3, 'after SIGINT/SIGTERM, stop once no message came for this long '
+          '(s)', 0.0, 10.0),
+    Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
+          read_only=False),
+]
+
+def _msg_class(type_name: str):
+    package, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{package}.{kind}'), name)
+
+
+def all_params() -> list[Param]:
+    return list(PARAMS)
+
+
+def qos_dict(q) -> dict:
+    """An rclpy QoSProfile (as discovery reports it) in rosbag2's recorded form."""
+    def dur(d) -> dict:
+        sec, nsec = divmod(int(d.nanoseconds), 10 ** 9)
+        return {'sec': sec, 'nsec': nsec}
+
+    return qos_profile(history=q.history.name.lower(), depth=q.depth,
+                       reliability=q.reliability.name.lower(),
+                       durability=q.durability.name.lower(), deadline=dur(q.deadline),
+                       lifespan=dur(q.lifespan), liveliness=q.liveliness.name.lower(),
+                       liveliness_lease_duration=dur(q.liveliness_lease_duration),
+                       avoid_ros_namespace_conventions=q.avoid_ros_namespace_conventions)
+
+
+def default_bags_dir() -> Path:
+    """The checkout's ``bags/`` beside ``config/``, else ``./bags``."""
+    candidate = paths.config_dir().parent / 'bags'
+    return candidate if candidate.is_dir() else Path.cwd() / 'bags'
+
+
+def parse_topics(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(',') if t.strip()]
+    unknown = [t for t in names if t not in PROJECT_TOPICS]
+    if unknown:
+        raise ConfigError(f'parameter topics: unknown topic {unknown[0]!r} (known: '
+                          f'{", ".join(PROJECT_TOPICS)})')
+    if not names:
+        raise ConfigError('parameter topics: no topic to record')
+    return list(dict.fromkeys(names))
+
+
+class Recorder(Node):
+    """The recorder node. ``done`` completes after ``request_stop`` once the topics are quiet;
+    ``close`` finishes the bag."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.done = Future()
+        prm = self.prm = common.declare_params(self, PARAMS)
+        self.log_period = prm['log_period']
+        self.add_post_set_parameters_callback(self._apply_params)
+        if prm['compression'] not in COMPRESSIONS:
+            raise ConfigError(f'parameter compression: {prm["compression"]!r} (expected one of '
+                              f'{", ".join(COMPRESSIONS)})')
+        names = parse_topics(prm['topics'])
+        self.path = self._bag_path()
+        self.writer = BagWriter(self.path, chunk_size=prm['chunk_size'],
+                                compression=prm['compression'], overwrite=prm['overwrite'])
+        tap_name = f'{self.get_name()}_tap'
+        self.tap = Node(tap_name, context=self.context, namespace=self.get_namespace(),
+                        cli_args=['-r', f'__node:={tap_name}'], start_parameter_services=False,
+                        enable_rosout=False)
+        self.types: dict[str, str] = {}  # fully qualified topic -> type
+        self.subs = []
+        for rel in names:
+            type_name = PROJECT_TOPICS[rel]
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=prm['queue_depth'],
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=TOPIC_QOS[rel].durability)
+            sub = self.tap.create_subscription(_msg_class(type_name), rel, _never_called, qos,
+                                               raw=True)
+            self.subs.append(sub)
+            self.types[sub.topic_name] = type_name
+        self.topic_names = [s.topic_name for s in self.subs]
+        self.held: list[tuple[int, int, str, bytes, int]] = []  # taken, not yet written
+        self.failed: str | None = None
+        self.stop_requested: float | None = None
+        self.t_msg = time.monotonic()
+        self.t_log, self.log_count = self.t_msg, 0
+        self.t_graph = 0.0
+        self.timer = self.create_timer(prm['poll_period'], self._tick)
+        self.get_logger().info(
+            f'recording {len(self.subs)} topics ({", ".join(self.topic_names)}) to {self.path}; '
+            f'chunks of {prm["chunk_size"]} bytes, {prm["compression"]}, written at least every '
+            f'{prm["flush_period"]} s')
+
+    def _bag_path(self) -> Path:
+        prm = self.prm
+        if prm['output']:
+            return Path(prm['output'])
+        run_id = prm['run_id'] or datetime.datetime.now().strftime('run_%Y_%m_%d-%H_%M_%S')
+        if os.sep in run_id or run_id in ('.', '..'):
+            raise ConfigError(f'parameter run_id: {run_id!r} is not a file name')
+        folder = Path(prm['bags_dir']) if prm['bags_dir'] else default_bags_dir()
+        return folder / f'{run_id}.mcap'
+
+    def _apply_params(self, changed) -> None:
+        for p in changed:
+            if p.name == 'log_period':
+                self.log_period = float(p.value)
+
+    # -- messages ---------------------------------------------------------------------------------
+    def _take(self, final: bool = False) -> None:
+        """Take what every subscription holds and write it in the order it was received. A
+        message received in the last millisecond waits for the next take (unless ``final``),
+        so that one taken later from another topic cannot have been received before it."""
+        cut = time.time_ns() - 1_000_000
+        batch = self.held
+        for topic, sub in zip(self.topic_names, self.subs):
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    data, info = taken
+                    received = info.get('received_timestamp') or time.time_ns()
+                    batch.append((received, len(batch), topic, data,
+                                  info.get('source_timestamp') or received))
+        if not batch:
+            return
+        self.t_msg = time.monotonic()
+        batch.sort()
+        n = len(batch) if final else sum(1 for b in batch if b[0] <= cut)
+        self.held = batch[n:]
+        for received, _, topic, data, sent in batch[:n]:
+            if topic not in self.writer.topics:
+                self._add_topic(topic)
+            self.writer.write(topic, data, received, sent)
+
+    def _add_topic(self, topic: str) -> None:
+        offered = [qos_dict(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+        self.writer.add_topic(topic, self.types[topic], offered)
+
+    # -- housekeeping -----------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if self.failed is None and not self.writer.closed:
+            try:
+                self._take()
+                self.writer.flush_if_older(self.prm['flush_period'] or float('inf'))
+                if now - self.t_graph >= 0.2:  # a topic appears when a publisher does
+                    self.t_graph = now
+                    for topic in self.topic_names:
+                        if topic not in self.writer.topics and self.count_publishers(topic):
+                            self._add_topic(topic)
+            except (BagError, OSError) as exc:
+                self.failed = str(exc)
+                self.get_logger().error(f'cannot write {self.path}: {exc}; stopping')
+                self.request_stop('a write error', at_once=True)
+        if self.stop_requested is not None and not self.done.done():
+            since = now - self.stop_requested
+            drain = self.prm['drain_time']
+            if (now - self.t_msg >= drain and since >= 0.05) or since >= max(1.0, 2 * drain):
+                self.done.set_result(True)
+        if self.log_period and now - self.t_log >= self.log_period:
+            n = self.writer.message_count
+            self.get_logger().info(f'{n} messages ({(n - self.log_count) / (now - self.t_log):.0f}'
+                                   f'/s), {self.writer.bytes_written} bytes in '
+                                   f'{self.writer.chunks} chunks')
+            self.t_log, self.log_count = now, n
+
+    def request_stop(self, why: str = 'a request', at_once: bool = False) -> None:
+        """Stop after draining (or ``at_once``); a second request stops at once."""
+        if self.stop_requested is not None or at_once:
+            if not self.done.done():
+                self.done.set_result(True)
+            return
+        self.stop_requested = time.monotonic()
+        self.get_logger().info(f'stopping on {why}: taking what is still in flight')
+
+    def counts(self) -> dict[str, int]:
+        """Messages recorded per topic (every subscribed topic, 0 when none came)."""
+        return {t: (self.writer.topics[t].count if t in self.writer.topics else 0)
+                for t in self.topic_names}
+
+    def close(self) -> None:
+        """Take what is left, finish the bag (summary section) and log what it holds."""
+        if self.writer.closed:
+            return
+        try:
+            if self.failed is None:
+                self._take(final=True)
+            self.writer.close()
+        except (BagError, OSError) as exc:
+            self.get_logger().error(f'cannot finish {self.path}: {exc}')
+            return
+        counts = self.counts()
+        self.get_logger().info(
+            f'wrote {self.path}: {sum(counts.values())} messages, {self.writer.bytes_written} '
+            f'bytes, {self.writer.chunks} chunks; per topic: '
+            + ', '.join(f'{t} {n}' for t, n in counts.items()))
+
+    def destroy_node(self) -> None:
+        self.tap.destroy_node()
+        super().destroy_node()
+
+
+def _never_called(_msg) -> None:  # the tap node is not spun: its messages are taken
+    raise AssertionError('the recorder takes its messages; no executor spins its tap node')
+
+
+def _install_stop_handlers(node: Recorder) -> None:
+    """SIGINT and SIGTERM ask the node to stop after draining (rclpy's own handlers would shut
+    the context down at once and drop what is in flight); a second signal stops at once."""
+    def handler(signum, _frame) -> None:
+        node.request_stop(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def main(args: list[str] | None = None) -> int:
+    code = common.handle_cli(args, NODE_NAME, DESCRIPTION, all_params)
+    if code is not None:
+        return code
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        node = Recorder()
+        _install_stop_handlers(node)
+        executor = common.make_executor()
+        executor.add_node(node)
+        common.spin_until(executor, node.done)
+    except (ConfigError, BagError) as exc:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'refusing to start: {exc}')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 1 if node is not None and node.failed else 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

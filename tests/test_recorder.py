@@ -1,0 +1,371 @@
+"""The ``recorder`` node with real rclpy and real MCAP files: in one process (private Context),
+every message published is in the bag, in order, with the latched ones sent before it joined;
+with the real nodes in separate processes the bag's counts equal the publishers' counts and
+the bag has the rosbag2 layout; SIGINT and SIGTERM finish the bag; after a SIGKILL the bag is
+read up to its last complete chunk and analysed. Each test has its own ROS_DOMAIN_ID (150-199)
+with localhost discovery, and every process is stopped by its pid, also when a test fails."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import io
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+import yaml
+
+from prospective_repair.bag import BagError, PROJECT_TOPICS
+from prospective_repair.bag import analyze
+from prospective_repair.bag.reader import open_bag
+from prospective_repair.core.config import ConfigError
+from prospective_repair.nodes import common
+from prospective_repair.nodes.recorder import Recorder
+from test_bag_writer_reader import CLASSES, check_rosbag2_layout, fake_run, QOS_OF
+
+from conftest import LEARNING_YAML, PYTHON, REPO_ROOT
+
+SCRIPTS = REPO_ROOT / 'launch_scripts'
+DOMAIN_LOCKS = Path(common.DOMAIN_LOCK_DIR)
+TWO_DOOR_MAP = '\n'.join(['###########', '#S..#..#..#', '#...1..2..#', '#a..#b.#.G#',
+                          '###########']) + '\n'
+SHORT_CURRICULUM = {
+    'name': 'short', 'episodes': 200,
+    'advance': {'window': 10, 'success_rate': 0.9, 'max_improvement': 0.05, 'max_spread': 0.6},
+    'defaults': {'min_episodes': 20, 'max_episodes': 60},
+    'stages': [{'name': 'all_open', 'closed': [], 'buttons_live': False, 'max_episodes': 150,
+                'require_event': 'general_policy_acquired'},
+               {'name': 'close_door_1', 'closed': [1]},
+               {'name': 'close_door_2', 'closed': [2]},
+               {'name': 'random', 'p_closed': 0.5}],
+}
+
+
+# -- shared with the other bag tests ------------------------------------------------------------
+@contextlib.contextmanager
+def reserved_domain(offset: int):
+    """A ROS_DOMAIN_ID in 150-199, from 150 + offset on, held with the same lock files as
+    ``common.reserve_domain_id`` so that concurrent runs never share one."""
+    DOMAIN_LOCKS.mkdir(parents=True, exist_ok=True)
+    for k in range(50):
+        i = 150 + (offset + k) % 50
+        fd = os.open(DOMAIN_LOCKS / f'{i}.lock', os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EAGAIN, errno.EACCES):
+                continue
+            raise
+        try:
+            yield i
+        finally:
+            os.close(fd)
+        return
+    raise RuntimeError('no free ROS_DOMAIN_ID in 150-199')
+
+
+def ros_env(domain: int) -> dict:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PROSPECTIVE_REPAIR_SETUP_DONE='1')
+    return env
+
+
+class Processes:
+    """Processes a test starts; ``stop_all`` ends each by its pid (TERM, then KILL)."""
+
+    def __init__(self):
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], log: Path, env: dict) -> subprocess.Popen:
+        with log.open('w') as fh:
+            p = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                 cwd=REPO_ROOT, stdin=subprocess.DEVNULL)
+        self.procs.append(p)
+        return p
+
+    @staticmethod
+    def stop(p: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
+        if p.poll() is None:
+            p.send_signal(sig)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return p.returncode
+
+    def stop_all(self) -> None:
+        for p in reversed(self.procs):
+            self.stop(p)
+
+
+@pytest.fixture
+def procs():
+    ps = Processes()
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+def recorder_cmd(out: Path, *params: str) -> list[str]:
+    args = [PYTHON, '-m', 'prospective_repair.nodes.recorder', '--ros-args', '--params-file',
+            str(REPO_ROOT / 'config' / 'recorder.yaml'), '-p', f'output:={out}']
+    for p in params:
+        args += ['-p', p]
+    return args
+
+
+def wait_for(cond, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
+        time.sleep(0.05)
+
+
+class Ros:
+    """A private Context on a domain, one executor and its nodes; ``close`` tears it down."""
+
+    def __init__(self, domain: int):
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.executor = common.make_executor(self.context)
+        self.nodes = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, cond, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not cond():
+            assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for n in self.nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+class FakeStack:
+    """Publishers of the project's topics with the nodes' QoS, in a node of its own."""
+
+    def __init__(self, ros: Ros):
+        self.node = ros.add(rclpy.create_node('fake_stack', context=ros.context))
+        self.pubs = {t: self.node.create_publisher(CLASSES[PROJECT_TOPICS[t]], t, QOS_OF[t])
+                     for t in PROJECT_TOPICS}
+
+    def matched(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+
+
+@pytest.fixture
+def small_inputs(tmp_path: Path) -> dict[str, Path]:
+    (tmp_path / 'two_doors.txt').write_text(TWO_DOOR_MAP, encoding='utf-8')
+    (tmp_path / 'short.yaml').write_text(yaml.safe_dump(SHORT_CURRICULUM), encoding='utf-8')
+    learning = yaml.safe_load(LEARNING_YAML.read_text(encoding='utf-8'))
+    learning['world']['step_cap'] = 300
+    (tmp_path / 'learning.yaml').write_text(yaml.safe_dump(learning), encoding='utf-8')
+    return {'map': tmp_path / 'two_doors.txt', 'curriculum': tmp_path / 'short.yaml',
+            'learning': tmp_path / 'learning.yaml', 'out': tmp_path / 'out'}
+
+
+# -- in one process -----------------------------------------------------------------------------
+def test_recorder_records_every_message_in_order(tmp_path):
+    run = fake_run(episodes=10)
+    out = tmp_path / 'rec.mcap'
+    with reserved_domain(0) as domain:
+        ros = Ros(domain)
+        try:
+            stack = FakeStack(ros)
+            stack.pubs['map'].publish(run[0][2])  # latched, before the recorder exists
+            rec = ros.add(Recorder(context=ros.context, parameter_overrides=[
+                Parameter('output', value=str(out)), Parameter('chunk_size', value=4096),
+                Parameter('log_period', value=0.0)]))
+            ros.spin_until(lambda: stack.matched() and '/map' in rec.writer.topics, 10,
+                           'the recorder to match every publisher and take the latched map')
+            ros.spin_for(0.3)  # the recorder has matched the publishers, and they it
+            for topic, _, data in run[1:]:
+                name = '/' + topic
+                before = rec.writer.topics[name].count if name in rec.writer.topics else 0
+                stack.pubs[topic].publish(data)
+                ros.spin_until(lambda: name in rec.writer.topics
+                               and rec.writer.topics[name].count > before, 5, f'{name}')
+            rec.request_stop('the test')
+            ros.spin_until(rec.done.done, 5, 'the recorder to drain')
+            rec.close()
+            assert rec.counts() == {'/' + t: sum(1 for x, _, _ in run if x == t)
+                                    for t in PROJECT_TOPICS}
+        finally:
+            ros.close()
+    bag = open_bag(out)
+    assert bag.complete
+    assert [(m.topic, m.data) for m in bag.messages()] == [('/' + t, d) for t, _, d in run]
+    check_rosbag2_layout(out)
+    assert bag.topics['/map'].offered_qos[0]['durability'] == 'transient_local'
+    assert bag.topics['/observation'].offered_qos[0]['durability'] == 'volatile'
+    assert bag.topics['/observation'].offered_qos[0]['history'] == 'unknown'
+
+
+def test_recorder_refuses_bad_parameters(tmp_path):
+    with reserved_domain(1) as domain:
+        ros = Ros(domain)
+        try:
+            for params, err, match in (
+                    ([Parameter('topics', value='observation,nope')], ConfigError,
+                     "unknown topic 'nope'"),
+                    ([Parameter('compression', value='gzip')], ConfigError, "'gzip'"),
+                    ([Parameter('chunk_size', value=10)], ConfigError, 'chunk_size'),
+                    ([Parameter('run_id', value='a/b')], ConfigError, 'not a file name')):
+                with pytest.raises(err, match=match):
+                    Recorder(context=ros.context, parameter_overrides=[
+                        Parameter('output', value='' if params[0].name == 'run_id' else
+                                  str(tmp_path / 'x.mcap')), *params])
+            (tmp_path / 'exists.mcap').write_bytes(b'keep me')
+            with pytest.raises(BagError, match='exists already'):
+                Recorder(context=ros.context,
+                         parameter_overrides=[Parameter('output', value=str(tmp_path /
+                                                                           'exists.mcap'))])
+            assert (tmp_path / 'exists.mcap').read_bytes() == b'keep me'
+        finally:
+            ros.close()
+    with reserved_domain(2) as domain:
+        r = subprocess.run(recorder_cmd(tmp_path / 'y.mcap', 'topics:=nope'), env=ros_env(domain),
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "refusing to start: parameter topics: unknown topic 'nope'" \
+        in r.stderr and 'Traceback' not in r.stderr
+
+
+def test_sigterm_finishes_the_bag(tmp_path, procs):
+    out = tmp_path / 'term.mcap'
+    with reserved_domain(3) as domain:
+        p = procs.start(recorder_cmd(out), tmp_path / 'rec.log', ros_env(domain))
+        wait_for(lambda: 'recording 9 topics' in (tmp_path / 'rec.log').read_text(), 30,
+                 'the recorder to start')
+        assert procs.stop(p, signal.SIGTERM) == 0
+    log = (tmp_path / 'rec.log').read_text()
+    assert 'stopping on SIGTERM' in log and f'wrote {out}: 0 messages' in log
+    assert open_bag(out).complete
+
+
+# -- with the real nodes in separate processes -------------------------------------------------
+def test_recorder_with_the_real_nodes_drops_nothing(small_inputs, procs, tmp_path):
+    """gridworld_sim, learner and teacher on the two-door map (120 episodes) recorded by the
+    recorder: every topic's count in the bag equals what its publisher sent, the bag has the
+    rosbag2 layout, SIGINT finishes it, and its rewards are the teacher's."""
+    inp, out = small_inputs, small_inputs['out']
+    bag_path = tmp_path / 'stack.mcap'
+    with reserved_domain(4) as domain:
+        env = ros_env(domain)
+        common_args = ['--seed', '0', '--domain-id', str(domain), '--out', str(out)]
+        sim = procs.start([str(SCRIPTS / 'run_sim.sh'), '--map', str(inp['map']),
+                           '--curriculum', str(inp['curriculum']), '--learning',
+                           str(inp['learning']), *common_args], tmp_path / 'sim.log', env)
+        learner = procs.start([str(SCRIPTS / 'run_learner.sh'), '--learning',
+                               str(inp['learning']), *common_args], tmp_path / 'learner.log',
+                              env)
+        rec = procs.start(recorder_cmd(bag_path, 'log_period:=0.0'), tmp_path / 'rec.log', env)
+        wait_for(lambda: 'learner connected' in (tmp_path / 'sim.log').read_text()
+                 and 'recording 9 topics' in (tmp_path / 'rec.log').read_text(), 30,
+                 'the simulator, the learner and the recorder')
+        # The run starts with the teacher's first command: by then the recorder has matched
+        # the simulator's and the learner's publishers (a volatile message sent before that
+        # would not reach it; see the issue notes).
+        time.sleep(2.0)
+        teacher = procs.start([str(SCRIPTS / 'run_teacher.sh'), '--map', str(inp['map']),
+                               '--curriculum', str(inp['curriculum']), '--episodes', '120',
+                               *common_args], tmp_path / 'teacher.log', env)
+        assert teacher.wait(90) == 0, (tmp_path / 'teacher.log').read_text()[-2000:]
+        assert procs.stop(sim, signal.SIGINT) == 0
+        assert procs.stop(learner, signal.SIGINT) == 0
+        assert procs.stop(rec, signal.SIGINT) == 0
+    sim_j = json.loads((out / 'sim.json').read_text())
+    lr_j = json.loads((out / 'learner.json').read_text())
+    t_j = json.loads((out / 'teacher.json').read_text())
+    counts = check_rosbag2_layout(bag_path)
+    # Each count is what its publisher sent (re-sent messages included).
+    assert counts['/observation'] == sim_j['last_seq'] + 1 + sim_j['resent_observations'] \
+        == lr_j['observations']
+    assert counts['/action'] == sim_j['actions'] >= lr_j['actions']
+    assert counts['/episode_stats'] == sim_j['episodes'] + sim_j['resent_stats']
+    assert counts['/learner_events'] == lr_j['episodes'] == 120
+    # The teacher's command topic keeps its last message only (LATCHED_QOS, depth 1): when
+    # the recorder matches the new teacher after command 1 was sent, command 0 is gone for it.
+    commands = {int(o.data[0]) for _, o in open_bag(bag_path).decoded(['command'])}
+    assert commands in (set(range(120)), set(range(1, 120)))
+    assert counts['/command'] == sim_j['commands'] - (0 not in commands)
+    assert counts['/curriculum_status'] == len(t_j['stage_starts']) + 1
+    assert counts['/map'] == 1 and counts['/world_markers'] > 0 and counts['/policy_markers'] > 0
+    bag = open_bag(bag_path)
+    seqs = [int(o.data[0]) for _, o in bag.decoded(['observation'])]
+    assert sorted(set(seqs)) == list(range(sim_j['last_seq'] + 1))
+    run = analyze.read_run(bag_path)
+    assert run.reward.tolist() == t_j['reward'] and run.steps.tolist() == t_j['steps']
+    summary = analyze.summarize(run)
+    assert [s['first_episode'] for s in summary['stages']] == t_j['stage_starts']
+    log = (tmp_path / 'rec.log').read_text()
+    assert 'stopping on SIGINT' in log and 'lost' not in log
+
+
+def test_sigkill_loses_at_most_the_open_chunk(tmp_path, procs):
+    """The recorder killed mid-run: the bag is read up to its last complete chunk, what it
+    holds is exactly the start of what was published, the loss is within one chunk, and
+    prospective-analyze summarises the episodes it holds."""
+    chunk = 8192
+    run = fake_run(episodes=40)
+    out = tmp_path / 'killed.mcap'
+    with reserved_domain(5) as domain:
+        rec = procs.start(recorder_cmd(out, f'chunk_size:={chunk}', 'flush_period:=0.0',
+                                       'log_period:=0.0'), tmp_path / 'rec.log', ros_env(domain))
+        ros = Ros(domain)
+        try:
+            stack = FakeStack(ros)
+            ros.spin_until(stack.matched, 30, 'the recorder to subscribe')
+            time.sleep(0.5)
+            for i, (topic, _, data) in enumerate(run):
+                stack.pubs[topic].publish(data)
+                if i % 20 == 19:
+                    time.sleep(0.004)  # about 4000 messages a second
+            time.sleep(0.5)  # everything delivered; the open chunk is still in memory
+            rec.send_signal(signal.SIGKILL)
+            rec.wait(10)
+        finally:
+            ros.close()
+    bag = open_bag(out)
+    assert not bag.complete and 'unfinished bag' in bag.notes[0]
+    got = [(m.topic, m.data) for m in bag.messages()]
+    # Between processes the middleware pads a serialized message to a multiple of 4 bytes.
+    sent = [('/' + t, d + b'\0' * (-len(d) % 4)) for t, _, d in run]
+    assert got == sent[:len(got)] and len(got) > len(sent) // 2
+    lost = sent[len(got):]
+    lost_bytes = sum(len(d) for _, d in lost)
+    assert 0 < lost_bytes <= chunk  # the open chunk, no more
+    print(f'\nSIGKILL: {len(got)} of {len(sent)} messages in the bag, {len(lost)} lost '
+          f'({lost_bytes} bytes of messages, chunk_size {chunk}); file {out.stat().st_size} '
+          f'bytes, {bag.chunks} complete chunks')
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = analyze.main([str(out), '--out', str(tmp_path / 'killed.png')])
+    assert code == 0 and (tmp_path / 'killed.png').is_file()
+    assert 'unfinished bag' in stderr.getvalue() and 'unfinished bag' in stdout.getvalue()
+    n_stats = sum(1 for t, _ in got if t == '/episode_stats')
+    assert f'{n_stats} episodes (0..{n_stats - 1})' in stdout.getvalue()
