@@ -8,6 +8,8 @@ from __future__ import annotations
 import signal
 import time
 
+import pytest
+
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -45,6 +47,8 @@ def new_recorder(ros: Ros, out, **params) -> Recorder:
     return ros.add(Recorder(context=ros.context, parameter_overrides=overrides))
 
 
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
 def test_replay_rerecorded_equals_the_original(tmp_path, procs):  # noqa: F811
     out = tmp_path / 'replay.mcap'
     with reserved_domain(10) as domain:

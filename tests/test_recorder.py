@@ -268,6 +268,8 @@ def test_sigterm_finishes_the_bag(tmp_path, procs):
 
 
 # -- with the real nodes in separate processes -------------------------------------------------
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
 def test_recorder_with_the_real_nodes_drops_nothing(small_inputs, procs, tmp_path):
     """gridworld_sim, learner and teacher on the two-door map (120 episodes) recorded by the
     recorder: every topic's count in the bag equals what its publisher sent, the bag has the

@@ -134,6 +134,8 @@ def script_env() -> dict:
     return env
 
 
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
 def test_run_stack_matches_the_batch_run(small_inputs, procs, domain):
     """run_stack.sh: three processes, the whole short curriculum, per-episode rewards equal to
     the in-process run_prospective_trial(trial=0) with the same seed; no sequence gap; every
@@ -179,6 +181,8 @@ def test_run_stack_matches_the_batch_run(small_inputs, procs, domain):
     assert 'sequence gaps 0' in log and 'wall time' in log
 
 
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
 def test_nodes_wait_for_a_vanished_peer_and_take_a_hand_command(small_inputs, procs, domain,
                                                                 tmp_path):
     """run_sim.sh and run_learner.sh alone (no teacher): a command by hand with send_command

@@ -76,8 +76,8 @@ class TeacherNode(Node):
                                stream(prm['seed'], prm['trial'], DOORS))
         self.budget = prm['episodes'] or self.curriculum.total_episode_cap()
         self.cmd_pub = self.create_publisher(Int32MultiArray, prm['command_topic'],
-                                             common.LATCHED_QOS)
-        self.status_pub = self.create_publisher(String, prm['status_topic'], common.LATCHED_QOS)
+                                             common.HISTORY_QOS)
+        self.status_pub = self.create_publisher(String, prm['status_topic'], common.HISTORY_QOS)
         self.stats_sub = self.create_subscription(String, prm['stats_topic'], self._on_stats,
                                                   common.REPORT_QOS)
         self.events_sub = self.create_subscription(String, prm['events_topic'],
