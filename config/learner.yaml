@@ -15,6 +15,13 @@ learner:
     action_topic: action
     events_topic: learner_events
     policy_topic: policy_markers
+    checkpoint_path: ''       # learner checkpoint file ('' = none): Q tables, contingencies,
+                              #   stage, RNG state; written atomically (write, then rename),
+                              #   the file it replaces kept as <file>.prev
+    checkpoint_every: 0       # episodes between checkpoints (after the episode's report);
+                              #   0 = only at shutdown
+    resume: false             # true: start from checkpoint_path (its .prev if it is truncated
+                              #   or corrupt); neither usable -> one-line refusal, exit code 2
     learning_config: ''       # learning parameters file; '' = the shipped learning.yaml
     # Every field of learning_config's `world`, `q_learning` and `repair` sections is a
     # parameter too and defaults to the file's value; set one here to override it, e.g.

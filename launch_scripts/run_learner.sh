@@ -2,11 +2,14 @@
 # Start the learner node alone (issue 4); run_sim.sh and run_teacher.sh start the other two, so
 # the nodes can run in three terminals; run_stack.sh starts all three.
 #   launch_scripts/run_learner.sh [--seed N] [--trial N] [--learning F] [--out DIR]
-#                                 [--domain-id N] [-- MORE_ROS_ARGS...]
+#                                 [--domain-id N] [--checkpoint F] [--checkpoint-every N]
+#                                 [--resume] [-- MORE_ROS_ARGS...]
 # It takes no map: it sees only the percepts the simulator publishes. The node reads
 # config/learner.yaml, then the options above as -p overrides, then anything after `--`
 # (e.g. `-- -p q_learning.epsilon:=0.05`). ROS_DOMAIN_ID: --domain-id, else $ROS_DOMAIN_ID,
 # else 42; discovery stays on localhost. The node runs in the foreground (exec) until Ctrl-C.
+# --checkpoint F saves the learner to F every --checkpoint-every episodes (0 = only at exit);
+# --resume starts from F (exit code 2 if it and F.prev are unusable).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 NODE=learner
@@ -18,11 +21,14 @@ while [ $# -gt 0 ]; do
     --learning) params+=(-p "learning_config:=$(realpath "$2")"); shift 2 ;;
     --out) mkdir -p "$2"; params+=(-p "out_dir:=$(realpath "$2")"); shift 2 ;;
     --domain-id) export ROS_DOMAIN_ID="$2"; shift 2 ;;
+    --checkpoint) params+=(-p "checkpoint_path:=$(realpath -m "$2")"); shift 2 ;;
+    --checkpoint-every) params+=(-p "checkpoint_every:=$2"); shift 2 ;;
+    --resume) params+=(-p "resume:=true"); shift ;;
     --map|--curriculum)
       echo "run_learner.sh: the learner takes no $1: it sees only the percepts the simulator" \
         "publishes (give $1 to run_sim.sh / run_teacher.sh)" >&2; exit 2 ;;
     --) shift; params+=("$@"); break ;;
-    -h|--help) sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_learner.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done

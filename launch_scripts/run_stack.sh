@@ -5,6 +5,12 @@
 # summary. Node logs and results (teacher.json, learner.json, sim.json) go to --out.
 #   launch_scripts/run_stack.sh [--map F] [--curriculum F] [--seed N] [--trial N] [--learning F]
 #                               [--episodes N] [--out DIR] [--domain-id N]
+#                               [--bag FILE | --no-record]
+# The recorder (issue 5) records every topic to bags/run_YYYY_MM_DD-HH_MM_SS.mcap (or --bag
+# FILE, which must not exist yet); --no-record runs without it. Sim, learner and recorder start
+# first, the teacher ~2 s later (so the recorder has matched them); at the end the nodes stop,
+# then the recorder (SIGTERM: it finishes the MCAP), then prospective-analyze summarises the bag
+# (learning curve: --out/learning_curve_bag.png). Ctrl-C / SIGTERM stops everything the same way.
 # Defaults: the paper map, config/curriculum/paper.yaml, seed 0, trial 0, config/learning.yaml,
 # the curriculum's episode budget, --out results/ros_stack. The per-episode rewards equal
 # `prospective-experiment --method prospective --trials 1` with the same seed and inputs.
@@ -13,6 +19,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 HERE="$ROOT/launch_scripts"
 OUT="$ROOT/results/ros_stack"
 MAP=""; CURRICULUM=""; LEARNING=""; SEED=0; TRIAL=0; EPISODES=""; DOMAIN=""
+RECORD=1; BAG=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --map) MAP="$2"; shift 2 ;;
@@ -23,13 +30,30 @@ while [ $# -gt 0 ]; do
     --episodes) EPISODES="$2"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
     --domain-id) DOMAIN="$2"; shift 2 ;;
-    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --bag) BAG="$2"; shift 2 ;;
+    --no-record) RECORD=0; shift ;;
+    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 for f in "$MAP" "$CURRICULUM" "$LEARNING"; do
   if [ -n "$f" ] && [ ! -f "$f" ]; then echo "run_stack.sh: no such file: $f" >&2; exit 2; fi
 done
+if [ "$RECORD" = 1 ]; then
+  if [ -z "$BAG" ]; then  # the recorder's default run id; -2, -3, ... if that one is taken
+    BAG="$ROOT/bags/run_$(date +%Y_%m_%d-%H_%M_%S)"; n=1; b="$BAG"
+    while [ -e "$b.mcap" ]; do n=$((n + 1)); b="$BAG-$n"; done
+    BAG="$b.mcap"
+  fi
+  BAG="$(realpath -m "$BAG")"
+  if [ -e "$BAG" ]; then
+    echo "run_stack.sh: the bag $BAG exists already (give another --bag, or remove it)" >&2
+    exit 2
+  fi
+  mkdir -p "$(dirname "$BAG")"
+elif [ -n "$BAG" ]; then
+  echo "run_stack.sh: --bag and --no-record exclude each other" >&2; exit 2
+fi
 [ -n "${PROSPECTIVE_REPAIR_SETUP_DONE:-}" ] || "$HERE/setup.sh" >&2
 export PROSPECTIVE_REPAIR_SETUP_DONE=1
 MAP="$(realpath "${MAP:-$ROOT/config/maps/paper_30x30.txt}")"
@@ -52,19 +76,26 @@ if [ -z "$DOMAIN" ]; then
 fi
 export ROS_DOMAIN_ID="$DOMAIN" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-PIDS=()
-stop_all() {  # SIGTERM each node by pid, give it 10 s to write its results, then SIGKILL
-  local pid t
+PIDS=(); REC=""; REC_RC=""
+stop_pid() {  # SIGTERM one pid, give it $2 tenths of a second, then SIGKILL; reap it
+  local pid=$1 t
+  for t in $(seq "$2"); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+  if kill -0 "$pid" 2>/dev/null; then
+    echo "run_stack.sh: pid $pid did not stop; killing it" >&2
+    kill -KILL "$pid" 2>/dev/null || true
+  fi
+}
+stop_all() {  # SIGTERM each node by pid, give it 10 s to write its results, then SIGKILL;
+  local pid   # then the recorder (SIGTERM, so it writes the MCAP summary; 15 s)
   for pid in "${PIDS[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
-  for pid in "${PIDS[@]}"; do
-    for t in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
-    if kill -0 "$pid" 2>/dev/null; then
-      echo "run_stack.sh: pid $pid did not stop; killing it" >&2
-      kill -KILL "$pid" 2>/dev/null || true
-    fi
-    wait "$pid" 2>/dev/null || true
-  done
+  for pid in "${PIDS[@]}"; do stop_pid "$pid" 100; wait "$pid" 2>/dev/null || true; done
   PIDS=()
+  if [ -n "$REC" ]; then
+    kill -TERM "$REC" 2>/dev/null || true
+    stop_pid "$REC" 150
+    REC_RC=0; wait "$REC" 2>/dev/null || REC_RC=$?
+    REC=""
+  fi
 }
 trap 'stop_all' EXIT
 trap 'echo "run_stack.sh: interrupted" >&2; exit 130' INT TERM
@@ -73,17 +104,34 @@ echo "run_stack.sh: ROS_DOMAIN_ID=$DOMAIN; map $MAP; curriculum $CURRICULUM; see
   "logs and results in $OUT" >&2
 start=$(date +%s.%N)
 common=(--seed "$SEED" --trial "$TRIAL" --out "$OUT" --domain-id "$DOMAIN")
+if [ "$RECORD" = 1 ]; then  # not in PIDS: stopped after the nodes
+  rec_cmd=("$ROOT/.venv/bin/recorder")
+  [ -x "${rec_cmd[0]}" ] || rec_cmd=("$ROOT/.venv/bin/python" -m prospective_repair.nodes.recorder)
+  "${rec_cmd[@]}" --ros-args --params-file "$ROOT/config/recorder.yaml" -p "output:=$BAG" \
+    >"$OUT/recorder.log" 2>&1 &
+  REC=$!
+  echo "run_stack.sh: recording to $BAG" >&2
+fi
 "$HERE/run_sim.sh" --map "$MAP" --curriculum "$CURRICULUM" --learning "$LEARNING" \
   "${common[@]}" >"$OUT/sim.log" 2>&1 &
 SIM=$!; PIDS+=("$SIM")
 "$HERE/run_learner.sh" --learning "$LEARNING" "${common[@]}" >"$OUT/learner.log" 2>&1 &
 LEARNER=$!; PIDS+=("$LEARNER")
+echo "gridworld_sim $SIM learner $LEARNER${REC:+ recorder $REC}" > "$OUT/pids"
+# The run starts with the teacher's first command: start it once the recorder has matched the
+# simulator and the learner (a message published before that would not reach the bag).
+sleep 2
+if [ -n "$REC" ] && ! kill -0 "$REC" 2>/dev/null; then
+  echo "run_stack.sh: the recorder exited early; its log: $OUT/recorder.log" >&2
+  tail -n 5 "$OUT/recorder.log" >&2 || true
+  REC=""; exit 1
+fi
 teacher_args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}")
 [ -z "$EPISODES" ] || teacher_args+=(--episodes "$EPISODES")
 "$HERE/run_teacher.sh" "${teacher_args[@]}" \
   > >(tee "$OUT/summary.txt") 2> >(tee "$OUT/teacher.log" >&2) &
 TEACHER=$!; PIDS+=("$TEACHER")
-echo "gridworld_sim $SIM learner $LEARNER teacher $TEACHER" > "$OUT/pids"
+echo "gridworld_sim $SIM learner $LEARNER teacher $TEACHER${REC:+ recorder $REC}" > "$OUT/pids"
 
 # Wait for the teacher to finish the curriculum; fail if a node dies first.
 while kill -0 "$TEACHER" 2>/dev/null; do
@@ -95,6 +143,11 @@ while kill -0 "$TEACHER" 2>/dev/null; do
       exit 1
     fi
   done
+  if [ -n "$REC" ] && ! kill -0 "$REC" 2>/dev/null; then
+    echo "run_stack.sh: the recorder (pid $REC) exited early; its log: $OUT/recorder.log" >&2
+    tail -n 5 "$OUT/recorder.log" >&2 || true
+    exit 1
+  fi
   sleep 0.5
 done
 rc=0; wait "$TEACHER" || rc=$?
@@ -105,7 +158,8 @@ fi
 stop_all
 end=$(date +%s.%N)
 WALL="$(awk -v a="$start" -v b="$end" 'BEGIN {printf "%.1f", b - a}')"
-"$ROOT/.venv/bin/python" - "$OUT" "$WALL" <<'EOF'
+status=0
+"$ROOT/.venv/bin/python" - "$OUT" "$WALL" <<'EOF' || status=$?
 import json, sys
 from pathlib import Path
 out, wall = Path(sys.argv[1]), float(sys.argv[2])
@@ -124,3 +178,18 @@ print(f"wall time {wall:.1f} s for {t['agent_steps']} agent steps "
 ok = t['episodes'] == t['budget'] and lr.get('gaps', 1) == 0
 sys.exit(0 if ok else 1)
 EOF
+if [ "$RECORD" = 1 ]; then
+  tail -n 1 "$OUT/recorder.log" >&2 || true
+  if [ "$REC_RC" != 0 ]; then
+    echo "run_stack.sh: the recorder exited with $REC_RC; its log: $OUT/recorder.log" >&2
+    exit 1
+  fi
+  an=("$ROOT/.venv/bin/prospective-analyze")
+  [ -x "${an[0]}" ] || an=("$ROOT/.venv/bin/python" -m prospective_repair.bag.analyze)
+  arc=0
+  "${an[@]}" "$BAG" --out "$OUT/learning_curve_bag.png" | tee "$OUT/bag_summary.txt" \
+    || arc=$?
+  [ "$arc" -eq 0 ] || { echo "run_stack.sh: prospective-analyze failed on $BAG" >&2; exit 1; }
+  echo "bag: $BAG (summary in $OUT/bag_summary.txt)"
+fi
+exit "$status"

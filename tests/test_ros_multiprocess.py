@@ -145,7 +145,8 @@ def test_run_stack_matches_the_batch_run(small_inputs, procs, domain):
     stack = procs.start([str(SCRIPTS / 'run_stack.sh'), '--map', str(small_inputs['map']),
                          '--curriculum', str(small_inputs['curriculum']),
                          '--learning', str(small_inputs['learning']), '--seed', str(seed),
-                         '--out', str(out), '--domain-id', str(domain)],
+                         '--out', str(out), '--domain-id', str(domain),
+                         '--bag', str(out.parent / 'run.mcap')],
                         out.parent / 'run_stack.log', env=script_env())
     try:
         stack.wait(150)

@@ -147,8 +147,8 @@ def test_learner_code_never_names_the_world_or_its_hidden_state():
     names |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     assert not names & HIDDEN_NAMES, names & HIDDEN_NAMES
     imports = core_imports(tree)
-    assert set(imports) <= {'core.config', 'core.gridmap', 'core.repair', 'core.seeding', '',
-                            'common'}
+    assert set(imports) <= {'core.checkpoint', 'core.config', 'core.gridmap', 'core.repair',
+                            'core.seeding', '', 'common'}
     assert imports['core.gridmap'] == {'ACTION_DELTAS'}  # what the four actions mean, no map
     assert imports['core.seeding'] == {'AGENT', 'stream'}
     common_imports = core_imports(ast.parse((NODES_DIR / 'common.py').read_text('utf-8')))

@@ -13,6 +13,13 @@ drawn twice; gaps and repeats are logged and counted. Learner events go to
 ``learner_events``, one message per episode, and, throttled, the greedy policy pi and the
 contingencies to ``policy_markers``. At exit it writes ``learner.json`` and
 ``learner_policy.npz`` to ``out_dir``.
+
+Checkpoints (``core.checkpoint``): with ``checkpoint_path`` set, the learner's schema (Q tables,
+contingencies, stage, RNG state, ...) is saved atomically every ``checkpoint_every`` episodes,
+after that episode's report, and at shutdown; the file it replaces is kept as
+``<checkpoint_path>.prev``. With ``resume:=true`` the node starts from the checkpoint (or, if
+that one is truncated or corrupt, from the ``.prev`` one, with a warning); if neither can be
+used it refuses to start with one line saying why and exits with code 2.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from . import common
 from .common import BadMessage, Param
+from ..core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..core.config import ConfigError
 from ..core.gridmap import ACTION_DELTAS
 from ..core.repair import ProspectiveLearner
@@ -55,6 +63,12 @@ PARAMS = [
     Param('action_topic', 'action', 'actions out (Int32MultiArray)'),
     Param('events_topic', 'learner_events', 'events out (String, JSON)'),
     Param('policy_topic', 'policy_markers', 'pi and contingencies out (MarkerArray, latched)'),
+    Param('checkpoint_path', '', "learner checkpoint file, saved atomically (the one it "
+          "replaces kept as <file>.prev); '' = no checkpoints"),
+    Param('checkpoint_every', 0, 'save the checkpoint every this many episodes (after the '
+          "episode's report) and at shutdown; 0 = only at shutdown", 0, None),
+    Param('resume', False, 'start from checkpoint_path (or its .prev if it is truncated or '
+          'corrupt); refuse to start (exit 2) if neither can be used'),
 ]
 LEARNING_SECTIONS = ('world', 'q_learning', 'repair')
 
@@ -99,6 +113,10 @@ class LearnerNode(Node):
         self.in_episode = False
         self.expect = (0, 0)  # (episode, step) of the next observation within an episode
         self.events_sent = 0
+        self.resumed: dict | None = None
+        self.checkpoints = 0
+        if prm['resume']:
+            self._resume()
         self.counts = {'observations': 0, 'actions': 0, 'episodes': 0, 'gaps': 0,
                        'missing_observations': 0, 'duplicates': 0, 'stale': 0,
                        'restarts': 0, 'cut_episodes': 0, 'late_joins': 0}
@@ -109,6 +127,41 @@ class LearnerNode(Node):
         self.timer = self.create_timer(0.5, self._tick)
         self.get_logger().info(f'seed {prm["seed"]} trial {prm["trial"]}; waiting for '
                                f'observations on {self.obs_sub.topic_name!r}')
+
+    def _resume(self) -> None:
+        path = self.prm['checkpoint_path']
+        if not path:
+            raise ConfigError('resume is true but checkpoint_path is empty')
+        try:
+            ck = load_checkpoint(path, self.cfg, self.rng)
+        except CheckpointError as exc:
+            raise ConfigError(f'cannot resume: {exc}') from None
+        for why in ck.refused:
+            self.get_logger().warning(f'checkpoint refused: {why}; using {ck.path.name}')
+        self.learner = ck.learner
+        self.shape = (ck.learner.width, ck.learner.height, ck.learner.n_indicators)
+        self.events_sent = int(ck.extra.get('events_sent', len(ck.learner.events)))
+        self.visited = set(ck.extra.get('visited', ()))
+        self.resumed = {'path': str(ck.path), 'episode': int(ck.learner.episode),
+                        'stage': int(ck.learner.stage), 'mode': ck.learner.mode,
+                        'contingencies': len(ck.learner.contingencies),
+                        'refused': list(ck.refused)}
+        self.get_logger().info(f'resumed from {ck.path}: episode {ck.learner.episode}, stage '
+                               f'{ck.learner.stage}, mode {ck.learner.mode}, '
+                               f'{len(ck.learner.contingencies)} contingencies')
+
+    def save_checkpoint(self) -> None:
+        """Save the learner to checkpoint_path (atomically); a failure is logged, not fatal."""
+        path = self.prm['checkpoint_path']
+        if not path or self.learner is None:
+            return
+        try:
+            save_checkpoint(self.learner, path, extra={'events_sent': self.events_sent,
+                                                       'visited': sorted(self.visited)})
+        except OSError as exc:
+            self.get_logger().error(f'could not write the checkpoint {path}: {exc}')
+            return
+        self.checkpoints += 1
 
     def _apply_params(self, changed) -> None:
         for p in changed:
@@ -184,6 +237,9 @@ class LearnerNode(Node):
             self.answered = False
             self.counts['episodes'] += 1
             self._publish_report(p.episode)
+            every = self.prm['checkpoint_every']
+            if every and (self.learner.episode + 1) % every == 0:
+                self.save_checkpoint()
             self._maybe_publish_policy()
             return
         self.in_episode = True
@@ -287,9 +343,11 @@ class LearnerNode(Node):
                 **self.counts, 'bad_messages': dict(self.bad.counts),
                 'summary': None if lr is None else lr.summary(),
                 'events': [] if lr is None else lr.events,
-                'stage': None if lr is None else lr.stage}
+                'stage': None if lr is None else lr.stage,
+                'resumed': self.resumed, 'checkpoints_written': self.checkpoints}
 
     def close(self) -> None:
+        self.save_checkpoint()
         out = self.prm['out_dir']
         if not out:
             return
