@@ -38,7 +38,7 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import ColorRGBA, Float64MultiArray, Int32MultiArray, MultiArrayDimension
@@ -606,6 +606,39 @@ def spin_until(executor, done, context=None) -> None:
     ctx = context or rclpy.get_default_context()
     while ctx.ok() and not done.done():
         executor.spin_until_future_complete(done, timeout_sec=SPIN_TIMEOUT_S)
+
+
+def run_node(args: list[str] | None, name: str, description: str, params_fn, make_node,
+             refuse: tuple[type[BaseException], ...]) -> int:
+    """The Jazzy ``main`` (ros2/demos ``talker.py``) shared by the nodes: init, build, spin with a
+    timeout until the node is done, then ``close()`` (if it has one), destroy and shut down. An
+    exception of a ``refuse`` type while building is a bad input: one fatal line, exit 2."""
+    code = handle_cli(args, name, description, params_fn)
+    if code is not None:
+        return code
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        executor = make_executor()
+        executor.add_node(node)
+        spin_until(executor, node.done)
+    except refuse as exc:
+        rclpy.logging.get_logger(name).fatal(f'refusing to start: {exc}')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A signal shut the context down while the node was starting: a clean stop too.
+    finally:
+        if node is not None:
+            if hasattr(node, 'close'):
+                node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
 
 
 # -- markers and map frame --------------------------------------------------------------------

@@ -28,8 +28,6 @@ import os
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
@@ -363,31 +361,7 @@ class LearnerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    code = common.handle_cli(args, NODE_NAME, DESCRIPTION, all_params)
-    if code is not None:
-        return code
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = LearnerNode()
-        executor = common.make_executor()
-        executor.add_node(node)
-        common.spin_until(executor, node.done)
-    except ConfigError as exc:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'refusing to start: {exc}')
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while the node was starting: a clean stop too.
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, LearnerNode, (ConfigError,))
 
 
 if __name__ == '__main__':

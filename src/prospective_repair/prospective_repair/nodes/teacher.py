@@ -19,8 +19,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray, String
@@ -300,30 +298,8 @@ def _fmt(v: float | None, digits: int) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
-    code = common.handle_cli(args, NODE_NAME, DESCRIPTION, all_params)
-    if code is not None:
-        return code
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TeacherNode()
-        executor = common.make_executor()
-        executor.add_node(node)
-        common.spin_until(executor, node.done)
-    except (ConfigError, MapError) as exc:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'refusing to start: {exc}')
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-        # A signal shut the context down while the node was starting: a clean stop too.
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, TeacherNode,
+                           (ConfigError, MapError))
 
 
 if __name__ == '__main__':
