@@ -15,6 +15,8 @@ gridworld_sim:
     log_period: 10.0          # s between progress lines (0 = none)
     stop_after_steps: 0       # exit after this many agent steps (0 = never; for benches)
     out_dir: ''               # folder for sim.json at exit ('' = none)
+    cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
+                              #   '' = the OS decides (run_stack.sh sets it)
     frame_id: map             # frame of the map and the markers
     observation_topic: observation
     action_topic: action

@@ -7,6 +7,8 @@ learner:
     seed: 0                   # root seed; Q init and exploration come from its stream AGENT
     trial: 0                  # trial index of the seed streams
     out_dir: ''               # folder for learner.json and learner_policy.npz at exit
+    cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
+                              #   '' = the OS decides (run_stack.sh sets it)
     policy_marker_period: 2.0 # s between policy_markers (0 = never)
     log_period: 10.0          # s between progress lines (0 = none)
     idle_log_period: 5.0      # s without an observation before "waiting for the simulator"

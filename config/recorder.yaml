@@ -4,6 +4,8 @@
 recorder:
   ros__parameters:
     output: ''                # bag file; '' = <bags_dir>/<run_id>.mcap
+    cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
+                              #   '' = the OS decides (run_stack.sh sets it)
     bags_dir: ''              # '' = the checkout's bags/ (git ignores all but sample*.mcap)
     run_id: ''                # '' = run_YYYY_MM_DD-HH_MM_SS
     # The project's topics (relative names; their types and QoS are fixed by the nodes).

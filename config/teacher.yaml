@@ -10,6 +10,8 @@ teacher:
     episodes: 0               # episode budget; 0 = the curriculum's `episodes`
     exit_when_done: true      # exit once the budget is spent
     out_dir: ''               # folder for teacher.json at the end ('' = none)
+    cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
+                              #   '' = the OS decides (run_stack.sh sets it)
     log_period: 10.0          # s between progress lines (0 = none)
     command_topic: command
     stats_topic: episode_stats

@@ -2,10 +2,12 @@
 # Start the gridworld_sim node alone (issue 4). Same options in run_teacher.sh and run_learner.sh,
 # so the three nodes can run in three terminals; run_stack.sh starts all three.
 #   launch_scripts/run_sim.sh [--map F] [--curriculum F] [--seed N] [--trial N] [--learning F]
-#                             [--out DIR] [--domain-id N] [-- MORE_ROS_ARGS...]
+#                             [--out DIR] [--domain-id N] [--cpus LIST] [-- MORE_ROS_ARGS...]
 # The node reads config/gridworld_sim.yaml, then the options above as -p overrides, then anything
 # after `--` (e.g. `-- -p marker_rate:=0`). ROS_DOMAIN_ID: --domain-id, else $ROS_DOMAIN_ID,
 # else 42; discovery stays on localhost. The node runs in the foreground (exec) until Ctrl-C.
+# --cpus LIST pins the node's threads ('0', '0,1', '1-3'; the cpus parameter). Fast DDS reads
+# config/fastdds_profile.xml unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 NODE=gridworld_sim
@@ -19,14 +21,18 @@ while [ $# -gt 0 ]; do
     --learning) params+=(-p "learning_config:=$(realpath "$2")"); shift 2 ;;
     --out) mkdir -p "$2"; params+=(-p "out_dir:=$(realpath "$2")"); shift 2 ;;
     --domain-id) export ROS_DOMAIN_ID="$2"; shift 2 ;;
+    --cpus) params+=(-p "cpus:=$2"); shift 2 ;;
     --) shift; params+=("$@"); break ;;
-    -h|--help) sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_sim.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 [ -n "${PROSPECTIVE_REPAIR_SETUP_DONE:-}" ] || "$ROOT/launch_scripts/setup.sh" >&2
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# Fast DDS tuned for the lock step (config/fastdds_profile.xml), unless a profile is set.
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$ROOT/config/fastdds_profile.xml}"
 if [ -x "$ROOT/.venv/bin/$NODE" ]; then cmd=("$ROOT/.venv/bin/$NODE")
 else cmd=("$ROOT/.venv/bin/python" -m "prospective_repair.nodes.$NODE"); fi
-echo "$NODE: ROS_DOMAIN_ID=$ROS_DOMAIN_ID, localhost discovery" >&2
+echo "$NODE: ROS_DOMAIN_ID=$ROS_DOMAIN_ID, localhost discovery, Fast DDS profile" \
+  "$FASTRTPS_DEFAULT_PROFILES_FILE" >&2
 exec "${cmd[@]}" --ros-args --params-file "$ROOT/config/$NODE.yaml" "${params[@]}"

@@ -5,12 +5,17 @@
 # summary. Node logs and results (teacher.json, learner.json, sim.json) go to --out.
 #   launch_scripts/run_stack.sh [--map F] [--curriculum F] [--seed N] [--trial N] [--learning F]
 #                               [--episodes N] [--out DIR] [--domain-id N]
-#                               [--bag FILE | --no-record]
+#                               [--bag FILE | --no-record] [--cpu N | --no-pin]
 # The recorder (issue 5) records every topic to bags/run_YYYY_MM_DD-HH_MM_SS.mcap (or --bag
 # FILE, which must not exist yet); --no-record runs without it. Sim, learner and recorder start
 # first, the teacher ~2 s later (so the recorder has matched them); at the end the nodes stop,
 # then the recorder (SIGTERM: it finishes the MCAP), then prospective-analyze summarises the bag
 # (learning curve: --out/learning_curve_bag.png). Ctrl-C / SIGTERM stops everything the same way.
+# Placement: gridworld_sim and learner share one core (--cpu N, default the first this shell may
+# use): in lock step only one of them works at a time, and on a shared core a message wakes its
+# reader without a cross-core wake-up (about twice the steps/s here; launch_scripts/bench_ros.sh
+# measures it). The teacher and the recorder get the other cores. --no-pin leaves it to the OS.
+# Fast DDS reads config/fastdds_profile.xml unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
 # Defaults: the paper map, config/curriculum/paper.yaml, seed 0, trial 0, config/learning.yaml,
 # the curriculum's episode budget, --out results/ros_stack. The per-episode rewards equal
 # `prospective-experiment --method prospective --trials 1` with the same seed and inputs.
@@ -19,7 +24,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 HERE="$ROOT/launch_scripts"
 OUT="$ROOT/results/ros_stack"
 MAP=""; CURRICULUM=""; LEARNING=""; SEED=0; TRIAL=0; EPISODES=""; DOMAIN=""
-RECORD=1; BAG=""
+RECORD=1; BAG=""; PIN=1; CPU=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --map) MAP="$2"; shift 2 ;;
@@ -32,7 +37,9 @@ while [ $# -gt 0 ]; do
     --domain-id) DOMAIN="$2"; shift 2 ;;
     --bag) BAG="$2"; shift 2 ;;
     --no-record) RECORD=0; shift ;;
-    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --cpu) CPU="$2"; shift 2 ;;
+    --no-pin) PIN=0; shift ;;
+    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -61,6 +68,22 @@ CURRICULUM="$(realpath "${CURRICULUM:-$ROOT/config/curriculum/paper.yaml}")"
 LEARNING="$(realpath "${LEARNING:-$ROOT/config/learning.yaml}")"
 mkdir -p "$OUT"
 OUT="$(realpath "$OUT")"
+
+# Placement (see the top): the lock-step pair on one core, the teacher and recorder elsewhere.
+LOCKSTEP_CPUS=""; OTHER_CPUS=""
+if [ "$PIN" = 1 ]; then
+  allowed=$("$ROOT/.venv/bin/python" -c \
+    'import os; print(" ".join(map(str, sorted(os.sched_getaffinity(0)))))')
+  CPU="${CPU:-${allowed%% *}}"
+  if ! [[ " $allowed " == *" $CPU "* ]]; then
+    echo "run_stack.sh: --cpu $CPU is not a CPU this shell may use (${allowed// /, })" >&2; exit 2
+  fi
+  others=$(for c in $allowed; do [ "$c" = "$CPU" ] || echo "$c"; done | paste -sd, -)
+  LOCKSTEP_CPUS="$CPU"; OTHER_CPUS="${others:-$CPU}"
+elif [ -n "$CPU" ]; then
+  echo "run_stack.sh: --cpu and --no-pin exclude each other" >&2; exit 2
+fi
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$ROOT/config/fastdds_profile.xml}"
 rm -f "$OUT/teacher.json" "$OUT/learner.json" "$OUT/sim.json" "$OUT/pids"
 
 # A domain id no other run holds: the same lock files as prospective_repair.nodes.common.
@@ -104,18 +127,27 @@ echo "run_stack.sh: ROS_DOMAIN_ID=$DOMAIN; map $MAP; curriculum $CURRICULUM; see
   "logs and results in $OUT" >&2
 start=$(date +%s.%N)
 common=(--seed "$SEED" --trial "$TRIAL" --out "$OUT" --domain-id "$DOMAIN")
+lockstep_pin=(); other_pin=(); rec_pin=()
+if [ -n "$LOCKSTEP_CPUS" ]; then
+  lockstep_pin=(--cpus "$LOCKSTEP_CPUS"); other_pin=(--cpus "$OTHER_CPUS")
+  rec_pin=(-p "cpus:=$OTHER_CPUS")
+  echo "run_stack.sh: gridworld_sim and learner on CPU $LOCKSTEP_CPUS, teacher and recorder" \
+    "on $OTHER_CPUS" >&2
+fi
 if [ "$RECORD" = 1 ]; then  # not in PIDS: stopped after the nodes
   rec_cmd=("$ROOT/.venv/bin/recorder")
   [ -x "${rec_cmd[0]}" ] || rec_cmd=("$ROOT/.venv/bin/python" -m prospective_repair.nodes.recorder)
   "${rec_cmd[@]}" --ros-args --params-file "$ROOT/config/recorder.yaml" -p "output:=$BAG" \
+    "${rec_pin[@]}" \
     >"$OUT/recorder.log" 2>&1 &
   REC=$!
   echo "run_stack.sh: recording to $BAG" >&2
 fi
 "$HERE/run_sim.sh" --map "$MAP" --curriculum "$CURRICULUM" --learning "$LEARNING" \
-  "${common[@]}" >"$OUT/sim.log" 2>&1 &
+  "${common[@]}" "${lockstep_pin[@]}" >"$OUT/sim.log" 2>&1 &
 SIM=$!; PIDS+=("$SIM")
-"$HERE/run_learner.sh" --learning "$LEARNING" "${common[@]}" >"$OUT/learner.log" 2>&1 &
+"$HERE/run_learner.sh" --learning "$LEARNING" "${common[@]}" "${lockstep_pin[@]}" \
+  >"$OUT/learner.log" 2>&1 &
 LEARNER=$!; PIDS+=("$LEARNER")
 echo "gridworld_sim $SIM learner $LEARNER${REC:+ recorder $REC}" > "$OUT/pids"
 # The run starts with the teacher's first command: start it once the recorder has matched the
@@ -126,7 +158,7 @@ if [ -n "$REC" ] && ! kill -0 "$REC" 2>/dev/null; then
   tail -n 5 "$OUT/recorder.log" >&2 || true
   REC=""; exit 1
 fi
-teacher_args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}")
+teacher_args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}" "${other_pin[@]}")
 [ -z "$EPISODES" ] || teacher_args+=(--episodes "$EPISODES")
 "$HERE/run_teacher.sh" "${teacher_args[@]}" \
   > >(tee "$OUT/summary.txt") 2> >(tee "$OUT/teacher.log" >&2) &

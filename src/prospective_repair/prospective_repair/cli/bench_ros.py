@@ -1,19 +1,24 @@
 """``python -m prospective_repair.cli.bench_ros``: speed of the ROS 2 stack across processes.
 
-Three measurements, alternated ``--repeats`` times in one run so that all see the same machine:
+Two measurements, each in up to four configurations, all alternated ``--repeats`` times in one
+run so that every number sees the same machine:
 
 - ``pingpong``: a bare rclpy ping-pong between two processes: one publishes an observation-sized
   ``Float64MultiArray`` (the same labelled layout and length), the other answers each with an
-  action-sized ``Int32MultiArray``; round trips per second. Same QoS, executor, spin loop and
-  pre-serialized bytes as the nodes (``nodes.common``): the fastest way found here.
-- ``pingpong_objects``: the same with rclpy message objects, for reference.
+  action-sized ``Int32MultiArray``; round trips per second. Same QoS, EventsExecutor, spin loop
+  and pre-serialized bytes as the nodes (``nodes.common``): the fastest way found here.
 - ``sim_learner``: ``gridworld_sim`` and ``learner`` as two processes on the paper map in the
   first, all-open context (the learner acquiring pi), no teacher (``wait_for_command`` false):
   agent steps per second, from the simulator's own clock after a 1,000-step warm-up.
 
+Configurations (``--configs``): ``pinned`` puts both processes of a pair on one core
+(``--cpu``) and uses ``config/fastdds_profile.xml``, as ``run.sh`` does; ``os`` lets the OS place
+them, with the profile; ``pinned_fastdds_defaults`` and ``os_fastdds_defaults`` are the same
+without the profile. Each ratio compares the stack with the ping-pong of its own configuration.
+
 Each pair runs on its own ROS_DOMAIN_ID (reserved, see ``nodes.common.reserve_domain_id``) with
 localhost discovery. Prints one JSON object on stdout (medians, every repeat, the targets of
-issue 4 and whether they are met); progress goes to stderr.
+issue 4 and whether the ``pinned`` configuration meets them); progress goes to stderr.
 """
 
 from __future__ import annotations
@@ -38,11 +43,23 @@ def log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def ros_env(domain: int) -> dict[str, str]:
+def ros_env(domain: int, profile: str | None) -> dict[str, str]:
+    """The environment of one pair: its domain, localhost discovery, and the Fast DDS profile
+    (None: Fast DDS's defaults)."""
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+    if profile is not None:
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
     return env
+
+
+def on_cpu(cpu: int | None):
+    """A ``preexec_fn`` that pins the child (and every thread it starts) to ``cpu``."""
+    if cpu is None:
+        return None
+    return lambda: os.sched_setaffinity(0, {cpu})
 
 
 def stop(procs: list[subprocess.Popen]) -> None:
@@ -139,17 +156,18 @@ def run_role(role: str, count: int, raw: bool) -> int:
     return 0
 
 
-def pingpong(count: int, timeout: float, raw: bool) -> dict | None:
+def pingpong(count: int, timeout: float, cpu: int | None, profile: str | None) -> dict | None:
     from ..nodes.common import reserve_domain_id
     domain, fd = reserve_domain_id()
+    env = ros_env(domain, profile)
     cmd = [sys.executable, '-m', 'prospective_repair.cli.bench_ros', '--count', str(count),
-           *(['--raw'] if raw else []), '--role']
+           '--raw', '--role']
     procs = []
     try:
-        procs.append(subprocess.Popen([*cmd, 'pong'], env=ros_env(domain),
+        procs.append(subprocess.Popen([*cmd, 'pong'], env=env, preexec_fn=on_cpu(cpu),
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        ping = subprocess.Popen([*cmd, 'ping'], env=ros_env(domain), stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
+        ping = subprocess.Popen([*cmd, 'ping'], env=env, preexec_fn=on_cpu(cpu),
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         procs.append(ping)
         out, _ = ping.communicate(timeout=timeout)
         lines = [ln for ln in out.splitlines() if ln.startswith('{')]
@@ -163,25 +181,29 @@ def pingpong(count: int, timeout: float, raw: bool) -> dict | None:
 
 
 # -- simulator and learner ------------------------------------------------------------------------
-def sim_learner(steps: int, timeout: float, map_file: str) -> dict | None:
+def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
+                profile: str | None) -> dict | None:
+    """The two nodes; with ``cpu``, pinned there by their own ``cpus`` parameter."""
     from ..nodes.common import reserve_domain_id
     domain, fd = reserve_domain_id()
+    env = ros_env(domain, profile)
+    pin = [] if cpu is None else ['-p', f'cpus:={cpu}']
     procs = []
     with tempfile.TemporaryDirectory(prefix='bench_ros_') as out:
         try:
             sim_args = ['-p', 'wait_for_command:=false', '-p', f'stop_after_steps:={steps}',
-                        '-p', f'out_dir:={out}', '-p', 'log_period:=0.0']
+                        '-p', f'out_dir:={out}', '-p', 'log_period:=0.0', *pin]
             if map_file:
                 sim_args += ['-p', f'map_file:={map_file}']
             learner = subprocess.Popen(
                 [sys.executable, '-m', 'prospective_repair.nodes.learner', '--ros-args',
-                 '-p', 'log_period:=0.0'], env=ros_env(domain), stdout=subprocess.DEVNULL,
+                 '-p', 'log_period:=0.0', *pin], env=env, stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL)
             procs.append(learner)
             sim = subprocess.Popen(
                 [sys.executable, '-m', 'prospective_repair.nodes.gridworld_sim', '--ros-args',
-                 *sim_args], env=ros_env(domain), stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE, text=True)
+                 *sim_args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                text=True)
             procs.append(sim)
             _, err = sim.communicate(timeout=timeout)
             path = Path(out) / 'sim.json'
@@ -206,6 +228,15 @@ def sig(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else float(f'{x:.{digits}g}')
 
 
+CONFIGS = {  # name: (pinned to one core, with config/fastdds_profile.xml)
+    'pinned': (True, True),
+    'os': (False, True),
+    'pinned_fastdds_defaults': (True, False),
+    'os_fastdds_defaults': (False, False),
+}
+HEADLINE = 'pinned'  # what run.sh does
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog='bench_ros', description='Steps per second of gridworld_sim + learner across '
@@ -214,6 +245,10 @@ def main(argv: list[str] | None = None) -> int:
                    help='agent steps (and round trips) timed per repeat after the warm-up '
                         '(default 20000)')
     p.add_argument('--repeats', type=int, default=3, help='alternated repeats (default 3)')
+    p.add_argument('--configs', default=','.join(CONFIGS),
+                   help=f'comma-separated, from {", ".join(CONFIGS)} (default: all)')
+    p.add_argument('--cpu', type=int, default=None,
+                   help='the core of the pinned configurations (default: the first allowed)')
     p.add_argument('--map', default='', help='map for sim_learner (default: the paper map)')
     p.add_argument('--timeout', type=float, default=120.0, help='seconds per measurement')
     p.add_argument('--role', choices=('ping', 'pong'), help=argparse.SUPPRESS)
@@ -224,61 +259,97 @@ def main(argv: list[str] | None = None) -> int:
         return run_role(args.role, args.count, args.raw)
     if args.steps < 1 or args.repeats < 1:
         p.error('--steps and --repeats must be at least 1')
+    configs = [c.strip() for c in args.configs.split(',') if c.strip()]
+    unknown = [c for c in configs if c not in CONFIGS]
+    if unknown or not configs:
+        p.error(f'--configs: unknown {", ".join(unknown) or "(none given)"}; '
+                f'choose from {", ".join(CONFIGS)}')
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[0] if args.cpu is None else args.cpu
+    if cpu not in allowed:
+        p.error(f'--cpu {cpu} is not a CPU this process may use ({allowed})')
+    from ..core import paths
+    profile = str(paths.config_dir() / 'fastdds_profile.xml')
+    if not os.path.isfile(profile):
+        p.error(f'no Fast DDS profile at {profile}')
     import rclpy
     executor = 'EventsExecutor'
     try:
         from rclpy.experimental import EventsExecutor  # noqa: F401
     except ImportError:
         executor = 'SingleThreadedExecutor'
-    runs: dict[str, list] = {'pingpong': [], 'pingpong_objects': [], 'sim_learner': []}
-    cpu: dict[str, list] = {k: [] for k in runs}
+    runs = {c: {'pingpong': [], 'sim_learner': []} for c in configs}
+    cpu_us = {c: {'pingpong': [], 'sim_learner': []} for c in configs}
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     for r in range(args.repeats):
-        for name, raw in (('pingpong', True), ('pingpong_objects', False)):
-            log(f'repeat {r + 1}/{args.repeats}: {name}, {args.steps} round trips')
-            res = pingpong(args.steps, args.timeout, raw)
-            runs[name].append(None if res is None else res['round_trips_per_s'])
-            cpu[name].append(None if res is None else res['cpu_us'])
-            log(f'  {runs[name][-1] and round(runs[name][-1])} round trips/s')
-        log(f'repeat {r + 1}/{args.repeats}: sim_learner, {args.steps} steps')
-        res = sim_learner(WARMUP + args.steps, args.timeout, args.map)
-        runs['sim_learner'].append(None if res is None else res.get('steps_per_s_after_warmup'))
-        cpu['sim_learner'].append(None if res is None
-                                  else res.get('cpu_us_per_step_after_warmup'))
-        log(f'  {runs["sim_learner"][-1] and round(runs["sim_learner"][-1])} steps/s')
-    ping_m, obj_m, stack_m = (median(runs[k]) for k in runs)
-    ratio = None if not ping_m or stack_m is None else stack_m / ping_m
+        for c in configs:
+            pinned, with_profile = CONFIGS[c]
+            where = cpu if pinned else None
+            prof = profile if with_profile else None
+            log(f'repeat {r + 1}/{args.repeats}, {c}: pingpong, {args.steps} round trips')
+            res = pingpong(args.steps, args.timeout, where, prof)
+            runs[c]['pingpong'].append(None if res is None else res['round_trips_per_s'])
+            cpu_us[c]['pingpong'].append(None if res is None else res['cpu_us'])
+            log(f'  {_round(runs[c]["pingpong"][-1])} round trips/s')
+            log(f'repeat {r + 1}/{args.repeats}, {c}: sim_learner, {args.steps} steps')
+            res = sim_learner(WARMUP + args.steps, args.timeout, args.map, where, prof)
+            runs[c]['sim_learner'].append(
+                None if res is None else res.get('steps_per_s_after_warmup'))
+            cpu_us[c]['sim_learner'].append(
+                None if res is None else res.get('cpu_us_per_step_after_warmup'))
+            log(f'  {_round(runs[c]["sim_learner"][-1])} steps/s')
+    results = {}
+    for c in configs:
+        ping_m, stack_m = median(runs[c]['pingpong']), median(runs[c]['sim_learner'])
+        ratio = None if not ping_m or stack_m is None else stack_m / ping_m
+        results[c] = {
+            'pinned_to_cpu': cpu if CONFIGS[c][0] else None,
+            'fastdds_profile': profile if CONFIGS[c][1] else None,
+            'sim_learner_steps_per_s': sig(stack_m),
+            'pingpong_round_trips_per_s': sig(ping_m),
+            'ratio_to_pingpong': sig(ratio, 3),
+            'all': {k: [sig(x) for x in v] for k, v in runs[c].items()},
+            'cpu_us': {'per_round_trip_ping_side': sig(median(cpu_us[c]['pingpong']), 3),
+                       'per_step_sim_side': sig(median(cpu_us[c]['sim_learner']), 3)},
+            'met': _met(stack_m, ratio),
+        }
+    head = results.get(HEADLINE, results[configs[0]])
     out = {
         'bench': 'ros',
         'executor': executor,
-        'rclpy': getattr(rclpy, '__version__', None) or _dist_version('ros-rclpy'),
+        'rclpy': getattr(rclpy, '__version__', None) or _dist_version('ros-jazzy-rclpy'),
         'python': platform.python_version(),
-        'cpus': os.cpu_count(),
+        'cpus': len(allowed),
         'load_average_1min': {'start': sig(load0, 3), 'end': sig(os.getloadavg()[0], 3)},
         'steps_per_repeat': args.steps,
         'repeats': args.repeats,
-        'sim_learner_steps_per_s': sig(stack_m),
-        'pingpong_round_trips_per_s': sig(ping_m),
-        'ratio_to_pingpong': sig(ratio, 3),
-        'pingpong_objects_round_trips_per_s': sig(obj_m),
-        'all': {k: [sig(x) for x in v] for k, v in runs.items()},
-        'cpu_us': {'per_round_trip_ping_side': sig(median(cpu['pingpong']), 3),
-                   'per_round_trip_ping_side_objects': sig(median(cpu['pingpong_objects']), 3),
-                   'per_step_sim_side': sig(median(cpu['sim_learner']), 3)},
+        'headline_config': HEADLINE if HEADLINE in results else configs[0],
+        'sim_learner_steps_per_s': head['sim_learner_steps_per_s'],
+        'pingpong_round_trips_per_s': head['pingpong_round_trips_per_s'],
+        'ratio_to_pingpong': head['ratio_to_pingpong'],
+        'configs': results,
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
-                 'way found); pingpong_objects: rclpy message objects; sim_learner: the paper '
-                 'map, all doors open, the learner acquiring pi, no teacher',
+                 'way found); sim_learner: the paper map, all doors open, the learner acquiring '
+                 'pi, no teacher; each ratio is against the ping-pong of the same configuration',
         'targets': TARGETS,
-        'met': {
-            'steps_per_s': stack_m is not None and stack_m >= TARGETS['steps_per_s_min'],
-            'ratio_to_pingpong': ratio is not None
-            and ratio >= TARGETS['ratio_to_pingpong_min'],
-        },
+        'met': head['met'],
         'wall_s': round(time.perf_counter() - t0, 1),
     }
     print(json.dumps(out, indent=1))
-    return 0 if ping_m is not None and stack_m is not None else 1
+    return 0 if all(r['sim_learner_steps_per_s'] is not None
+                    and r['pingpong_round_trips_per_s'] is not None
+                    for r in results.values()) else 1
+
+
+def _met(steps: float | None, ratio: float | None) -> dict[str, bool]:
+    return {'steps_per_s': steps is not None and steps >= TARGETS['steps_per_s_min'],
+            'ratio_to_pingpong': ratio is not None
+            and ratio >= TARGETS['ratio_to_pingpong_min']}
+
+
+def _round(x: float | None) -> int | None:
+    return None if x is None else round(x)
 
 
 def _dist_version(name: str) -> str | None:

@@ -168,7 +168,8 @@ def encode_observation(seq: int, stage: int, width: int, height: int, p: Percept
 
 class WireFormat:
     """A ``Float64MultiArray`` or ``Int32MultiArray`` with a fixed labelled layout: the CDR
-    bytes up to the data, computed once by rclpy, then the packed values."""
+    bytes up to the data, computed once by rclpy, then the packed values. ``decode`` reads a
+    message of exactly this layout with one comparison and one unpack."""
 
     def __init__(self, msg_type: type, fields: tuple[str, ...]):
         self.msg_type = msg_type
@@ -177,15 +178,27 @@ class WireFormat:
         template = msg_type(layout=labelled_layout(fields), data=array(self.typecode, [0] * n))
         raw = serialize_message(template)
         endian = '<' if raw[1] == 1 else '>'
-        self._pack = struct.Struct(f'{endian}{n}{self.typecode}').pack
-        self.prefix = raw[:len(raw) - struct.calcsize(f'{n}{self.typecode}')]
+        values = struct.Struct(f'{endian}{n}{self.typecode}')
+        self._pack = values.pack
+        self._unpack_from = values.unpack_from
+        self.size = len(raw)
+        self.prefix = raw[:len(raw) - values.size]
         probe = tuple(range(1, n + 1))
         back = deserialize_message(self.encode(probe), msg_type)
         if tuple(back.data) != probe or back.layout.dim[0].label != ','.join(fields):
             raise RuntimeError(f'hand-serialized {msg_type.__name__} does not round-trip')
+        if self.decode(self.encode(probe)) != probe:
+            raise RuntimeError(f'hand-deserialized {msg_type.__name__} does not round-trip')
 
     def encode(self, values) -> bytes:
         return self.prefix + self._pack(*values)
+
+    def decode(self, buf: bytes) -> tuple | None:
+        """The values of ``buf`` if it is this layout byte for byte up to the data, else None
+        (then ``multiarray_values`` reads it)."""
+        if len(buf) == self.size and buf.startswith(self.prefix):
+            return self._unpack_from(buf, len(self.prefix))
+        return None
 
 
 def multiarray_values(buf: bytes, msg_type: type) -> list:
@@ -211,6 +224,35 @@ def multiarray_values(buf: bytes, msg_type: type) -> list:
     return list(deserialize_message(buf, msg_type).data)
 
 
+class ObservationReader:
+    """``decode_observation`` for serialized observations, with a ``WireFormat`` fast path for
+    each indicator count (what ``gridworld_sim`` sends); any other layout is read in full."""
+
+    def __init__(self):
+        wires = (WireFormat(Float64MultiArray, observation_fields(k))
+                 for k in range(MAX_INDICATORS + 1))
+        self._by_size = {w.size: w for w in wires}
+
+    def __call__(self, buf: bytes) -> Observation:
+        wire = self._by_size.get(len(buf))
+        v = None if wire is None else wire.decode(buf)
+        return observation_from_values(multiarray_values(buf, Float64MultiArray) if v is None
+                                       else v)
+
+
+class ActionReader:
+    """``decode_action`` for serialized actions of one world, with a ``WireFormat`` fast path."""
+
+    def __init__(self, width: int, height: int, n_indicators: int, n_actions: int = 4):
+        self.wire = WireFormat(Int32MultiArray, ACTION_FIELDS)
+        self.world = (width, height, n_indicators, n_actions)
+
+    def __call__(self, buf: bytes) -> ActionRequest:
+        v = self.wire.decode(buf)
+        return action_from_values(multiarray_values(buf, Int32MultiArray) if v is None else v,
+                                  *self.world)
+
+
 def _integral(name: str, v: float, lo: int, hi: int = _MAX_INT) -> int:
     if not math.isfinite(v):
         raise BadMessage(f'{name} is {v!r}, not a finite number')
@@ -229,30 +271,34 @@ def decode_observation(msg) -> Observation:
         v = multiarray_values(msg, Float64MultiArray)
     else:
         v = msg.data.tolist() if isinstance(msg.data, array) else [float(a) for a in msg.data]
+    return observation_from_values(v)
+
+
+_BITS = frozenset((0, 1))
+
+
+def observation_from_values(v: list[float] | tuple[float, ...]) -> Observation:
+    """An ``Observation`` from its values (floats, ``observation_fields`` order), validated."""
     n = len(v)
     if not _N_OBS <= n <= _N_OBS + MAX_INDICATORS:
         raise BadMessage(f'observation has {n} values, expected {_N_OBS} + 0..{MAX_INDICATORS} '
                          f'indicators ({",".join(OBSERVATION_FIELDS)},indicator_...)')
-    # The fast path: one pass of cheap checks; any doubt goes to the field-by-field check,
-    # which names the problem.
-    reward = v[8]
-    ints = v[:8] + v[9:]
-    try:
-        iv = [int(a) for a in ints]
-    except (ValueError, OverflowError):  # NaN or infinity
+    # The fast path: a few cheap checks in C; any doubt goes to the field-by-field check, which
+    # names the problem.
+    head, tail, reward = v[:8], v[9:], v[8]
+    if not (all(map(float.is_integer, head)) and all(map(float.is_integer, tail))
+            and -1e300 < reward < 1e300):
         return _decode_observation_checked(v)
-    if iv != ints or not -1e300 < reward < 1e300:
-        return _decode_observation_checked(v)
-    seq, episode, step, stage, width, height, x, y, start, end, goal, bumped, watched = iv[:13]
-    bits = tuple(iv[13:])
+    seq, episode, step, stage, width, height, x, y = map(int, head)
+    start, end, goal, bumped, watched, *bits = map(int, tail)
     if (seq < 0 or episode < 0 or step < 0 or stage < 0 or not 0 <= x < width
-            or not 0 <= y < height or not 0 <= start <= 1 or not 0 <= end <= 1
-            or not 0 <= goal <= 1 or not 0 <= bumped <= 1 or not -1 <= watched <= 1
-            or any(b != 0 and b != 1 for b in bits) or max(iv[:8]) > _MAX_INT
+            or not 0 <= y < height or not _BITS.issuperset(bits) or not -1 <= watched <= 1
+            or not _BITS.issuperset((start, end, goal, bumped))
+            or max(seq, episode, step, stage, width, height) > _MAX_INT
             or (start and (step or end)) or (goal and not end)):
         return _decode_observation_checked(v)
-    p = Percept(x=x, y=y, indicators=bits, reward=reward, episode_start=bool(start),
-                episode_end=bool(end), reached_goal=bool(goal), bumped=bool(bumped),
+    p = Percept(x=x, y=y, indicators=tuple(bits), reward=reward, episode_start=start == 1,
+                episode_end=end == 1, reached_goal=goal == 1, bumped=bumped == 1,
                 watched=watched, episode=episode, step=step)
     return Observation(seq=seq, stage=stage, width=width, height=height, percept=p)
 
@@ -295,16 +341,22 @@ def decode_action(msg, width: int, height: int, n_indicators: int,
     """Validate an action (a message, or its serialized bytes) against the world's size;
     raise BadMessage."""
     d = multiarray_values(msg, Int32MultiArray) if isinstance(msg, bytes) else msg.data
+    return action_from_values(d, width, height, n_indicators, n_actions)
+
+
+def action_from_values(d, width: int, height: int, n_indicators: int,
+                       n_actions: int = 4) -> ActionRequest:
+    """An ``ActionRequest`` from its values (``ACTION_FIELDS`` order), validated."""
     if len(d) != len(ACTION_FIELDS):
         raise BadMessage(f'action has {len(d)} values, expected {len(ACTION_FIELDS)} '
                          f'({",".join(ACTION_FIELDS)})')
-    seq, episode, step, action, wx, wy, wb = (int(v) for v in d)
+    seq, episode, step, action, wx, wy, wb = map(int, d)
     if seq < 0 or episode < 0 or step < 0:
         raise BadMessage(f'negative counter: seq {seq}, episode {episode}, step {step}')
     if not 0 <= action < n_actions:
         raise BadMessage(f'unknown action {action} (expected 0..{n_actions - 1}: up, down, '
                          'left, right)')
-    if (wx, wy, wb) == (-1, -1, -1):
+    if wx == -1 and wy == -1 and wb == -1:
         return ActionRequest(seq, episode, step, action, None)
     if not (0 <= wx < width and 0 <= wy < height and 0 <= wb < n_indicators):
         raise BadMessage(f'watch ({wx}, {wy}, bit {wb}) is outside the {width} x {height} map '
@@ -462,6 +514,7 @@ class Param:
     lo: float | None = None
     hi: float | None = None
     read_only: bool = True
+    as_text: bool = False  # a string parameter that also takes a number (-p cpus:=0)
 
     @property
     def kind(self) -> type:
@@ -478,6 +531,8 @@ class Param:
         return out
 
     def check(self, value: Any) -> Any:
+        if self.as_text and isinstance(value, int) and not isinstance(value, bool):
+            value = str(value)
         return check_value(f'parameter {self.name}', value, self.kind,
                            {'lo': self.lo, 'hi': self.hi})
 
@@ -495,7 +550,7 @@ def declare_params(node, params: list[Param]) -> dict[str, Any]:
         desc = ParameterDescriptor(name=prm.name, description=prm.doc,
                                    additional_constraints=prm.constraints(),
                                    read_only=prm.read_only,
-                                   dynamic_typing=prm.kind in (int, float))
+                                   dynamic_typing=prm.kind in (int, float) or prm.as_text)
         try:
             value = node.declare_parameter(prm.name, prm.default, desc).value
         except InvalidParameterTypeException as exc:
@@ -523,6 +578,54 @@ def declare_params(node, params: list[Param]) -> dict[str, Any]:
 
 
 LEARNING_SECTIONS = ('world', 'q_learning', 'evaluation', 'repair')
+CPUS_PARAM = Param(
+    'cpus', '', "CPUs for every thread of this process: '0', '0,2' or '1-3'; '' = the OS "
+    'decides. gridworld_sim and learner in lock step are fastest on one shared core (the '
+    'launch scripts do that, see README)', as_text=True)
+
+
+def parse_cpus(spec: str) -> set[int]:
+    """``'0'``, ``'0,2'``, ``'1-3'`` -> a CPU set; ``''`` -> the empty set. ConfigError names
+    the bad part."""
+    cpus: set[int] = set()
+    for part in (p.strip() for p in spec.split(',')):
+        if not part and not spec.strip():
+            continue
+        lo, sep, hi = part.partition('-')
+        try:
+            first, last = int(lo), int(hi if sep else lo)
+        except ValueError:
+            raise ConfigError(f'parameter cpus: {part!r} in {spec!r} is not a CPU number or a '
+                              "range like '1-3'") from None
+        if first < 0 or last < first:
+            raise ConfigError(f'parameter cpus: {part!r} in {spec!r} is not a valid range')
+        cpus.update(range(first, last + 1))
+    return cpus
+
+
+def pin_threads(spec: str) -> set[int] | None:
+    """Pin every thread of this process (rclpy's and the middleware's too, which exist before
+    the node reads its parameters) to the CPUs of ``spec``; None when ``spec`` is empty.
+    Raises ConfigError when a CPU is not available to this process."""
+    cpus = parse_cpus(spec)
+    if not cpus:
+        return None
+    allowed = os.sched_getaffinity(0)
+    if not cpus <= allowed:
+        raise ConfigError(f'parameter cpus: CPU {min(cpus - allowed)} of {spec!r} is not '
+                          f'available to this process (it may use {sorted(allowed)})')
+    try:
+        threads = [int(t) for t in os.listdir('/proc/self/task')]
+    except FileNotFoundError:  # no /proc: this thread and those it starts
+        threads = [0]
+    for tid in threads:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except ProcessLookupError:  # the thread ended meanwhile
+            pass
+    return cpus
+
+
 LEARNING_CONFIG_PARAM = Param(
     'learning_config', '',
     'learning parameters file (config/learning.yaml layout) that sets the defaults of the '

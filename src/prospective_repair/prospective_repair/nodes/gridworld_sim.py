@@ -66,6 +66,7 @@ PARAMS = [
     Param('stats_topic', 'episode_stats', 'per-episode statistics out (String, JSON)'),
     Param('map_topic', 'map', 'the map out (OccupancyGrid, latched)'),
     Param('markers_topic', 'world_markers', 'doors, buttons, robot out (MarkerArray)'),
+    common.CPUS_PARAM,
 ]
 WORLD_SECTIONS = ('world',)
 
@@ -85,6 +86,7 @@ class GridworldSim(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = common.declare_params(self, PARAMS)
+        self.cpus = common.pin_threads(prm['cpus'])
         self.cfg = common.declare_learning_config(self, WORLD_SECTIONS)
         self.prm = prm
         self.gmap: GridMap = load_map(prm['map_file'] or paths.default_map())
@@ -106,6 +108,8 @@ class GridworldSim(Node):
         self.obs_wire = common.WireFormat(Float64MultiArray,
                                           common.observation_fields(self.n_indicators))
         self.obs_bytes = b''
+        self.read_action = common.ActionReader(self.gmap.width, self.gmap.height,
+                                               self.n_indicators)
         self.obs_pub = self.create_publisher(Float64MultiArray, prm['observation_topic'],
                                              common.LOCKSTEP_QOS)
         self.stats_pub = self.create_publisher(common.String, prm['stats_topic'],
@@ -192,7 +196,7 @@ class GridworldSim(Node):
     def _on_action(self, msg: bytes) -> None:
         self.counts['actions'] += 1
         try:
-            a = common.decode_action(msg, self.gmap.width, self.gmap.height, self.n_indicators)
+            a = self.read_action(msg)
         except BadMessage as exc:
             self.bad('action', str(exc))
             return

@@ -67,6 +67,7 @@ PARAMS = [
           "episode's report) and at shutdown; 0 = only at shutdown", 0, None),
     Param('resume', False, 'start from checkpoint_path (or its .prev if it is truncated or '
           'corrupt); refuse to start (exit 2) if neither can be used'),
+    common.CPUS_PARAM,
 ]
 LEARNING_SECTIONS = ('world', 'q_learning', 'repair')
 
@@ -84,6 +85,7 @@ class LearnerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = common.declare_params(self, PARAMS)
+        self.cpus = common.pin_threads(prm['cpus'])
         self.cfg = common.declare_learning_config(self, LEARNING_SECTIONS)
         self.rng = stream(prm['seed'], prm['trial'], AGENT)
         self.policy_period = prm['policy_marker_period']
@@ -101,6 +103,7 @@ class LearnerNode(Node):
         self.policy_pub = self.create_publisher(MarkerArray, prm['policy_topic'],
                                                 common.LATCHED_QOS)
         self.action_wire = common.WireFormat(Int32MultiArray, common.ACTION_FIELDS)
+        self.read_observation = common.ObservationReader()
         self.action_bytes = b''
         self.answered = False  # whether action_bytes answers the last observation
         self.bad = common.BadInputLog(self.get_logger())
@@ -175,7 +178,7 @@ class LearnerNode(Node):
         self.counts['observations'] += 1
         self.t_obs = time.monotonic()
         try:
-            obs = common.decode_observation(msg)
+            obs = self.read_observation(msg)
         except BadMessage as exc:
             self.bad('observation', str(exc))
             return

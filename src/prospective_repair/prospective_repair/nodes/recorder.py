@@ -83,6 +83,7 @@ PARAMS = [
           '(s)', 0.0, 10.0),
     Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
           read_only=False),
+    common.CPUS_PARAM,
 ]
 
 def _msg_class(type_name: str):
@@ -133,6 +134,7 @@ class Recorder(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = common.declare_params(self, PARAMS)
+        self.cpus = common.pin_threads(prm['cpus'])
         self.log_period = prm['log_period']
         self.add_post_set_parameters_callback(self._apply_params)
         if prm['compression'] not in COMPRESSIONS:

@@ -50,6 +50,7 @@ PARAMS = [
     Param('events_topic', 'learner_events', 'learner event reports in (String, JSON, one per '
           'episode)'),
     Param('status_topic', 'curriculum_status', 'current stage out (String, JSON, latched)'),
+    common.CPUS_PARAM,
 ]
 
 
@@ -64,6 +65,7 @@ class TeacherNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = common.declare_params(self, PARAMS)
+        self.cpus = common.pin_threads(prm['cpus'])
         self.log_period = prm['log_period']
         self.add_post_set_parameters_callback(self._apply_params)
         self.gmap = load_map(prm['map_file'] or paths.default_map())

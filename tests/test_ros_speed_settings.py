@@ -1,0 +1,293 @@
+"""What makes the lock step fast, checked for what it does rather than for its speed (speed is
+``launch_scripts/bench_ros.sh``'s job): the fast codecs read what the general ones read and
+refuse the same messages; the ``cpus`` parameter pins every thread of a real node process and
+refuses what it cannot honour; the Fast DDS profile parses and stops the per-message wake-ups of
+the writer's event thread; run_stack.sh checks its --cpu."""
+
+from __future__ import annotations
+
+from array import array
+import math
+import os
+from pathlib import Path
+import random
+import subprocess
+import sys
+
+import pytest
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+from prospective_repair.core.config import ConfigError
+from prospective_repair.nodes import common
+from prospective_repair.nodes.common import BadMessage
+
+from conftest import PYTHON, REPO_ROOT
+
+PROFILE = REPO_ROOT / 'config' / 'fastdds_profile.xml'
+
+
+def ros_env(domain: int, profile: Path | None) -> dict[str, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+    if profile is not None:
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    return env
+
+
+@pytest.fixture
+def domain():
+    d, fd = common.reserve_domain_id()
+    yield d
+    os.close(fd)
+
+
+# -- the fast codecs ------------------------------------------------------------------------------
+def _outcome(fn, arg):
+    try:
+        return fn(arg)
+    except BadMessage as exc:
+        return f'BadMessage: {exc}'
+
+
+def _observation_values(rng: random.Random, k: int) -> list[float]:
+    end = rng.random() < 0.1
+    start = not end and rng.random() < 0.1
+    v = [rng.randrange(100000), rng.randrange(50), 0 if start else rng.randrange(1, 2000),
+         rng.randrange(8), 30, 30, rng.randrange(30), rng.randrange(30),
+         rng.choice([-0.01, 0.99, 0.0]), int(start), int(end), int(end and rng.random() < 0.5),
+         rng.randrange(2), rng.randrange(-1, 2), *(rng.randrange(2) for _ in range(k))]
+    return [float(x) for x in v]
+
+
+def _spoil(rng: random.Random, v: list[float]) -> list[float]:
+    v = list(v)
+    i = rng.randrange(len(v))
+    v[i] = rng.choice([math.nan, math.inf, -math.inf, 0.5, -3.0, 2.0 ** 40, 7.0, 1e301])
+    return v
+
+
+def test_observation_reader_agrees_with_decode_observation():
+    """Over valid and spoiled observations of every indicator count, the fast reader returns
+    what ``decode_observation`` returns and refuses with the same message."""
+    rng = random.Random(7)
+    read = common.ObservationReader()
+    refused = 0
+    for _ in range(3000):
+        k = rng.randrange(common.MAX_INDICATORS + 1)
+        v = _observation_values(rng, k)
+        if rng.random() < 0.5:
+            v = _spoil(rng, v)
+        wire = common.WireFormat(Float64MultiArray, common.observation_fields(k))
+        fast = wire.encode(v)
+        general = serialize_message(Float64MultiArray(data=array('d', v)))  # no labels
+        expected = _outcome(common.decode_observation, Float64MultiArray(data=array('d', v)))
+        assert _outcome(read, fast) == expected
+        assert _outcome(read, general) == expected
+        refused += isinstance(expected, str)
+    assert 300 < refused < 2700  # both kinds were exercised
+
+
+def test_wire_format_decodes_only_its_own_layout():
+    obs3 = common.WireFormat(Float64MultiArray, common.observation_fields(3))
+    obs2 = common.WireFormat(Float64MultiArray, common.observation_fields(2))
+    values = tuple(float(i) for i in range(17))
+    assert obs3.decode(obs3.encode(values)) == values
+    assert obs2.decode(obs3.encode(values)) is None  # other length
+    relabelled = serialize_message(Float64MultiArray(
+        layout=common.labelled_layout(tuple(f'f{i}' for i in range(17))),
+        data=array('d', values)))
+    assert len(relabelled) != obs3.size or obs3.decode(relabelled) is None
+    assert obs3.decode(obs3.encode(values)[:-1]) is None  # truncated
+
+
+def test_action_reader_agrees_with_decode_action():
+    rng = random.Random(3)
+    read = common.ActionReader(11, 5, 3)
+    for _ in range(2000):
+        v = [rng.randrange(-2, 50), rng.randrange(-1, 9), rng.randrange(-1, 9),
+             rng.randrange(-1, 6), rng.randrange(-2, 12), rng.randrange(-2, 6),
+             rng.randrange(-2, 4)]
+        if rng.random() < 0.4:
+            v[4:] = [-1, -1, -1]
+        msg = Int32MultiArray(data=array('i', v))
+        expected = _outcome(lambda m: common.decode_action(m, 11, 5, 3), msg)
+        assert _outcome(read, read.wire.encode(v)) == expected
+        assert _outcome(read, serialize_message(msg)) == expected
+
+
+# -- the cpus parameter ---------------------------------------------------------------------------
+@pytest.mark.parametrize('spec, cpus', [('', set()), ('0', {0}), (' 0 , 1 ', {0, 1}),
+                                        ('1-3', {1, 2, 3}), ('0,2-3', {0, 2, 3})])
+def test_parse_cpus(spec, cpus):
+    assert common.parse_cpus(spec) == cpus
+
+
+@pytest.mark.parametrize('spec, words', [('a', "'a'"), ('0,,1', "''"), ('3-1', "'3-1'"),
+                                         ('-1', "'-1'"), ('0-x', "'0-x'")])
+def test_parse_cpus_names_the_bad_part(spec, words):
+    with pytest.raises(ConfigError, match='parameter cpus') as info:
+        common.parse_cpus(spec)
+    assert words in str(info.value)
+
+
+def _cpus_allowed(pid: int) -> dict[str, str]:
+    out = {}
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            status = Path(f'/proc/{pid}/task/{tid}/status').read_text()
+            comm = Path(f'/proc/{pid}/task/{tid}/comm').read_text().strip()
+        except FileNotFoundError:
+            continue
+        line = next(ln for ln in status.splitlines() if ln.startswith('Cpus_allowed_list'))
+        out[f'{comm}/{tid}'] = line.split(':', 1)[1].strip()
+    return out
+
+
+def test_cpus_parameter_pins_every_thread_of_a_node(domain, tmp_path):
+    """A real gridworld_sim process with cpus:=<one CPU>: all its threads, the middleware's
+    included, may run on that CPU only; the default leaves them alone."""
+    cpu = max(os.sched_getaffinity(0))
+    procs = []
+    try:
+        for spec in (str(cpu), ''):
+            procs.append(subprocess.Popen(
+                [PYTHON, '-m', 'prospective_repair.nodes.gridworld_sim', '--ros-args',
+                 '-p', f'cpus:={spec}' if spec else 'log_period:=0.0'],
+                env=ros_env(domain, PROFILE), stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, text=True))
+        pinned, free = procs
+        for p in procs:  # started: it logs its map line after pinning
+            for line in p.stdout:
+                if 'waiting for a learner' in line:
+                    break
+            assert p.poll() is None
+        threads = _cpus_allowed(pinned.pid)
+        assert len(threads) >= 4 and any(t.startswith('dds.') for t in threads)
+        assert set(threads.values()) == {str(cpu)}, threads
+        everything = common.parse_cpus(','.join(sorted(set(_cpus_allowed(free.pid).values()))))
+        assert everything == os.sched_getaffinity(0) or len(os.sched_getaffinity(0)) == 1
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.mark.parametrize('spec, words', [('4096', 'CPU 4096'), ("'0-a'", "'0-a'")])
+def test_a_node_refuses_cpus_it_cannot_use(domain, spec, words):
+    r = subprocess.run([PYTHON, '-m', 'prospective_repair.nodes.learner', '--ros-args',
+                        '-p', f'cpus:={spec}'], env=ros_env(domain, PROFILE),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert 'refusing to start' in r.stderr and 'parameter cpus' in r.stderr
+    assert words in r.stderr
+
+
+def test_run_stack_refuses_a_cpu_it_may_not_use(tmp_path):
+    r = subprocess.run(['bash', str(REPO_ROOT / 'launch_scripts' / 'run_stack.sh'), '--cpu',
+                        '4096', '--no-record', '--out', str(tmp_path / 'out')],
+                       env=dict(os.environ, PROSPECTIVE_REPAIR_SETUP_DONE='1'),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert '--cpu 4096 is not a CPU' in r.stderr
+    assert not (tmp_path / 'out' / 'sim.json').exists()
+
+
+# -- the Fast DDS profile -------------------------------------------------------------------------
+# A reliable writer in lock step with a reader in another process; prints how often the writer
+# process's Fast DDS event thread went to sleep and woke up (voluntary context switches).
+EVENT_WAKES = r'''
+import os, sys, time
+import rclpy
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Int32MultiArray
+from prospective_repair.nodes import common
+role, n = sys.argv[1], int(sys.argv[2])
+rclpy.init()
+node = Node('wakes_' + role)
+done = Future()
+if role == 'echo':
+    pub = node.create_publisher(Int32MultiArray, 'back', common.LOCKSTEP_QOS)
+    node.create_subscription(Int32MultiArray, 'out', pub.publish, common.LOCKSTEP_QOS)
+else:
+    pub = node.create_publisher(Int32MultiArray, 'out', common.LOCKSTEP_QOS)
+    state = {'count': 0, 'wakes0': 0}
+    def back(msg):
+        state['count'] += 1
+        if state['count'] == 1:
+            state['wakes0'] = wakes()
+        if state['count'] > n:
+            done.set_result(wakes() - state['wakes0'])
+        else:
+            pub.publish(msg)
+    def wakes():
+        total = 0
+        for tid in os.listdir('/proc/self/task'):
+            if open(f'/proc/self/task/{tid}/comm').read().startswith('dds.ev'):
+                status = open(f'/proc/self/task/{tid}/status').read()
+                total += int(status.split('voluntary_ctxt_switches:')[1].split()[0])
+        return total
+    sub = node.create_subscription(Int32MultiArray, 'back', back, common.LOCKSTEP_QOS)
+    t_end = time.monotonic() + 30
+    while (pub.get_subscription_count() == 0 or sub.get_publisher_count() == 0) \
+            and time.monotonic() < t_end:
+        time.sleep(0.05)
+    pub.publish(Int32MultiArray(data=[1, 2, 3]))
+executor = common.make_executor()
+executor.add_node(node)
+common.spin_until(executor, done)
+if role == 'send':
+    print('event thread wake-ups', done.result())
+'''
+
+
+def _event_wakes(domain: int, profile: Path | None, n: int = 1000) -> tuple[int, str]:
+    env = ros_env(domain, profile)
+    echo = subprocess.Popen([PYTHON, '-c', EVENT_WAKES, 'echo', str(n)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        send = subprocess.run([PYTHON, '-c', EVENT_WAKES, 'send', str(n)], env=env,
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        echo.terminate()
+        try:
+            _, echo_err = echo.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            _, echo_err = echo.communicate()
+    assert send.returncode == 0, send.stderr[-2000:]
+    line = next(ln for ln in send.stdout.splitlines() if ln.startswith('event thread'))
+    return int(line.split()[-1]), send.stderr + echo_err
+
+
+def test_fastdds_profile_parses_and_quiets_the_event_thread(domain, tmp_path):
+    """With Fast DDS's defaults the writer's event thread wakes about once per message in lock
+    step; with config/fastdds_profile.xml it wakes a few times a second at most. The profile
+    parses without an error, and a broken one is reported (so the check above could fail)."""
+    n = 1000
+    default_wakes, _ = _event_wakes(domain, None, n)
+    profile_wakes, err = _event_wakes(domain, PROFILE, n)
+    assert 'XMLPARSER' not in err, err[-2000:]
+    assert default_wakes > n // 2, default_wakes
+    assert profile_wakes < n // 10, profile_wakes
+    broken = tmp_path / 'broken.xml'
+    broken.write_text(PROFILE.read_text().replace('<sec>0</sec>', '<sec>zero</sec>'))
+    r = subprocess.run([PYTHON, '-c', 'import rclpy; from rclpy.node import Node; '
+                        'from std_msgs.msg import String; rclpy.init(); '
+                        "Node('x').create_publisher(String, 'x', 10); rclpy.shutdown()"],
+                       env=ros_env(domain, broken), capture_output=True, text=True, timeout=60)
+    assert 'XMLPARSER' in r.stdout + r.stderr
+
+
+def test_launch_scripts_use_the_profile_unless_one_is_set():
+    for name in ('run_sim.sh', 'run_learner.sh', 'run_teacher.sh', 'run_stack.sh'):
+        text = (REPO_ROOT / 'launch_scripts' / name).read_text()
+        assert ('FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-'
+                '$ROOT/config/fastdds_profile.xml}"') in text, name
+    assert sys.platform.startswith('linux')  # the cpus parameter reads /proc
