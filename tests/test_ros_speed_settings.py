@@ -7,6 +7,7 @@ the writer's event thread; run_stack.sh checks its --cpu."""
 from __future__ import annotations
 
 from array import array
+import json
 import math
 import os
 from pathlib import Path
@@ -291,3 +292,33 @@ def test_launch_scripts_use_the_profile_unless_one_is_set():
         assert ('FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-'
                 '$ROOT/config/fastdds_profile.xml}"') in text, name
     assert sys.platform.startswith('linux')  # the cpus parameter reads /proc
+
+
+# -- the bench itself -----------------------------------------------------------------------------
+def test_bench_ros_measures_both_sides_in_one_configuration(tmp_path):
+    """A short bench_ros run: one JSON object with both measurements, the like-for-like ratio,
+    the CPU split per process and main thread, and the targets judged on the headline."""
+    r = subprocess.run([PYTHON, '-m', 'prospective_repair.cli.bench_ros', '--steps', '1500',
+                        '--repeats', '1', '--configs', 'pinned', '--timeout', '90'],
+                       capture_output=True, text=True, timeout=300, cwd=REPO_ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    res = out['configs']['pinned']
+    assert out['headline_config'] == 'pinned' and set(out['configs']) == {'pinned'}
+    assert res['pinned_to_cpu'] == min(os.sched_getaffinity(0))
+    assert res['fastdds_profile'].endswith('config/fastdds_profile.xml')
+    steps, trips = res['sim_learner_steps_per_s'], res['pingpong_round_trips_per_s']
+    assert steps > 0 and trips > 0
+    assert res['ratio_to_pingpong'] == pytest.approx(steps / trips, rel=0.01)
+    cpu = res['cpu_us_per_round_trip']
+    for side, keys in (('pingpong', ('ping', 'pong')), ('sim_learner', ('sim', 'learner'))):
+        for k in keys:
+            whole, main = cpu[side][f'{k}_process'], cpu[side][f'{k}_main_thread']
+            assert 0 < main <= whole * 1.05, (side, k, cpu)
+    assert out['met']['steps_per_s'] == (steps >= 5000)
+
+
+def test_bench_ros_refuses_an_unknown_configuration():
+    r = subprocess.run([PYTHON, '-m', 'prospective_repair.cli.bench_ros', '--configs', 'fast'],
+                       capture_output=True, text=True, timeout=60, cwd=REPO_ROOT)
+    assert r.returncode == 2 and 'unknown fast' in r.stderr

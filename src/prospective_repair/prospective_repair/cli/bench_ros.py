@@ -100,7 +100,14 @@ def run_role(role: str, count: int, raw: bool) -> int:
     act = Int32MultiArray(layout=common.labelled_layout(common.ACTION_FIELDS))
     obs_wire = common.WireFormat(Float64MultiArray, fields)
     act_wire = common.WireFormat(Int32MultiArray, common.ACTION_FIELDS)
-    state = {'n': 0, 't0': 0.0}
+    state = {'n': 0, 't0': 0.0, 'cpu0': 0.0, 'main0': 0.0}
+
+    def mark() -> None:
+        state['cpu0'], state['main0'] = time.process_time(), time.thread_time()
+
+    def cpu_report() -> dict:
+        return {'cpu_us': (time.process_time() - state['cpu0']) / count * 1e6,
+                'main_thread_cpu_us': (time.thread_time() - state['main0']) / count * 1e6}
 
     def observation(n: int):
         values = (n, 0, 1, 0, 30, 30, 5, 6, -0.01, 0, 0, 0, 0, -1, 0, 1, 0)
@@ -116,11 +123,11 @@ def run_role(role: str, count: int, raw: bool) -> int:
             def on_action(msg) -> None:
                 n = state['n'] = state['n'] + 1
                 if n == WARMUP:
-                    state['t0'], state['cpu0'] = time.perf_counter(), time.process_time()
+                    state['t0'] = time.perf_counter()
+                    mark()
                 if n == WARMUP + count:
                     rate = count / (time.perf_counter() - state['t0'])
-                    cpu = (time.process_time() - state['cpu0']) / count * 1e6
-                    print(json.dumps({'round_trips_per_s': rate, 'cpu_us': cpu}), flush=True)
+                    print(json.dumps({'round_trips_per_s': rate, **cpu_report()}), flush=True)
                     done.set_result(True)
                     return
                 pub.publish(observation(n))
@@ -136,12 +143,18 @@ def run_role(role: str, count: int, raw: bool) -> int:
             pub = node.create_publisher(Int32MultiArray, 'action', qos)
 
             def on_observation(msg) -> None:
+                n = state['n'] = state['n'] + 1
                 if raw:
-                    seq = int(common.multiarray_values(msg, Float64MultiArray)[0])
-                    pub.publish(act_wire.encode((seq, 0, 1, 2, -1, -1, -1)))
+                    values = obs_wire.decode(msg) or common.multiarray_values(
+                        msg, Float64MultiArray)
+                    pub.publish(act_wire.encode((int(values[0]), 0, 1, 2, -1, -1, -1)))
                 else:
                     act.data = array('i', (int(msg.data[0]), 0, 1, 2, -1, -1, -1))
                     pub.publish(act)
+                if n == WARMUP:
+                    mark()
+                elif n == WARMUP + count:  # the last one: the same span as the ping side's
+                    print(json.dumps(cpu_report()), flush=True)  # and on until stopped
 
             node.create_subscription(Float64MultiArray, 'observation', on_observation, qos,
                                      raw=raw)
@@ -164,14 +177,16 @@ def pingpong(count: int, timeout: float, cpu: int | None, profile: str | None) -
            '--raw', '--role']
     procs = []
     try:
-        procs.append(subprocess.Popen([*cmd, 'pong'], env=env, preexec_fn=on_cpu(cpu),
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        pong = subprocess.Popen([*cmd, 'pong'], env=env, preexec_fn=on_cpu(cpu),
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        procs.append(pong)
         ping = subprocess.Popen([*cmd, 'ping'], env=env, preexec_fn=on_cpu(cpu),
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         procs.append(ping)
-        out, _ = ping.communicate(timeout=timeout)
-        lines = [ln for ln in out.splitlines() if ln.startswith('{')]
-        return json.loads(lines[-1]) if lines else None
+        ping_report = _last_json(ping.communicate(timeout=timeout)[0])
+        pong.terminate()  # it answers until stopped: its last answer must reach the ping side
+        pong_report = _last_json(pong.communicate(timeout=15)[0])
+        return None if ping_report is None else {**ping_report, 'pong': pong_report}
     except subprocess.TimeoutExpired:
         log('ping-pong timed out')
         return None
@@ -197,8 +212,8 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
                 sim_args += ['-p', f'map_file:={map_file}']
             learner = subprocess.Popen(
                 [sys.executable, '-m', 'prospective_repair.nodes.learner', '--ros-args',
-                 '-p', 'log_period:=0.0', *pin], env=env, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL)
+                 '-p', 'log_period:=0.0', '-p', f'out_dir:={out}', *pin], env=env,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             procs.append(learner)
             sim = subprocess.Popen(
                 [sys.executable, '-m', 'prospective_repair.nodes.gridworld_sim', '--ros-args',
@@ -206,17 +221,26 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
                 text=True)
             procs.append(sim)
             _, err = sim.communicate(timeout=timeout)
+            stop([learner])  # it writes learner.json as it stops
             path = Path(out) / 'sim.json'
             if sim.returncode != 0 or not path.exists():
                 log(f'gridworld_sim failed ({sim.returncode}): {err[-500:]}')
                 return None
-            return json.loads(path.read_text())
+            res = json.loads(path.read_text())
+            lpath = Path(out) / 'learner.json'
+            res['learner'] = json.loads(lpath.read_text()) if lpath.exists() else {}
+            return res
         except subprocess.TimeoutExpired:
             log('sim_learner timed out')
             return None
         finally:
             stop(procs)
             os.close(fd)
+
+
+def _last_json(text: str) -> dict | None:
+    lines = [ln for ln in text.splitlines() if ln.startswith('{')]
+    return json.loads(lines[-1]) if lines else None
 
 
 def median(xs: list[float | None]) -> float | None:
@@ -290,14 +314,23 @@ def main(argv: list[str] | None = None) -> int:
             log(f'repeat {r + 1}/{args.repeats}, {c}: pingpong, {args.steps} round trips')
             res = pingpong(args.steps, args.timeout, where, prof)
             runs[c]['pingpong'].append(None if res is None else res['round_trips_per_s'])
-            cpu_us[c]['pingpong'].append(None if res is None else res['cpu_us'])
+            pong = (res or {}).get('pong') or {}
+            cpu_us[c]['pingpong'].append(None if res is None else {
+                'ping_process': res.get('cpu_us'),
+                'ping_main_thread': res.get('main_thread_cpu_us'),
+                'pong_process': pong.get('cpu_us'),
+                'pong_main_thread': pong.get('main_thread_cpu_us')})
             log(f'  {_round(runs[c]["pingpong"][-1])} round trips/s')
             log(f'repeat {r + 1}/{args.repeats}, {c}: sim_learner, {args.steps} steps')
             res = sim_learner(WARMUP + args.steps, args.timeout, args.map, where, prof)
             runs[c]['sim_learner'].append(
                 None if res is None else res.get('steps_per_s_after_warmup'))
-            cpu_us[c]['sim_learner'].append(
-                None if res is None else res.get('cpu_us_per_step_after_warmup'))
+            lrn = (res or {}).get('learner') or {}
+            cpu_us[c]['sim_learner'].append(None if res is None else {
+                'sim_process': res.get('cpu_us_per_step_after_warmup'),
+                'sim_main_thread': res.get('main_thread_cpu_us_per_step_after_warmup'),
+                'learner_process': lrn.get('cpu_us_per_observation_after_warmup'),
+                'learner_main_thread': lrn.get('main_thread_cpu_us_per_observation_after_warmup')})
             log(f'  {_round(runs[c]["sim_learner"][-1])} steps/s')
     results = {}
     for c in configs:
@@ -310,8 +343,7 @@ def main(argv: list[str] | None = None) -> int:
             'pingpong_round_trips_per_s': sig(ping_m),
             'ratio_to_pingpong': sig(ratio, 3),
             'all': {k: [sig(x) for x in v] for k, v in runs[c].items()},
-            'cpu_us': {'per_round_trip_ping_side': sig(median(cpu_us[c]['pingpong']), 3),
-                       'per_step_sim_side': sig(median(cpu_us[c]['sim_learner']), 3)},
+            'cpu_us_per_round_trip': {k: _median_fields(cpu_us[c][k]) for k in cpu_us[c]},
             'met': _met(stack_m, ratio),
         }
     head = results.get(HEADLINE, results[configs[0]])
@@ -331,7 +363,10 @@ def main(argv: list[str] | None = None) -> int:
         'configs': results,
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
                  'way found); sim_learner: the paper map, all doors open, the learner acquiring '
-                 'pi, no teacher; each ratio is against the ping-pong of the same configuration',
+                 'pi, no teacher; each ratio is against the ping-pong of the same configuration; '
+                 'cpu_us_per_round_trip: CPU time per round trip (per agent step) of each '
+                 'process (all its threads) and of its main thread alone (the Python callbacks '
+                 'and what they call; the rest is the middleware\'s threads)',
         'targets': TARGETS,
         'met': head['met'],
         'wall_s': round(time.perf_counter() - t0, 1),
@@ -340,6 +375,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if all(r['sim_learner_steps_per_s'] is not None
                     and r['pingpong_round_trips_per_s'] is not None
                     for r in results.values()) else 1
+
+
+def _median_fields(rows: list[dict | None]) -> dict[str, float | None]:
+    """Field by field, the median over the repeats of CPU microseconds per round trip."""
+    keys = [k for row in rows if row for k in row]
+    return {k: sig(median([row.get(k) for row in rows if row]), 3) for k in dict.fromkeys(keys)}
 
 
 def _met(steps: float | None, ratio: float | None) -> dict[str, bool]:

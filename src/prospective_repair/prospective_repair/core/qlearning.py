@@ -24,9 +24,9 @@ def greedy_action(q_row: np.ndarray, rng: np.random.Generator) -> int:
     """Argmax with random tie-breaks (draws a number only when there is a tie)."""
     values = q_row.tolist()
     best = max(values)
+    if values.count(best) == 1:
+        return values.index(best)
     ties = [a for a, v in enumerate(values) if v == best]
-    if len(ties) == 1:
-        return ties[0]
     return ties[int(rng.random() * len(ties))]
 
 
@@ -39,8 +39,11 @@ def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) 
 def q_update(q: np.ndarray, s: int, a: int, r: float, s2: int, terminal: bool,
              cfg: QConfig) -> None:
     """One Q-learning backup; no bootstrap from a terminal state (a capped episode bootstraps)."""
-    target = r if terminal else r + cfg.gamma * float(q[s2].max())
-    q[s, a] += cfg.alpha * (target - q[s, a])
+    # Python floats on the row's values: the same IEEE arithmetic as numpy's scalars, without
+    # numpy's per-call overhead (this runs once per step in the learner node).
+    target = r if terminal else r + cfg.gamma * max(q[s2].tolist())
+    old = q.item(s, a)
+    q[s, a] = old + cfg.alpha * (target - old)
 
 
 class QLearner:

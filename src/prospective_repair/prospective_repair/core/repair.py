@@ -40,10 +40,10 @@ from .world import Percept, Watch
 ACQUIRE, EXECUTE, REPAIR = 'acquire', 'execute', 'repair'
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Decision:
     """What the learner sends the world: an action and, while a contingency runs, the indicator
-    it keeps in view."""
+    it keeps in view. (Built once per step: not frozen, which costs about 1 us more.)"""
 
     action: int
     watch: Watch | None = None
@@ -269,13 +269,16 @@ class ProspectiveLearner:
             mon.contingency.activations += 1
             ep.stack.append(_Active(mon.contingency, mon.watch, p.step))
             return
+        order = self._firing_order()
+        if not order:  # nothing learned yet (stage 1)
+            return
         running = {id(a.contingency) for a in ep.stack}
         # Only a contingency learned before the running one may interrupt it: pi_g of the running
         # one was learned in a world where the older percepts accepted (a button behind a door),
         # never the other way round.
         below = ep.stack[-1].contingency.index if ep.stack else None
         fire = None
-        for c in self._firing_order():
+        for c in order:
             bit = c.features.get(cell)
             if bit is not None:
                 if p.indicators[bit] == c.reject_value:

@@ -80,15 +80,26 @@ def pack_bits(bits: tuple[int, ...]) -> int:
     return out
 
 
+_BITS_CACHE_MAX = 100_000  # (cell, door mask) -> indicator bits entries kept by a GridWorld
+
+
 class GridWorld:
     """One trial's world. ``reset`` starts an episode with a door configuration; ``step`` moves."""
 
     def __init__(self, gmap: GridMap, indicator_doors: np.ndarray, cfg: WorldConfig):
         self.map = gmap
         self.indicator_doors = indicator_doors
-        self._cell_doors = [tuple(int(d) for d in row) for row in indicator_doors]
         self.cfg = cfg
         self._hidden = HiddenState(cell=gmap.start, closed_mask=0, buttons_live=False)
+        # The map's tables as Python lists, and each cell's indicator bits per door mask as
+        # they are first needed: the same values as the numpy tables, read without numpy's
+        # per-call overhead (the simulator node steps once per message).
+        self._move = gmap.move.tolist()
+        self._door_of = gmap.door_of.tolist()
+        self._button_of = gmap.button_of.tolist()
+        self._xy = [gmap.xy(c) for c in range(gmap.n_cells)]
+        self._cell_doors = [tuple(int(d) for d in row) for row in indicator_doors]
+        self._bits: dict[tuple[int, int], tuple[int, ...]] = {}
 
     @property
     def n_indicators(self) -> int:
@@ -113,22 +124,22 @@ class GridWorld:
             raise RuntimeError('step() called on a finished episode; call reset() first')
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f'action {action} out of range 0..{N_ACTIONS - 1}')
-        gmap = self.map
-        nxt = int(gmap.move[h.cell, action])
-        door = gmap.door_of[nxt]
+        nxt = self._move[h.cell][action]
+        door = self._door_of[nxt]
         if door >= 0 and (h.closed_mask >> door) & 1:
             nxt = h.cell
         bumped = nxt == h.cell
-        if not bumped and h.buttons_live and gmap.button_of[nxt] >= 0:
-            h.closed_mask ^= 1 << int(gmap.button_of[nxt])
+        if not bumped and h.buttons_live and self._button_of[nxt] >= 0:
+            h.closed_mask ^= 1 << self._button_of[nxt]
         h.cell = nxt
         h.step += 1
-        reward = self.cfg.step_reward
-        at_goal = nxt == gmap.goal
+        cfg = self.cfg
+        reward = cfg.step_reward
+        at_goal = nxt == self.map.goal
         if at_goal:
-            reward += self.cfg.goal_reward
-        h.done = at_goal or h.step >= self.cfg.step_cap
-        return self._percept(reward, bumped=bumped, watch=watch, start=False)
+            reward += cfg.goal_reward
+        h.done = at_goal or h.step >= cfg.step_cap
+        return self._percept(reward, bumped, watch, False)
 
     def read_indicator(self, watch: Watch) -> int:
         """The current reading of a watched indicator (SPEC P1: one bit the robot already saw)."""
@@ -140,10 +151,13 @@ class GridWorld:
 
     def _percept(self, reward: float, bumped: bool, watch: Watch | None, start: bool) -> Percept:
         h = self._hidden
-        x, y = self.map.xy(h.cell)
-        return Percept(
-            x=x, y=y, indicators=tuple((h.closed_mask >> d) & 1 for d in self._cell_doors[h.cell]),
-            reward=reward, episode_start=start, episode_end=h.done,
-            reached_goal=h.done and h.cell == self.map.goal, bumped=bumped,
-            watched=-1 if watch is None else self.read_indicator(watch),
-            episode=h.episode, step=h.step)
+        cell, mask = h.cell, h.closed_mask
+        x, y = self._xy[cell]
+        bits = self._bits.get((cell, mask))
+        if bits is None:
+            if len(self._bits) >= _BITS_CACHE_MAX:  # many doors: keep the cache bounded
+                self._bits.clear()
+            bits = self._bits[cell, mask] = tuple((mask >> d) & 1 for d in self._cell_doors[cell])
+        return Percept(x, y, bits, reward, start, h.done, h.done and cell == self.map.goal,
+                       bumped, -1 if watch is None else self.read_indicator(watch), h.episode,
+                       h.step)

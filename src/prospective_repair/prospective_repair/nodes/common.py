@@ -103,7 +103,9 @@ def command_fields(n_closed: int) -> tuple[str, ...]:
     return COMMAND_FIELDS + ('closed_door',) * n_closed
 
 
-@dataclass(frozen=True, slots=True)
+# Observation and ActionRequest are built once per step: plain slotted records (a frozen
+# dataclass takes about 1 us more to build here, a tenth of a node's Python work per step).
+@dataclass(slots=True)
 class Observation:
     """A decoded observation: the percept plus the transport's counters and the world's size."""
 
@@ -114,7 +116,7 @@ class Observation:
     percept: Percept
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ActionRequest:
     """A decoded action: which observation it answers, the move and the indicator to watch."""
 
@@ -284,23 +286,28 @@ def observation_from_values(v: list[float] | tuple[float, ...]) -> Observation:
         raise BadMessage(f'observation has {n} values, expected {_N_OBS} + 0..{MAX_INDICATORS} '
                          f'indicators ({",".join(OBSERVATION_FIELDS)},indicator_...)')
     # The fast path: a few cheap checks in C; any doubt goes to the field-by-field check, which
-    # names the problem.
+    # names the problem. (A tuple of ints equals the tuple of floats it came from only when
+    # every float is integral; int() of NaN or infinity raises.)
+    v = tuple(v)
     head, tail, reward = v[:8], v[9:], v[8]
-    if not (all(map(float.is_integer, head)) and all(map(float.is_integer, tail))
-            and -1e300 < reward < 1e300):
+    try:
+        ihead, itail = tuple(map(int, head)), tuple(map(int, tail))
+    except (ValueError, OverflowError):
         return _decode_observation_checked(v)
-    seq, episode, step, stage, width, height, x, y = map(int, head)
-    start, end, goal, bumped, watched, *bits = map(int, tail)
-    if (seq < 0 or episode < 0 or step < 0 or stage < 0 or not 0 <= x < width
-            or not 0 <= y < height or not _BITS.issuperset(bits) or not -1 <= watched <= 1
-            or not _BITS.issuperset((start, end, goal, bumped))
+    if ihead != head or itail != tail or not -1e300 < reward < 1e300:
+        return _decode_observation_checked(v)
+    seq, episode, step, stage, width, height, x, y = ihead
+    start, end, goal, bumped, watched = itail[:5]
+    bits = itail[5:]
+    if (min(seq, episode, step, stage) < 0
             or max(seq, episode, step, stage, width, height) > _MAX_INT
+            or not (0 <= x < width and 0 <= y < height and -1 <= watched <= 1)
+            or not (_BITS.issuperset(bits) and _BITS.issuperset(itail[:4]))
             or (start and (step or end)) or (goal and not end)):
         return _decode_observation_checked(v)
-    p = Percept(x=x, y=y, indicators=tuple(bits), reward=reward, episode_start=start == 1,
-                episode_end=end == 1, reached_goal=goal == 1, bumped=bumped == 1,
-                watched=watched, episode=episode, step=step)
-    return Observation(seq=seq, stage=stage, width=width, height=height, percept=p)
+    return Observation(seq, stage, width, height,
+                       Percept(x, y, bits, reward, start == 1, end == 1, goal == 1, bumped == 1,
+                               watched, episode, step))
 
 
 def _decode_observation_checked(d: list[float]) -> Observation:

@@ -141,7 +141,8 @@ class GridworldSim(Node):
                        'resent_stats': 0}
         self.t_first_step: float | None = None
         self.t_last_step = 0.0
-        self.t_warm: tuple[int, float, float] | None = None  # steps, time, CPU at warm-up
+        # steps, time, process CPU, this thread's CPU at warm-up (step 1,000)
+        self.t_warm: tuple[int, float, float, float] | None = None
         self.t_log, self.log_steps = time.monotonic(), 0
         self.t_markers = 0.0
         self.map_pub.publish(self._occupancy_grid())
@@ -220,7 +221,7 @@ class GridworldSim(Node):
         self.ret += p.reward
         n = self.counts['steps'] = self.counts['steps'] + 1
         if n == 1000:
-            self.t_warm = (n, now, time.process_time())
+            self.t_warm = (n, now, time.process_time(), time.thread_time())
         self._publish_observation(p)
         self._publish_markers()
         if p.episode_end:
@@ -396,16 +397,19 @@ class GridworldSim(Node):
         """Counters and speed, for sim.json and the benches."""
         n = self.counts['steps']
         span = (self.t_last_step - self.t_first_step) if self.t_first_step else 0.0
-        warm = cpu = None
+        warm = cpu = main_cpu = None
         if self.t_warm is not None and self.t_last_step > self.t_warm[1]:
-            warm = (n - self.t_warm[0]) / (self.t_last_step - self.t_warm[1])
-            cpu = (time.process_time() - self.t_warm[2]) / (n - self.t_warm[0]) * 1e6
+            n0, t0, cpu0, main0 = self.t_warm
+            warm = (n - n0) / (self.t_last_step - t0)
+            cpu = (time.process_time() - cpu0) / (n - n0) * 1e6
+            main_cpu = (time.thread_time() - main0) / (n - n0) * 1e6
         return {'node': NODE_NAME, 'map': self.gmap.name, 'seed': self.prm['seed'],
                 'trial': self.prm['trial'], 'step_cap': self.cfg.world.step_cap,
                 **self.counts, 'bad_messages': dict(self.bad.counts),
                 'last_seq': self.seq, 'stepping_wall_s': span,
                 'steps_per_s': n / span if span > 0 else None,
-                'steps_per_s_after_warmup': warm, 'cpu_us_per_step_after_warmup': cpu}
+                'steps_per_s_after_warmup': warm, 'cpu_us_per_step_after_warmup': cpu,
+                'main_thread_cpu_us_per_step_after_warmup': main_cpu}
 
     def close(self) -> None:
         out = self.prm['out_dir']

@@ -122,6 +122,8 @@ class LearnerNode(Node):
                        'missing_observations': 0, 'duplicates': 0, 'stale': 0,
                        'restarts': 0, 'cut_episodes': 0, 'late_joins': 0}
         self.t_obs = time.monotonic()
+        # (observations, process CPU, thread CPU) at the 1,000th and at the latest 1,000th
+        self.cpu_marks: list[tuple[int, float, float] | None] = [None, None]
         self.t_idle_log = 0.0
         self.t_policy = 0.0
         self.t_log = self.t_obs
@@ -175,7 +177,9 @@ class LearnerNode(Node):
 
     # -- the lock step --------------------------------------------------------------------------
     def _on_observation(self, msg: bytes) -> None:
-        self.counts['observations'] += 1
+        n = self.counts['observations'] = self.counts['observations'] + 1
+        if n % 1000 == 0:  # CPU marks for the report (process, this thread)
+            self.cpu_marks[n > 1000] = (n, time.process_time(), time.thread_time())
         self.t_obs = time.monotonic()
         try:
             obs = self.read_observation(msg)
@@ -345,7 +349,17 @@ class LearnerNode(Node):
                 'summary': None if lr is None else lr.summary(),
                 'events': [] if lr is None else lr.events,
                 'stage': None if lr is None else lr.stage,
-                'resumed': self.resumed, 'checkpoints_written': self.checkpoints}
+                'resumed': self.resumed, 'checkpoints_written': self.checkpoints,
+                **self._cpu_report()}
+
+    def _cpu_report(self) -> dict:
+        first, last = self.cpu_marks
+        if first is None or last is None:
+            return {'cpu_us_per_observation_after_warmup': None,
+                    'main_thread_cpu_us_per_observation_after_warmup': None}
+        n = last[0] - first[0]
+        return {'cpu_us_per_observation_after_warmup': (last[1] - first[1]) / n * 1e6,
+                'main_thread_cpu_us_per_observation_after_warmup': (last[2] - first[2]) / n * 1e6}
 
     def close(self) -> None:
         self.save_checkpoint()
