@@ -252,6 +252,32 @@ def sig(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else float(f'{x:.{digits}g}')
 
 
+def measure_pingpong(args, cpu: int | None, profile: str | None):
+    """Round trips per second and the CPU split (us per round trip), or (None, None)."""
+    res = pingpong(args.steps, args.timeout, cpu, profile)
+    if res is None:
+        return None, None
+    pong = res.get('pong') or {}
+    return res['round_trips_per_s'], {
+        'ping_process': res.get('cpu_us'), 'ping_main_thread': res.get('main_thread_cpu_us'),
+        'pong_process': pong.get('cpu_us'), 'pong_main_thread': pong.get('main_thread_cpu_us')}
+
+
+def measure_sim_learner(args, cpu: int | None, profile: str | None):
+    """Agent steps per second and the CPU split (us per step), or (None, None)."""
+    res = sim_learner(WARMUP + args.steps, args.timeout, args.map, cpu, profile)
+    if res is None:
+        return None, None
+    lrn = res.get('learner') or {}
+    return res.get('steps_per_s_after_warmup'), {
+        'sim_process': res.get('cpu_us_per_step_after_warmup'),
+        'sim_main_thread': res.get('main_thread_cpu_us_per_step_after_warmup'),
+        'learner_process': lrn.get('cpu_us_per_observation_after_warmup'),
+        'learner_main_thread': lrn.get('main_thread_cpu_us_per_observation_after_warmup')}
+
+
+MEASURES = {'pingpong': (measure_pingpong, 'round trips'),
+            'sim_learner': (measure_sim_learner, 'steps')}
 CONFIGS = {  # name: (pinned to one core, with config/fastdds_profile.xml)
     'pinned': (True, True),
     'os': (False, True),
@@ -302,8 +328,8 @@ def main(argv: list[str] | None = None) -> int:
         from rclpy.experimental import EventsExecutor  # noqa: F401
     except ImportError:
         executor = 'SingleThreadedExecutor'
-    runs = {c: {'pingpong': [], 'sim_learner': []} for c in configs}
-    cpu_us = {c: {'pingpong': [], 'sim_learner': []} for c in configs}
+    runs = {c: {name: [] for name in MEASURES} for c in configs}
+    cpu_us = {c: {name: [] for name in MEASURES} for c in configs}
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     for r in range(args.repeats):
@@ -311,27 +337,12 @@ def main(argv: list[str] | None = None) -> int:
             pinned, with_profile = CONFIGS[c]
             where = cpu if pinned else None
             prof = profile if with_profile else None
-            log(f'repeat {r + 1}/{args.repeats}, {c}: pingpong, {args.steps} round trips')
-            res = pingpong(args.steps, args.timeout, where, prof)
-            runs[c]['pingpong'].append(None if res is None else res['round_trips_per_s'])
-            pong = (res or {}).get('pong') or {}
-            cpu_us[c]['pingpong'].append(None if res is None else {
-                'ping_process': res.get('cpu_us'),
-                'ping_main_thread': res.get('main_thread_cpu_us'),
-                'pong_process': pong.get('cpu_us'),
-                'pong_main_thread': pong.get('main_thread_cpu_us')})
-            log(f'  {_round(runs[c]["pingpong"][-1])} round trips/s')
-            log(f'repeat {r + 1}/{args.repeats}, {c}: sim_learner, {args.steps} steps')
-            res = sim_learner(WARMUP + args.steps, args.timeout, args.map, where, prof)
-            runs[c]['sim_learner'].append(
-                None if res is None else res.get('steps_per_s_after_warmup'))
-            lrn = (res or {}).get('learner') or {}
-            cpu_us[c]['sim_learner'].append(None if res is None else {
-                'sim_process': res.get('cpu_us_per_step_after_warmup'),
-                'sim_main_thread': res.get('main_thread_cpu_us_per_step_after_warmup'),
-                'learner_process': lrn.get('cpu_us_per_observation_after_warmup'),
-                'learner_main_thread': lrn.get('main_thread_cpu_us_per_observation_after_warmup')})
-            log(f'  {_round(runs[c]["sim_learner"][-1])} steps/s')
+            for name, (measure, unit) in MEASURES.items():
+                log(f'repeat {r + 1}/{args.repeats}, {c}: {name}, {args.steps} {unit}')
+                rate, cpu_split = measure(args, where, prof)
+                runs[c][name].append(rate)
+                cpu_us[c][name].append(cpu_split)
+                log(f'  {_round(rate)} {unit}/s')
     results = {}
     for c in configs:
         ping_m, stack_m = median(runs[c]['pingpong']), median(runs[c]['sim_learner'])
