@@ -6,8 +6,9 @@
   nackSupressionDuration: Fast DDS's default of 0 makes every reliable writer wake its event
   thread once per message to end the suppression of NACKs for what it just sent, which in lock
   step is thousands of extra thread wake-ups a second that preempt the node's own thread.
-  At 50 ms the timer runs at most 20 times a second. The cost: a lost message is repaired up to
-  50 ms later than with the default (and the lock step re-sends on its own after
+  At 50 ms a message mostly finds the timer already running: about 60 wake-ups per 1,000 round
+  trips were measured instead of 2,800. The cost: a lost message is repaired up to 50 ms later
+  than with the default (and the lock step re-sends on its own after
   resend_timeout). Everything else is Fast DDS's default, and each topic's ROS QoS
   (reliability, durability, depth) still applies on top of it.
 -->

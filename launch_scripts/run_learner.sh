@@ -23,7 +23,7 @@ while [ $# -gt 0 ]; do
     --learning) params+=(-p "learning_config:=$(realpath "$2")"); shift 2 ;;
     --out) mkdir -p "$2"; params+=(-p "out_dir:=$(realpath "$2")"); shift 2 ;;
     --domain-id) export ROS_DOMAIN_ID="$2"; shift 2 ;;
-    --cpus) params+=(-p "cpus:=$2"); shift 2 ;;
+    --cpus) [ -z "$2" ] || params+=(-p "cpus:=$2"); shift 2 ;;
     --checkpoint) params+=(-p "checkpoint_path:=$(realpath -m "$2")"); shift 2 ;;
     --checkpoint-every) params+=(-p "checkpoint_every:=$2"); shift 2 ;;
     --resume) params+=(-p "resume:=true"); shift ;;

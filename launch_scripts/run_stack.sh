@@ -75,6 +75,10 @@ if [ "$PIN" = 1 ]; then
   allowed=$("$ROOT/.venv/bin/python" -c \
     'import os; print(" ".join(map(str, sorted(os.sched_getaffinity(0)))))')
   CPU="${CPU:-${allowed%% *}}"
+  if ! [[ "$CPU" =~ ^[0-9]+$ ]]; then
+    echo "run_stack.sh: --cpu takes one CPU number (got '$CPU'); the pair shares that core" >&2
+    exit 2
+  fi
   if ! [[ " $allowed " == *" $CPU "* ]]; then
     echo "run_stack.sh: --cpu $CPU is not a CPU this shell may use (${allowed// /, })" >&2; exit 2
   fi

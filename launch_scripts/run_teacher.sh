@@ -22,7 +22,7 @@ while [ $# -gt 0 ]; do
     --episodes) params+=(-p "episodes:=$2"); shift 2 ;;
     --out) mkdir -p "$2"; params+=(-p "out_dir:=$(realpath "$2")"); shift 2 ;;
     --domain-id) export ROS_DOMAIN_ID="$2"; shift 2 ;;
-    --cpus) params+=(-p "cpus:=$2"); shift 2 ;;
+    --cpus) [ -z "$2" ] || params+=(-p "cpus:=$2"); shift 2 ;;
     --) shift; params+=("$@"); break ;;
     -h|--help) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_teacher.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;

@@ -311,3 +311,29 @@ def test_teacher_waits_for_both_reports_of_an_episode(ros, map_file, tmp_path):
     send(ros, stats_pub, common.json_msg({**stats, 'episode': 1}),
          lambda: teacher.counts['stats'])
     assert teacher.expected == 2
+
+
+def test_nodes_ignore_bytes_that_are_no_message(ros, map_file):
+    """Raw payloads that are not the topic's type at all (published as bytes, so no serializer
+    stands between): each is logged and counted, and a good message afterwards still works."""
+    sim = ros.add(GridworldSim(context=ros.context, parameter_overrides=params(
+        map_file=str(map_file), wait_for_command=False, resend_timeout=30.0, log_period=0.0,
+        marker_rate=0.0)))
+    learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=params(
+        log_period=0.0, policy_marker_period=0.0)))
+    fake = ros.add(rclpy.create_node('junk', context=ros.context))
+    obs_pub = fake.create_publisher(Float64MultiArray, 'observation', common.LOCKSTEP_QOS)
+    act_pub = fake.create_publisher(Int32MultiArray, 'action', common.LOCKSTEP_QOS)
+    ros.spin_until(lambda: sim.counts['steps'] > 20)  # the pair is stepping
+    junk = [b'\x00\x01\x00\x00' + bytes([i]) * (i % 50) for i in range(60)]
+    for payload in junk:  # (the pair's own traffic counts too, so wait for the bad counts)
+        obs_pub.publish(payload)
+        act_pub.publish(payload)
+        ros.executor.spin_once(timeout_sec=0.01)
+    ros.spin_until(lambda: learner.bad.counts['observation'] >= len(junk)
+                   and sim.bad.counts['action'] >= len(junk))
+    assert learner.bad.counts['observation'] == len(junk)
+    assert sim.bad.counts['action'] == len(junk)
+    steps = sim.counts['steps']
+    ros.spin_until(lambda: sim.counts['steps'] > steps + 20)  # and the lock step goes on
+    assert learner.counts['gaps'] == 0 and rclpy.ok(context=ros.context)

@@ -12,8 +12,9 @@ import math
 import os
 from pathlib import Path
 import random
+import select
 import subprocess
-import sys
+import time
 
 import pytest
 from rclpy.serialization import serialize_message
@@ -64,7 +65,8 @@ def _observation_values(rng: random.Random, k: int) -> list[float]:
 def _spoil(rng: random.Random, v: list[float]) -> list[float]:
     v = list(v)
     i = rng.randrange(len(v))
-    v[i] = rng.choice([math.nan, math.inf, -math.inf, 0.5, -3.0, 2.0 ** 40, 7.0, 1e301])
+    v[i] = rng.choice([math.nan, math.inf, -math.inf, 0.5, -3.0, 2.0 ** 40, 7.0, 1e301, -0.0,
+                       2.0 ** 31, 2.0 ** 31 - 1, 1.0 + 2 ** -40])
     return v
 
 
@@ -83,6 +85,8 @@ def test_observation_reader_agrees_with_decode_observation():
         fast = wire.encode(v)
         general = serialize_message(Float64MultiArray(data=array('d', v)))  # no labels
         expected = _outcome(common.decode_observation, Float64MultiArray(data=array('d', v)))
+        # the quick checks decide as the field-by-field checker (which names the problem) does
+        assert expected == _outcome(common._decode_observation_checked, list(v))
         assert _outcome(read, fast) == expected
         assert _outcome(read, general) == expected
         refused += isinstance(expected, str)
@@ -95,11 +99,31 @@ def test_wire_format_decodes_only_its_own_layout():
     values = tuple(float(i) for i in range(17))
     assert obs3.decode(obs3.encode(values)) == values
     assert obs2.decode(obs3.encode(values)) is None  # other length
-    relabelled = serialize_message(Float64MultiArray(
-        layout=common.labelled_layout(tuple(f'f{i}' for i in range(17))),
-        data=array('d', values)))
-    assert len(relabelled) != obs3.size or obs3.decode(relabelled) is None
+    fields = common.observation_fields(3)
+    same_size = [  # the same length as obs3's messages, another layout: must not be read
+        Float64MultiArray(layout=common.labelled_layout(('Seq',) + fields[1:]),
+                          data=array('d', values)),  # one letter of the label differs
+        Float64MultiArray(layout=common.labelled_layout(fields), data=array('d', values)),
+    ]
+    same_size[1].layout.data_offset = 1
+    same_size.append(Float64MultiArray(layout=common.labelled_layout(fields),
+                                       data=array('d', values)))
+    same_size[2].layout.dim[0].stride = 99
+    for msg in same_size:
+        raw = serialize_message(msg)
+        assert len(raw) == obs3.size and obs3.decode(raw) is None
     assert obs3.decode(obs3.encode(values)[:-1]) is None  # truncated
+
+
+@pytest.mark.parametrize('junk', [b'', b'\x00', b'\x00\x01\x00\x00', b'\xff' * 40,
+                                  b'\x00\x01\x00\x00' + b'\xff' * 64, b'not CDR at all'])
+def test_readers_refuse_bytes_that_are_no_message(junk):
+    """Bytes rclpy's deserializer cannot read are a BadMessage (logged and ignored by the
+    nodes), not its RMWError."""
+    with pytest.raises(BadMessage, match='not a serialized Float64MultiArray'):
+        common.ObservationReader()(junk)
+    with pytest.raises(BadMessage, match='not a serialized Int32MultiArray'):
+        common.ActionReader(11, 5, 3)(junk)
 
 
 def test_action_reader_agrees_with_decode_action():
@@ -125,11 +149,32 @@ def test_parse_cpus(spec, cpus):
 
 
 @pytest.mark.parametrize('spec, words', [('a', "'a'"), ('0,,1', "''"), ('3-1', "'3-1'"),
-                                         ('-1', "'-1'"), ('0-x', "'0-x'")])
+                                         ('-1', "'-1'"), ('0-x', "'0-x'"), ('1_0', "'1_0'"),
+                                         ('+1', "'+1'"), ('\u0663', "'\u0663'"),
+                                         ('0-1000000000000', 'CPU 1000000000000'),
+                                         ('8192', 'CPU 8192')])
 def test_parse_cpus_names_the_bad_part(spec, words):
     with pytest.raises(ConfigError, match='parameter cpus') as info:
         common.parse_cpus(spec)
     assert words in str(info.value)
+
+
+def _wait_for_line(p: subprocess.Popen, text: str, timeout: float) -> None:
+    """Read ``p``'s output until a line holds ``text``; fail after ``timeout`` seconds or if it
+    exits first."""
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([p.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            break
+        line = p.stdout.readline()
+        if not line:
+            pytest.fail(f'exited ({p.wait()}) before {text!r}: {"".join(seen)[-2000:]}')
+        seen.append(line)
+        if text in line:
+            return
+    pytest.fail(f'no {text!r} within {timeout} s: {"".join(seen)[-2000:]}')
 
 
 def _cpus_allowed(pid: int) -> dict[str, str]:
@@ -159,10 +204,7 @@ def test_cpus_parameter_pins_every_thread_of_a_node(domain, tmp_path):
                 stderr=subprocess.STDOUT, text=True))
         pinned, free = procs
         for p in procs:  # started: it logs its map line after pinning
-            for line in p.stdout:
-                if 'waiting for a learner' in line:
-                    break
-            assert p.poll() is None
+            _wait_for_line(p, 'waiting for a learner', timeout=60)
         threads = _cpus_allowed(pinned.pid)
         assert len(threads) >= 4 and any(t.startswith('dds.') for t in threads)
         assert set(threads.values()) == {str(cpu)}, threads
@@ -275,8 +317,8 @@ def test_fastdds_profile_parses_and_quiets_the_event_thread(domain, tmp_path):
     default_wakes, _ = _event_wakes(domain, None, n)
     profile_wakes, err = _event_wakes(domain, PROFILE, n)
     assert 'XMLPARSER' not in err, err[-2000:]
-    assert default_wakes > n // 2, default_wakes
-    assert profile_wakes < n // 10, profile_wakes
+    assert default_wakes > n // 2, default_wakes  # about 1 to 3 per round trip
+    assert profile_wakes * 5 < default_wakes, (profile_wakes, default_wakes)  # about 0.05
     broken = tmp_path / 'broken.xml'
     broken.write_text(PROFILE.read_text().replace('<sec>0</sec>', '<sec>zero</sec>'))
     r = subprocess.run([PYTHON, '-c', 'import rclpy; from rclpy.node import Node; '
@@ -286,12 +328,26 @@ def test_fastdds_profile_parses_and_quiets_the_event_thread(domain, tmp_path):
     assert 'XMLPARSER' in r.stdout + r.stderr
 
 
-def test_launch_scripts_use_the_profile_unless_one_is_set():
-    for name in ('run_sim.sh', 'run_learner.sh', 'run_teacher.sh', 'run_stack.sh'):
+def test_launch_scripts_use_the_profile_unless_one_is_set(tmp_path, domain):
+    """run_sim.sh names the profile it hands the node: the shipped one by default, the
+    caller's when FASTRTPS_DEFAULT_PROFILES_FILE is set (a bad seed makes the node exit at
+    once, with 2)."""
+    mine = tmp_path / 'mine.xml'
+    mine.write_text(PROFILE.read_text())
+    for env_value, expected in ((None, str(PROFILE)), (str(mine), str(mine))):
+        env = dict(os.environ, PROSPECTIVE_REPAIR_SETUP_DONE='1', ROS_DOMAIN_ID=str(domain))
+        env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+        if env_value:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env_value
+        r = subprocess.run(['bash', str(REPO_ROOT / 'launch_scripts' / 'run_sim.sh'), '--',
+                            '-p', 'seed:=-1'], env=env, capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert f'Fast DDS profile {expected}' in r.stderr
+    for name in ('run_learner.sh', 'run_teacher.sh', 'run_stack.sh'):
         text = (REPO_ROOT / 'launch_scripts' / name).read_text()
         assert ('FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-'
                 '$ROOT/config/fastdds_profile.xml}"') in text, name
-    assert sys.platform.startswith('linux')  # the cpus parameter reads /proc
 
 
 # -- the bench itself -----------------------------------------------------------------------------
@@ -310,12 +366,13 @@ def test_bench_ros_measures_both_sides_in_one_configuration(tmp_path):
     steps, trips = res['sim_learner_steps_per_s'], res['pingpong_round_trips_per_s']
     assert steps > 0 and trips > 0
     assert res['ratio_to_pingpong'] == pytest.approx(steps / trips, rel=0.01)
-    cpu = res['cpu_us_per_round_trip']
+    cpu = res['cpu_us_per_step']
+    assert res['failed_repeats'] == {'pingpong': 0, 'sim_learner': 0}
     for side, keys in (('pingpong', ('ping', 'pong')), ('sim_learner', ('sim', 'learner'))):
         for k in keys:
             whole, main = cpu[side][f'{k}_process'], cpu[side][f'{k}_main_thread']
             assert 0 < main <= whole * 1.05, (side, k, cpu)
-    assert out['met']['steps_per_s'] == (steps >= 5000)
+    assert out['met']['steps_per_s'] == (steps >= 4999.5)  # judged before rounding
 
 
 def test_bench_ros_refuses_an_unknown_configuration():

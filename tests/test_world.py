@@ -10,7 +10,7 @@ import pytest
 
 from prospective_repair.core import oracle
 from prospective_repair.core.config import WorldConfig
-from prospective_repair.core.gridmap import Action
+from prospective_repair.core.gridmap import Action, parse_map
 from prospective_repair.core.seeding import TrialStreams
 from prospective_repair.core.world import (draw_indicators, GridWorld, indicator_bits, Percept,
                                            Watch)
@@ -323,3 +323,36 @@ def test_mask_label(paper_map):
     assert oracle.mask_label(paper_map, 0) == 'none'
     assert oracle.mask_label(paper_map, 0b000101) == '1,3'
     assert oracle.mask_label(paper_map, 63) == '1,2,3,4,5,6'
+
+
+# Doors 1-9 on row 1, their buttons a-i on row 2 below them; row 2 bypasses the doors.
+NINE_DOOR_MAP = '\n'.join([
+    '###############',
+    '#S123456789..G#',
+    '#abcdefghi....#',
+    '###############',
+]) + '\n'
+
+
+def test_nine_doors_and_door_masks_beyond_a_byte():
+    """Door masks up to 2^9 - 1 (doors 8 and 9 are bits 7 and 8): a closed door 1 blocks, and
+    button i toggles door 9. (The numpy int8 door table once overflowed here.)"""
+    gmap = parse_map(NINE_DOOR_MAP, name='nine.txt')
+    assert gmap.n_doors == 9
+    w = make_world(gmap)
+    p = w.reset(0b111111111, buttons_live=True)
+    p = w.step(Action.RIGHT)  # into door 1, closed
+    assert p.bumped and (p.x, p.y) == (1, 1)
+    p = w.step(Action.DOWN)  # onto button a: door 1 opens
+    assert w.hidden_state().closed_mask == 0b111111110
+    for _ in range(8):  # along the buttons b..i: each toggles its door open
+        p = w.step(Action.RIGHT)
+    assert (p.x, p.y) == (9, 2) and w.hidden_state().closed_mask == 0
+    p = w.step(Action.UP)  # door 9's cell, now open
+    assert not p.bumped and (p.x, p.y) == (9, 1)
+    w.reset(0b100000000, buttons_live=False)  # door 9 alone closed
+    path = [Action.RIGHT] * 8  # through doors 1..8, to door 8's cell
+    for a in path:
+        p = w.step(a)
+    assert (p.x, p.y) == (9, 1)
+    assert w.step(Action.RIGHT).bumped  # door 9

@@ -28,6 +28,7 @@ import json
 import os
 from pathlib import Path
 import platform
+import signal
 import statistics
 import subprocess
 import sys
@@ -176,23 +177,38 @@ def pingpong(count: int, timeout: float, cpu: int | None, profile: str | None) -
     cmd = [sys.executable, '-m', 'prospective_repair.cli.bench_ros', '--count', str(count),
            '--raw', '--role']
     procs = []
+    with tempfile.TemporaryDirectory(prefix='bench_ros_') as out:
+        logs = {role: Path(out) / f'{role}.log' for role in ('ping', 'pong')}
+        try:
+            for role in ('pong', 'ping'):
+                with logs[role].open('w') as err:
+                    procs.append(subprocess.Popen(
+                        [*cmd, role], env=env, preexec_fn=on_cpu(cpu), stdout=subprocess.PIPE,
+                        stderr=err, text=True))
+            pong, ping = procs
+            ping_report = _last_json(ping.communicate(timeout=timeout)[0])
+            pong.terminate()  # it answers until stopped: its last answer must reach the ping
+            try:
+                pong_report = _last_json(pong.communicate(timeout=15)[0])
+            except subprocess.TimeoutExpired:
+                pong_report = None  # the ping side's numbers stand; stop() kills it
+            if ping_report is None:
+                log(f'ping-pong failed (ping exit {ping.returncode}): {_tail(logs["ping"])}')
+                return None
+            return {**ping_report, 'pong': pong_report}
+        except subprocess.TimeoutExpired:
+            log(f'ping-pong timed out; ping: {_tail(logs["ping"])} pong: {_tail(logs["pong"])}')
+            return None
+        finally:
+            stop(procs)
+            os.close(fd)
+
+
+def _tail(path: Path, n: int = 400) -> str:
     try:
-        pong = subprocess.Popen([*cmd, 'pong'], env=env, preexec_fn=on_cpu(cpu),
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        procs.append(pong)
-        ping = subprocess.Popen([*cmd, 'ping'], env=env, preexec_fn=on_cpu(cpu),
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        procs.append(ping)
-        ping_report = _last_json(ping.communicate(timeout=timeout)[0])
-        pong.terminate()  # it answers until stopped: its last answer must reach the ping side
-        pong_report = _last_json(pong.communicate(timeout=15)[0])
-        return None if ping_report is None else {**ping_report, 'pong': pong_report}
-    except subprocess.TimeoutExpired:
-        log('ping-pong timed out')
-        return None
-    finally:
-        stop(procs)
-        os.close(fd)
+        return path.read_text(errors='replace')[-n:].strip() or '(no output)'
+    except OSError:
+        return '(no log)'
 
 
 # -- simulator and learner ------------------------------------------------------------------------
@@ -210,10 +226,12 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
                         '-p', f'out_dir:={out}', '-p', 'log_period:=0.0', *pin]
             if map_file:
                 sim_args += ['-p', f'map_file:={map_file}']
-            learner = subprocess.Popen(
-                [sys.executable, '-m', 'prospective_repair.nodes.learner', '--ros-args',
-                 '-p', 'log_period:=0.0', '-p', f'out_dir:={out}', *pin], env=env,
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            learner_log = Path(out) / 'learner.log'
+            with learner_log.open('w') as err:
+                learner = subprocess.Popen(
+                    [sys.executable, '-m', 'prospective_repair.nodes.learner', '--ros-args',
+                     '-p', 'log_period:=0.0', '-p', f'out_dir:={out}', *pin], env=env,
+                    stdout=subprocess.DEVNULL, stderr=err)
             procs.append(learner)
             sim = subprocess.Popen(
                 [sys.executable, '-m', 'prospective_repair.nodes.gridworld_sim', '--ros-args',
@@ -224,14 +242,15 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
             stop([learner])  # it writes learner.json as it stops
             path = Path(out) / 'sim.json'
             if sim.returncode != 0 or not path.exists():
-                log(f'gridworld_sim failed ({sim.returncode}): {err[-500:]}')
+                log(f'gridworld_sim failed ({sim.returncode}): {err[-500:]}; learner: '
+                    f'{_tail(learner_log)}')
                 return None
             res = json.loads(path.read_text())
             lpath = Path(out) / 'learner.json'
             res['learner'] = json.loads(lpath.read_text()) if lpath.exists() else {}
             return res
         except subprocess.TimeoutExpired:
-            log('sim_learner timed out')
+            log(f'sim_learner timed out; learner: {_tail(learner_log)}')
             return None
         finally:
             stop(procs)
@@ -320,8 +339,10 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f'--cpu {cpu} is not a CPU this process may use ({allowed})')
     from ..core import paths
     profile = str(paths.config_dir() / 'fastdds_profile.xml')
-    if not os.path.isfile(profile):
+    if any(CONFIGS[c][1] for c in configs) and not os.path.isfile(profile):
         p.error(f'no Fast DDS profile at {profile}')
+    # A SIGTERM (a wrapper giving up) still runs the finally blocks that stop the children.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     import rclpy
     executor = 'EventsExecutor'
     try:
@@ -354,13 +375,15 @@ def main(argv: list[str] | None = None) -> int:
             'pingpong_round_trips_per_s': sig(ping_m),
             'ratio_to_pingpong': sig(ratio, 3),
             'all': {k: [sig(x) for x in v] for k, v in runs[c].items()},
-            'cpu_us_per_round_trip': {k: _median_fields(cpu_us[c][k]) for k in cpu_us[c]},
+            'cpu_us_per_step': {k: _median_fields(cpu_us[c][k]) for k in cpu_us[c]},
+            'failed_repeats': {k: sum(x is None for x in v) for k, v in runs[c].items()},
             'met': _met(stack_m, ratio),
         }
     head = results.get(HEADLINE, results[configs[0]])
     out = {
         'bench': 'ros',
         'executor': executor,
+        'rmw_implementation': os.environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp',
         'rclpy': getattr(rclpy, '__version__', None) or _dist_version('ros-jazzy-rclpy'),
         'python': platform.python_version(),
         'cpus': len(allowed),
@@ -375,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
                  'way found); sim_learner: the paper map, all doors open, the learner acquiring '
                  'pi, no teacher; each ratio is against the ping-pong of the same configuration; '
-                 'cpu_us_per_round_trip: CPU time per round trip (per agent step) of each '
+                 'cpu_us_per_step: CPU time per round trip (one agent step) of each '
                  'process (all its threads) and of its main thread alone (the Python callbacks '
                  'and what they call; the rest is the middleware\'s threads)',
         'targets': TARGETS,
@@ -383,9 +406,10 @@ def main(argv: list[str] | None = None) -> int:
         'wall_s': round(time.perf_counter() - t0, 1),
     }
     print(json.dumps(out, indent=1))
-    return 0 if all(r['sim_learner_steps_per_s'] is not None
-                    and r['pingpong_round_trips_per_s'] is not None
-                    for r in results.values()) else 1
+    failed = sum(n for r in results.values() for n in r['failed_repeats'].values())
+    if failed:
+        log(f'{failed} measurement(s) failed (see above); their medians leave them out')
+    return 1 if failed else 0
 
 
 def _median_fields(rows: list[dict | None]) -> dict[str, float | None]:

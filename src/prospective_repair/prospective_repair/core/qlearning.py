@@ -24,6 +24,8 @@ def greedy_action(q_row: np.ndarray, rng: np.random.Generator) -> int:
     """Argmax with random tie-breaks (draws a number only when there is a tie)."""
     values = q_row.tolist()
     best = max(values)
+    if best != best:
+        raise FloatingPointError(f'Q row {values} holds NaN')
     if values.count(best) == 1:
         return values.index(best)
     ties = [a for a, v in enumerate(values) if v == best]

@@ -29,6 +29,7 @@ import json
 import math
 import os
 import random
+import re
 import struct
 import sys
 from typing import Any
@@ -223,7 +224,11 @@ def multiarray_values(buf: bytes, msg_type: type) -> list:
                     return list(struct.unpack_from(f'{endian}{n}{typecode}', buf, pos))
     except (IndexError, struct.error):
         pass
-    return list(deserialize_message(buf, msg_type).data)
+    try:
+        return list(deserialize_message(buf, msg_type).data)
+    except Exception as exc:  # rclpy raises its RMWError (or others) on bytes it cannot read
+        raise BadMessage(f'{len(buf)} bytes that are not a serialized {msg_type.__name__} '
+                         f'({type(exc).__name__})') from None
 
 
 class ObservationReader:
@@ -591,21 +596,27 @@ CPUS_PARAM = Param(
     'launch scripts do that, see README)', as_text=True)
 
 
+_CPU_PART = re.compile(r'[0-9]+(-[0-9]+)?')
+MAX_CPU = 8191  # the largest CPU number Linux builds allow (CONFIG_NR_CPUS <= 8192)
+
+
 def parse_cpus(spec: str) -> set[int]:
     """``'0'``, ``'0,2'``, ``'1-3'`` -> a CPU set; ``''`` -> the empty set. ConfigError names
     the bad part."""
+    if not spec.strip():
+        return set()
     cpus: set[int] = set()
     for part in (p.strip() for p in spec.split(',')):
-        if not part and not spec.strip():
-            continue
-        lo, sep, hi = part.partition('-')
-        try:
-            first, last = int(lo), int(hi if sep else lo)
-        except ValueError:
+        if not _CPU_PART.fullmatch(part):
             raise ConfigError(f'parameter cpus: {part!r} in {spec!r} is not a CPU number or a '
-                              "range like '1-3'") from None
-        if first < 0 or last < first:
+                              "range like '1-3'")
+        lo, _, hi = part.partition('-')
+        first, last = int(lo), int(hi or lo)
+        if last < first:
             raise ConfigError(f'parameter cpus: {part!r} in {spec!r} is not a valid range')
+        if last > MAX_CPU:
+            raise ConfigError(f'parameter cpus: CPU {last} in {spec!r} does not exist (CPU '
+                              f'numbers go up to {MAX_CPU} at most)')
         cpus.update(range(first, last + 1))
     return cpus
 
@@ -630,6 +641,8 @@ def pin_threads(spec: str) -> set[int] | None:
             os.sched_setaffinity(tid, cpus)
         except ProcessLookupError:  # the thread ended meanwhile
             pass
+        except OSError as exc:  # e.g. a cpuset or seccomp policy forbids it
+            raise ConfigError(f'parameter cpus: cannot pin to {spec!r}: {exc}') from None
     return cpus
 
 
