@@ -20,3 +20,5 @@ recorder:
     overwrite: false          # false: refuse to start if the bag file exists
     drain_time: 0.3           # s of quiet on SIGINT/SIGTERM before the bag is finished (max 1 s)
     log_period: 10.0          # s between progress lines (0 = none)
+    ready_topics: ''          # e.g. observation,action: log 'ready: ...' once each has a
+                              #   publisher (run_stack.sh sets it and waits for that line)

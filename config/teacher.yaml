@@ -13,6 +13,8 @@ teacher:
     cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
                               #   '' = the OS decides (run_stack.sh sets it)
     log_period: 10.0          # s between progress lines (0 = none)
+    report_timeout: 10.0      # s to wait for the learner's report of an episode, then go on
+                              #   without its events (a learner killed before reporting)
     command_topic: command
     stats_topic: episode_stats
     events_topic: learner_events

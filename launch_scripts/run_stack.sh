@@ -8,9 +8,10 @@
 #                               [--bag FILE | --no-record] [--cpu N | --no-pin]
 # The recorder (issue 5) records every topic to bags/run_YYYY_MM_DD-HH_MM_SS.mcap (or --bag
 # FILE, which must not exist yet); --no-record runs without it. Sim, learner and recorder start
-# first, the teacher ~2 s later (so the recorder has matched them); at the end the nodes stop,
-# then the recorder (SIGTERM: it finishes the MCAP), then prospective-analyze summarises the bag
-# (learning curve: --out/learning_curve_bag.png). Ctrl-C / SIGTERM stops everything the same way.
+# first, the teacher once the recorder logs that it matched their publishers; at the end the
+# nodes stop, then the recorder (SIGTERM: it finishes the MCAP), then prospective-analyze
+# summarises the bag (learning curve: --out/learning_curve_bag.png). Ctrl-C / SIGTERM stops
+# everything the same way.
 # Placement: gridworld_sim and learner share one core (--cpu N, default the first this shell may
 # use): in lock step only one of them works at a time, and on a shared core a message wakes its
 # reader without a cross-core wake-up (about twice the steps/s here; launch_scripts/bench_ros.sh
@@ -39,7 +40,7 @@ while [ $# -gt 0 ]; do
     --no-record) RECORD=0; shift ;;
     --cpu) CPU="$2"; shift 2 ;;
     --no-pin) PIN=0; shift ;;
-    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -142,7 +143,7 @@ if [ "$RECORD" = 1 ]; then  # not in PIDS: stopped after the nodes
   rec_cmd=("$ROOT/.venv/bin/recorder")
   [ -x "${rec_cmd[0]}" ] || rec_cmd=("$ROOT/.venv/bin/python" -m prospective_repair.nodes.recorder)
   "${rec_cmd[@]}" --ros-args --params-file "$ROOT/config/recorder.yaml" -p "output:=$BAG" \
-    "${rec_pin[@]}" \
+    -p "ready_topics:=observation,action,episode_stats,learner_events" "${rec_pin[@]}" \
     >"$OUT/recorder.log" 2>&1 &
   REC=$!
   echo "run_stack.sh: recording to $BAG" >&2
@@ -155,12 +156,25 @@ SIM=$!; PIDS+=("$SIM")
 LEARNER=$!; PIDS+=("$LEARNER")
 echo "gridworld_sim $SIM learner $LEARNER${REC:+ recorder $REC}" > "$OUT/pids"
 # The run starts with the teacher's first command: start it once the recorder has matched the
-# simulator and the learner (a message published before that would not reach the bag).
-sleep 2
-if [ -n "$REC" ] && ! kill -0 "$REC" 2>/dev/null; then
-  echo "run_stack.sh: the recorder exited early; its log: $OUT/recorder.log" >&2
-  tail -n 5 "$OUT/recorder.log" >&2 || true
-  REC=""; exit 1
+# simulator's and the learner's publishers (it logs 'ready:'; a message published before that
+# would not reach the bag), then 0.5 s more for the publishers' side of the match. Without a
+# recorder: 2 s, for the simulator and the learner to find each other.
+if [ -n "$REC" ]; then
+  for _ in $(seq 600); do  # at most 60 s
+    grep -q '\] \[recorder\]: ready:' "$OUT/recorder.log" 2>/dev/null && break
+    kill -0 "$REC" 2>/dev/null || break
+    sleep 0.1
+  done
+  if ! kill -0 "$REC" 2>/dev/null; then
+    echo "run_stack.sh: the recorder exited early; its log: $OUT/recorder.log" >&2
+    tail -n 5 "$OUT/recorder.log" >&2 || true
+    REC=""; exit 1
+  fi
+  grep -q '\] \[recorder\]: ready:' "$OUT/recorder.log" \
+    || echo "run_stack.sh: the recorder has not matched every publisher after 60 s; going on" >&2
+  sleep 0.5
+else
+  sleep 2
 fi
 teacher_args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}" "${other_pin[@]}")
 [ -z "$EPISODES" ] || teacher_args+=(--episodes "$EPISODES")

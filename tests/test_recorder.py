@@ -226,6 +226,37 @@ def test_recorder_records_every_message_in_order(tmp_path):
     assert bag.topics['/observation'].offered_qos[0]['history'] == 'unknown'
 
 
+def test_recorder_says_ready_once_the_named_topics_have_publishers(tmp_path):
+    """ready_topics: the recorder waits for a publisher on each of them (run_stack.sh starts
+    the teacher on its 'ready' line); one that is not recorded is refused."""
+    with reserved_domain(3) as domain:
+        ros = Ros(domain)
+        try:
+            rec = ros.add(Recorder(context=ros.context, parameter_overrides=[
+                Parameter('output', value=str(tmp_path / 'r.mcap')),
+                Parameter('ready_topics', value='observation, action'),
+                Parameter('log_period', value=0.0)]))
+            fake = ros.add(rclpy.create_node('fake_sim', context=ros.context))
+            fake.create_publisher(CLASSES[PROJECT_TOPICS['observation']], 'observation',
+                                  QOS_OF['observation'])
+            ros.spin_until(lambda: rec.subs[0].get_publisher_count() > 0, 10, 'the match')
+            ros.spin_for(0.5)
+            assert [s.topic_name for s in rec.waiting_for] == ['/observation', '/action']
+            fake.create_publisher(CLASSES[PROJECT_TOPICS['action']], 'action', QOS_OF['action'])
+            ros.spin_until(lambda: not rec.waiting_for, 10, "the recorder's ready line")
+            with pytest.raises(ConfigError, match="ready_topics: 'map' is not a recorded topic"):
+                Recorder(context=ros.context, parameter_overrides=[
+                    Parameter('output', value=str(tmp_path / 's.mcap')),
+                    Parameter('topics', value='observation,action'),
+                    Parameter('ready_topics', value='action,map')])
+            assert not (tmp_path / 's.mcap').exists()  # refused before it wrote anything
+            rec.request_stop('the test')
+            ros.spin_until(rec.done.done, 5, 'the recorder to drain')
+            rec.close()
+        finally:
+            ros.close()
+
+
 def test_recorder_refuses_bad_parameters(tmp_path):
     with reserved_domain(1) as domain:
         ros = Ros(domain)

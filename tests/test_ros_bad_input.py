@@ -313,6 +313,28 @@ def test_teacher_waits_for_both_reports_of_an_episode(ros, map_file, tmp_path):
     assert teacher.expected == 2
 
 
+def test_teacher_goes_on_when_a_learner_report_never_comes(ros, map_file, tmp_path):
+    """A learner killed between an episode's end and its report: after report_timeout the
+    teacher records the episode without events, warns, counts it, and sends the next command."""
+    cur = tmp_path / 'tiny.yaml'
+    cur.write_text(CURRICULUM, encoding='utf-8')
+    teacher = ros.add(TeacherNode(context=ros.context, parameter_overrides=params(
+        map_file=str(map_file), curriculum_file=str(cur), log_period=0.0,
+        report_timeout=0.5)))
+    fake = ros.add(rclpy.create_node('fake_sim', context=ros.context))
+    commands: list = []
+    fake.create_subscription(Int32MultiArray, 'command', commands.append, common.LATCHED_QOS)
+    stats_pub = fake.create_publisher(String, 'episode_stats', common.REPORT_QOS)
+    ros.spin_until(lambda: stats_pub.get_subscription_count() > 0 and commands)
+    stats = {'episode': 0, 'stage': 0, 'steps': 10, 'reward': 0.91, 'success': True}
+    for _ in range(3):  # the simulator re-sends its statistics while it waits
+        send(ros, stats_pub, common.json_msg(stats), lambda: teacher.counts['stats'])
+        assert teacher.expected == 0
+    ros.spin_until(lambda: teacher.expected == 1, timeout=5.0)
+    assert teacher.counts['missing_reports'] == 1
+    ros.spin_until(lambda: commands[-1].data[0] == 1, timeout=5.0)  # episode 1's command
+
+
 def test_nodes_ignore_bytes_that_are_no_message(ros, map_file):
     """Raw payloads that are not the topic's type at all (published as bytes, so no serializer
     stands between): each is logged and counted, and a good message afterwards still works."""

@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from prospective_repair.bag.reader import open_bag
 from test_ros_multiprocess import (SCRIPTS, alive, domain, procs, script_env,  # noqa: F401
                                    small_inputs, wait_for)
 
@@ -74,6 +75,14 @@ def test_run_stack_records_a_bag_that_prospective_analyze_reads(small_inputs, pr
     assert summary['missing_episodes'] == 0
     assert summary['agent_steps'] == teacher['agent_steps']
     assert summary['curriculum_finished'] is True
+    # The teacher started once the recorder had matched the lock-step publishers: the bag has
+    # every action and observation from the first one on (no start-up race).
+    rec_log = (out / 'recorder.log').read_text()
+    assert '[recorder]: ready: publishers matched on /observation, /action' in rec_log
+    learner = json.loads((out / 'learner.json').read_text())
+    topics = open_bag(bag).topics
+    assert topics['/action'].count == learner['actions']
+    assert topics['/observation'].count == learner['observations']
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])

@@ -83,6 +83,10 @@ PARAMS = [
           '(s)', 0.0, 10.0),
     Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
           read_only=False),
+    Param('ready_topics', '', "comma-separated recorded topics that must each have a "
+          "publisher before the recorder logs 'ready: ...' (once); run_stack.sh waits for that "
+          "line before it starts the teacher, so the run's first messages reach the bag; '' = "
+          'no such line'),
     common.CPUS_PARAM,
 ]
 
@@ -141,6 +145,12 @@ class Recorder(Node):
             raise ConfigError(f'parameter compression: {prm["compression"]!r} (expected one of '
                               f'{", ".join(COMPRESSIONS)})')
         names = parse_topics(prm['topics'])
+        ready = list(dict.fromkeys(t.strip() for t in prm['ready_topics'].split(',')
+                                   if t.strip()))
+        missing = [t for t in ready if t not in names]
+        if missing:
+            raise ConfigError(f'parameter ready_topics: {missing[0]!r} is not a recorded topic '
+                              f'(topics: {", ".join(names)})')
         self.path = self._bag_path()
         self.writer = BagWriter(self.path, chunk_size=prm['chunk_size'],
                                 compression=prm['compression'], overwrite=prm['overwrite'])
@@ -160,6 +170,7 @@ class Recorder(Node):
             self.subs.append(sub)
             self.types[sub.topic_name] = type_name
         self.topic_names = [s.topic_name for s in self.subs]
+        self.waiting_for = [self.subs[names.index(t)] for t in ready]
         self.held: list[tuple[int, int, str, bytes, int]] = []  # taken, not yet written
         self.failed: str | None = None
         self.stop_requested: float | None = None
@@ -220,6 +231,13 @@ class Recorder(Node):
         self.writer.add_topic(topic, self.types[topic], offered)
 
     # -- housekeeping -----------------------------------------------------------------------------
+    def _log_ready(self) -> None:
+        """Once every ``ready_topics`` subscription has matched a publisher: one 'ready' line."""
+        if self.waiting_for and all(sub.get_publisher_count() for sub in self.waiting_for):
+            names = ', '.join(sub.topic_name for sub in self.waiting_for)
+            self.get_logger().info(f'ready: publishers matched on {names}')
+            self.waiting_for = []
+
     def _tick(self) -> None:
         now = time.monotonic()
         if self.failed is None and not self.writer.closed:
@@ -231,6 +249,7 @@ class Recorder(Node):
                     for topic in self.topic_names:
                         if topic not in self.writer.topics and self.count_publishers(topic):
                             self._add_topic(topic)
+                    self._log_ready()
             except (BagError, OSError) as exc:
                 self.failed = str(exc)
                 self.get_logger().error(f'cannot write {self.path}: {exc}; stopping')

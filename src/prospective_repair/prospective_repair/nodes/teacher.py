@@ -45,6 +45,10 @@ PARAMS = [
     Param('out_dir', '', "folder for teacher.json at the end; '' = none"),
     Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
           read_only=False),
+    Param('report_timeout', 10.0, "seconds to wait for the learner's report of an episode "
+          'whose statistics are in; then the episode is recorded without learner events (a '
+          'learner killed between its last step and its report), with a warning', 0.1, None,
+          read_only=False),
     Param('command_topic', 'command', 'curriculum commands out (Int32MultiArray, latched)'),
     Param('stats_topic', 'episode_stats', 'per-episode statistics in (String, JSON)'),
     Param('events_topic', 'learner_events', 'learner event reports in (String, JSON, one per '
@@ -89,7 +93,8 @@ class TeacherNode(Node):
         self.stage = np.zeros(self.budget, dtype=np.int16)
         self.events: list[dict] = []
         self.counts = {'stats': 0, 'duplicate_stats': 0, 'missed_stats': 0, 'reports': 0,
-                       'events': 0, 'stage_mismatch': 0}
+                       'events': 0, 'stage_mismatch': 0, 'missing_reports': 0}
+        self.report_timeout = prm['report_timeout']
         self.pending_stats: common.EpisodeStats | None = None  # of episode ``expected``
         self.reports: dict[int, list[dict]] = {}  # learner events by episode, not yet used
         self.expected = 0  # the episode whose statistics come next
@@ -97,6 +102,7 @@ class TeacherNode(Node):
         self.finished = False
         self.t0 = time.monotonic()
         self.t_log = self.t_stats = self.t0
+        self.t_pending = self.t0  # when the statistics of episode ``expected`` came in
         self.t_wait_log = 0.0
         self.timer = self.create_timer(0.5, self._tick)
         self.get_logger().info(
@@ -110,6 +116,8 @@ class TeacherNode(Node):
         for p in changed:
             if p.name == 'log_period':
                 self.log_period = float(p.value)
+            elif p.name == 'report_timeout':
+                self.report_timeout = float(p.value)
 
     def _send_command(self, episode: int) -> None:
         """The next episode's doors, in the order the batch runner draws them."""
@@ -143,6 +151,8 @@ class TeacherNode(Node):
             self.bad('episode_stats', f'for episode {st.episode}, but those of episode '
                      f'{self.expected} come next (another simulator on this domain?)')
             return
+        if self.pending_stats is None:  # the first copy (the simulator re-sends it)
+            self.t_pending = time.monotonic()
         self.pending_stats = st
         self._decide()
 
@@ -207,14 +217,24 @@ class TeacherNode(Node):
         now = time.monotonic()
         if self.finished:
             return
-        if now - self.t_stats > 5.0 and now - self.t_wait_log > 5.0:
+        since = now - (self.t_stats if self.pending_stats is None else self.t_pending)
+        if self.pending_stats is not None and since > self.report_timeout:
+            e = self.expected  # its learner report is lost (its learner died before sending)
+            self.counts['missing_reports'] += 1
+            self.get_logger().warning(
+                f"episode {e}: no learner report {since:.1f} s after its statistics "
+                f'(report_timeout); recording it without learner events')
+            self.reports[e] = []
+            self._decide()
+            return
+        if since > 5.0 and now - self.t_wait_log > 5.0:
             self.t_wait_log = now
             sims = self.cmd_pub.get_subscription_count()
             learners = self.events_sub.get_publisher_count()
             missing = ("the simulator's episode_stats" if self.pending_stats is None
                        else "the learner's event report")
             self.get_logger().info(
-                f'episode {self.expected}: waiting {now - self.t_stats:.0f} s for {missing} '
+                f'episode {self.expected}: waiting {since:.0f} s for {missing} '
                 f'({sims} simulator(s) on {self.cmd_pub.topic_name!r}, {learners} learner(s) on '
                 f'{self.events_sub.topic_name!r})')
         if self.log_period and now - self.t_log >= self.log_period and self.expected > 0:
