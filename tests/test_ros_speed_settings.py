@@ -20,9 +20,12 @@ import pytest
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from prospective_repair.cli import bench_ros
 from prospective_repair.core.config import ConfigError
 from prospective_repair.nodes import common
 from prospective_repair.nodes.common import BadMessage
+
+from test_ros_multiprocess import domain  # noqa: F401  (a reserved ROS_DOMAIN_ID)
 
 from conftest import PYTHON, REPO_ROOT
 
@@ -30,18 +33,8 @@ PROFILE = REPO_ROOT / 'config' / 'fastdds_profile.xml'
 
 
 def ros_env(domain: int, profile: Path | None) -> dict[str, str]:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
-    if profile is not None:
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
-    return env
-
-
-@pytest.fixture
-def domain():
-    d, fd = common.reserve_domain_id()
-    yield d
-    os.close(fd)
+    """The bench's environment for a pair: this domain, localhost discovery, the profile."""
+    return bench_ros.ros_env(domain, None if profile is None else str(profile))
 
 
 # -- the fast codecs ------------------------------------------------------------------------------
