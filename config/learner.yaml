@@ -9,6 +9,8 @@ learner:
     out_dir: ''               # folder for learner.json and learner_policy.npz at exit
     cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
                               #   '' = the OS decides (run_stack.sh sets it)
+    compiled_steps: true      # pi's plain steps (first context) in one compiled call; the
+                              #   same results; false = Python for every step
     policy_marker_period: 2.0 # s between policy_markers (0 = never)
     log_period: 10.0          # s between progress lines (0 = none)
     idle_log_period: 5.0      # s without an observation before "waiting for the simulator"

@@ -139,18 +139,24 @@ def core_imports(tree: ast.AST) -> dict[str, set[str]]:
 
 
 def test_learner_code_never_names_the_world_or_its_hidden_state():
-    """The learner node names nothing of the world's dynamics or hidden state, and imports from
-    the core only the learner, its config and the seed streams; the common module it shares
-    with the simulator takes only the Percept and Watch types from core.world."""
+    """The learner node and its compiled lane name nothing of the world's dynamics or hidden
+    state, and import from the core only the learner, its config and the seed streams; the
+    common module they share with the simulator takes only the Percept and Watch types from
+    core.world."""
     tree = ast.parse((NODES_DIR / 'learner.py').read_text(encoding='utf-8'))
-    names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
-    names |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
-    assert not names & HIDDEN_NAMES, names & HIDDEN_NAMES
+    lane = ast.parse((NODES_DIR / 'learner_lane.py').read_text(encoding='utf-8'))
+    for t in (tree, lane):
+        names = {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
+        names |= {n.attr for n in ast.walk(t) if isinstance(n, ast.Attribute)}
+        assert not names & HIDDEN_NAMES, names & HIDDEN_NAMES
     imports = core_imports(tree)
     assert set(imports) <= {'core.checkpoint', 'core.config', 'core.gridmap', 'core.repair',
-                            'core.seeding', '', 'common'}
+                            'core.seeding', '', 'common', 'learner_lane'}
     assert imports['core.gridmap'] == {'ACTION_DELTAS'}  # what the four actions mean, no map
     assert imports['core.seeding'] == {'AGENT', 'stream'}
+    assert core_imports(lane) == {'common': {'_MAX_INT', '_N_OBS', 'ACTION_FIELDS',
+                                             'observation_fields', 'WireFormat'},
+                                  'core.repair': {'ProspectiveLearner'}}
     common_imports = core_imports(ast.parse((NODES_DIR / 'common.py').read_text('utf-8')))
     assert set(common_imports) <= {'core', 'core.config', 'core.world'}
     assert common_imports['core.world'] == {'Percept', 'Watch'}
@@ -221,9 +227,11 @@ def test_action_and_command_round_trip():
 
 # -- lock step across the transport equals the batch runner ------------------------------------
 
-def test_in_process_stack_matches_batch_run(ros, small_inputs):
+@pytest.mark.parametrize('compiled', [True, False], ids=['compiled_lane', 'python_only'])
+def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     """Same seed: the per-episode rewards through the topics equal run_prospective_trial's, and
-    the stages advance at the same episodes; no observation is lost or repeated."""
+    the stages advance at the same episodes; no observation is lost or repeated. With the
+    learner's compiled lane (the default) and without."""
     f = {k: str(v) for k, v in small_inputs.items()}
     seed = 0
     sim = ros.add(GridworldSim(context=ros.context, parameter_overrides=params(
@@ -233,7 +241,8 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs):
         map_file=f['map'], curriculum_file=f['curriculum'], seed=seed, out_dir=f['out'],
         log_period=0.0)))
     learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=params(
-        seed=seed, learning_config=f['learning'], out_dir=f['out'], log_period=0.0)))
+        seed=seed, learning_config=f['learning'], out_dir=f['out'], log_period=0.0,
+        compiled_steps=compiled)))
     ros.spin_until(teacher.done.done, timeout=90)
 
     gmap = load_map(small_inputs['map'])
@@ -259,6 +268,11 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs):
     learner.close()
     saved = json.loads((small_inputs['out'] / 'learner.json').read_text())
     assert saved['gaps'] == 0 and saved['summary']['contingencies']
+    # the lane made most of the first context's steps, and none after it
+    first_context = int(ref['steps'][:ref['details']['stage_starts'][1]].sum())
+    assert (saved['compiled_steps'] > first_context // 2) if compiled else \
+        saved['compiled_steps'] == 0
+    assert saved['compiled_steps'] < first_context
 
 
 # -- parameters --------------------------------------------------------------------------------

@@ -49,6 +49,18 @@ class Decision:
     watch: Watch | None = None
 
 
+@dataclass(frozen=True)
+class PlainSteps:
+    """``ProspectiveLearner.plain_steps``: pi's last (state, action), whether pi backs up and the
+    epsilon of its choice, and the episode's first visits so far (cell -> step)."""
+
+    s: int
+    a: int
+    learn: bool
+    epsilon: float
+    first_step: dict[int, int]
+
+
 @dataclass
 class EpisodeTrace:
     """What one episode taught the learner: outcome and the percepts it keeps for D."""
@@ -245,6 +257,30 @@ class ProspectiveLearner:
         if not ep.failed and p.step > ep.budget and self.mode == EXECUTE:
             ep.failed = True
         return self._decide(p)
+
+    # -- plain steps, for a compiled caller ----------------------------------------------------
+    def plain_steps(self) -> PlainSteps | None:
+        """What the next steps need while they are plain Q-learning steps of pi: the first
+        context, mid-episode, no contingency anywhere. Then ``step`` only backs up pi (unless
+        learning is off or this is a greedy probe), records a cell's first visit and draws pi's
+        epsilon-greedy action, so a caller may make those steps itself (the learner node's
+        compiled lane) and hand the result back with ``plain_steps_done``. None otherwise."""
+        ep = self._ep
+        if (self.mode != ACQUIRE or ep is None or ep.s < 0 or self.contingencies
+                or self._repair is not None or ep.stack or ep.monitor is not None
+                or ep.controller is not None):
+            return None
+        return PlainSteps(s=ep.s, a=ep.a, learn=self.learning and not ep.probe,
+                          epsilon=0.0 if ep.probe else self.epsilon, first_step=ep.first_step)
+
+    def plain_steps_done(self, s: int, a: int, first_visits: list[tuple[int, int, int]]) -> None:
+        """Take back the state after plain steps made by a caller: the last (state, action),
+        and the cells first visited meanwhile, in visit order, as (cell, step, packed bits)."""
+        ep = self._ep
+        ep.s, ep.a = s, a
+        for cell, step, bits in first_visits:
+            ep.first_step[cell] = step
+            ep.first_bits[cell] = bits
 
     def _decide(self, p: Percept) -> Decision:
         ep = self._ep

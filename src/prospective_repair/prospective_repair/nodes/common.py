@@ -172,7 +172,13 @@ def encode_observation(seq: int, stage: int, width: int, height: int, p: Percept
 class WireFormat:
     """A ``Float64MultiArray`` or ``Int32MultiArray`` with a fixed labelled layout: the CDR
     bytes up to the data, computed once by rclpy, then the packed values. ``decode`` reads a
-    message of exactly this layout with one comparison and one unpack."""
+    message of exactly this layout with two comparisons and one unpack.
+
+    CDR pads the label string to 4 bytes and a ``Float64MultiArray``'s data to 8, and leaves the
+    padding's content open (rclpy's serializer leaves whatever was in memory there). So
+    ``prefix``, what ``encode`` sends, has zeroed padding, and ``decode`` compares the bytes
+    around the padding only: ``head`` (up to the label's end) and ``dims`` (size, stride,
+    data_offset and the data's length, at ``dims_at``)."""
 
     def __init__(self, msg_type: type, fields: tuple[str, ...]):
         self.msg_type = msg_type
@@ -185,7 +191,17 @@ class WireFormat:
         self._pack = values.pack
         self._unpack_from = values.unpack_from
         self.size = len(raw)
-        self.prefix = raw[:len(raw) - values.size]
+        data_at = len(raw) - values.size
+        ndim, n_chars = struct.unpack_from(f'{endian}2I', raw, 4)
+        label_end = 12 + n_chars
+        self.dims_at = 4 + (label_end - 4 + 3) // 4 * 4  # alignment counts from byte 4
+        self.head = raw[:label_end]
+        self.dims = raw[self.dims_at:self.dims_at + 16]
+        if (ndim != 1 or len(self.dims) != 16 or data_at - self.dims_at - 16 not in (0, 4)
+                or struct.unpack(f'{endian}4I', self.dims) != (n, n, 0, n)):
+            raise RuntimeError(f'unexpected CDR layout of a serialized {msg_type.__name__}')
+        self.prefix = (self.head + bytes(self.dims_at - label_end) + self.dims
+                       + bytes(data_at - self.dims_at - 16))
         probe = tuple(range(1, n + 1))
         back = deserialize_message(self.encode(probe), msg_type)
         if tuple(back.data) != probe or back.layout.dim[0].label != ','.join(fields):
@@ -193,13 +209,19 @@ class WireFormat:
         if self.decode(self.encode(probe)) != probe:
             raise RuntimeError(f'hand-deserialized {msg_type.__name__} does not round-trip')
 
+    def matches(self, buf: bytes) -> bool:
+        """Whether ``buf`` is a message of this layout (whatever its padding holds)."""
+        return (len(buf) == self.size and buf.startswith(self.head)
+                and buf.startswith(self.dims, self.dims_at))
+
     def encode(self, values) -> bytes:
         return self.prefix + self._pack(*values)
 
     def decode(self, buf: bytes) -> tuple | None:
         """The values of ``buf`` if it is this layout byte for byte up to the data, else None
         (then ``multiarray_values`` reads it)."""
-        if len(buf) == self.size and buf.startswith(self.prefix):
+        if (len(buf) == self.size and buf.startswith(self.head)
+                and buf.startswith(self.dims, self.dims_at)):
             return self._unpack_from(buf, len(self.prefix))
         return None
 

@@ -14,6 +14,10 @@ drawn twice; gaps and repeats are logged and counted. Learner events go to
 contingencies to ``policy_markers``. At exit it writes ``learner.json`` and
 ``learner_policy.npz`` to ``out_dir``.
 
+With ``compiled_steps`` (the default), pi's plain steps in the first context are answered by
+``learner_lane.PlainStepLane``, one compiled call per observation with the same checks and the
+same results as the Python path below, which takes over for everything else.
+
 Checkpoints (``core.checkpoint``): with ``checkpoint_path`` set, the learner's schema (Q tables,
 contingencies, stage, RNG state, ...) is saved atomically every ``checkpoint_every`` episodes,
 after that episode's report, and at shutdown; the file it replaces is kept as
@@ -35,6 +39,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from . import common
 from .common import BadMessage, Param
+from .learner_lane import PlainStepLane, warm_up
 from ..core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..core.config import ConfigError
 from ..core.gridmap import ACTION_DELTAS
@@ -67,6 +72,9 @@ PARAMS = [
           "episode's report) and at shutdown; 0 = only at shutdown", 0, None),
     Param('resume', False, 'start from checkpoint_path (or its .prev if it is truncated or '
           'corrupt); refuse to start (exit 2) if neither can be used'),
+    Param('compiled_steps', True, "answer pi's plain steps (the first context) with one "
+          'compiled call (learner_lane): the same results, a fraction of the CPU; false = the '
+          'Python path for every step'),
     common.CPUS_PARAM,
 ]
 LEARNING_SECTIONS = ('world', 'q_learning', 'repair')
@@ -116,11 +124,15 @@ class LearnerNode(Node):
         self.events_sent = 0
         self.resumed: dict | None = None
         self.checkpoints = 0
+        self.lane: PlainStepLane | None = None  # made with the learner, if compiled_steps
+        if prm['compiled_steps']:
+            warm_up()
         if prm['resume']:
             self._resume()
         self.counts = {'observations': 0, 'actions': 0, 'episodes': 0, 'gaps': 0,
                        'missing_observations': 0, 'duplicates': 0, 'stale': 0,
-                       'restarts': 0, 'cut_episodes': 0, 'late_joins': 0}
+                       'restarts': 0, 'cut_episodes': 0, 'late_joins': 0,
+                       'compiled_steps': 0}
         self.t_obs = time.monotonic()
         # (observations, process CPU, thread CPU) at the 1,000th and at the latest 1,000th
         self.cpu_marks: list[tuple[int, float, float] | None] = [None, None]
@@ -143,6 +155,7 @@ class LearnerNode(Node):
             self.get_logger().warning(f'checkpoint refused: {why}; using {ck.path.name}')
         self.learner = ck.learner
         self.shape = (ck.learner.width, ck.learner.height, ck.learner.n_indicators)
+        self._make_lane()
         self.events_sent = int(ck.extra.get('events_sent', len(ck.learner.events)))
         self.visited = set(ck.extra.get('visited', ()))
         self.resumed = {'path': str(ck.path), 'episode': int(ck.learner.episode),
@@ -158,6 +171,7 @@ class LearnerNode(Node):
         path = self.prm['checkpoint_path']
         if not path or self.learner is None:
             return
+        self.settle()
         try:
             save_checkpoint(self.learner, path, extra={'events_sent': self.events_sent,
                                                        'visited': sorted(self.visited)})
@@ -181,6 +195,14 @@ class LearnerNode(Node):
         if n % 1000 == 0:  # CPU marks for the report (process, this thread)
             self.cpu_marks[n > 1000] = (n, time.process_time(), time.thread_time())
         self.t_obs = time.monotonic()
+        lane = self.lane
+        if lane is not None and lane.armed:
+            out = lane.step(msg)
+            if out is not None:
+                self.counts['actions'] += 1
+                self.action_pub.publish(out)
+                return
+            self._take_back()
         try:
             obs = self.read_observation(msg)
         except BadMessage as exc:
@@ -256,14 +278,35 @@ class LearnerNode(Node):
         self.answered = True
         self.counts['actions'] += 1
         self.action_pub.publish(self.action_bytes)
+        if lane is not None:
+            lane.arm(self.learner, self.last_seq, self.expect)
+
+    def _take_back(self) -> None:
+        """The Python path is next: take the state back from the compiled lane."""
+        back = self.lane.take_back()
+        if back.steps:
+            self.counts['compiled_steps'] += back.steps
+            self.last_seq, self.expect = back.last_seq, back.expect
+            self.action_bytes, self.answered = back.action_bytes, True
+            self.visited.update(back.visited)
+
+    def settle(self) -> None:
+        """Bring the node and the learner up to date (the lane's steps), before reading them."""
+        if self.lane is not None and self.lane.armed:
+            self._take_back()
 
     def _make_learner(self, shape: tuple[int, int, int]) -> None:
         width, height, k = shape
         self.shape = shape
         self.learner = ProspectiveLearner(width, height, k, self.cfg, self.rng)
         self.learner.set_stage(0)
+        self._make_lane()
         self.get_logger().info(f'learning on a {width} x {height} world with {k} indicator '
                                'bits per cell')
+
+    def _make_lane(self) -> None:
+        if self.prm['compiled_steps']:
+            self.lane = PlainStepLane(*self.shape)
 
     def _publish_report(self, episode: int) -> None:
         """One message per episode: the events since the last one (the teacher decides on
@@ -305,6 +348,7 @@ class LearnerNode(Node):
     def policy_markers(self) -> MarkerArray:
         """pi's greedy move in every visited cell (white lines from the centre), and for each
         contingency its zone (points) and trigger (a sphere), one colour per contingency."""
+        self.settle()
         width, height, _ = self.shape
         stamp = self.get_clock().now().to_msg()
         palette = [(1.0, 0.5, 0.0), (0.0, 0.8, 1.0), (1.0, 0.0, 1.0), (0.6, 1.0, 0.0),
@@ -343,6 +387,7 @@ class LearnerNode(Node):
 
     # -- end of run -----------------------------------------------------------------------------
     def report(self) -> dict:
+        self.settle()
         lr = self.learner
         return {'node': NODE_NAME, 'seed': self.prm['seed'], 'trial': self.prm['trial'],
                 **self.counts, 'bad_messages': dict(self.bad.counts),

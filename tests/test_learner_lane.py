@@ -1,0 +1,278 @@
+"""The learner's compiled lane (``nodes.learner_lane``) does what the Python path does, bit for
+bit, and declines, changing nothing, whatever it is not sure of. The whole-stack parity with the
+batch runner, with the lane on and off, is ``test_ros_protocol``'s; speed is bench_ros's."""
+
+from __future__ import annotations
+
+from array import array
+import copy
+import random
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64MultiArray, Int32MultiArray
+
+from prospective_repair.core.config import load_learning_config
+from prospective_repair.core.repair import ProspectiveLearner
+from prospective_repair.core.world import Percept
+from prospective_repair.nodes import common
+from prospective_repair.nodes.gridworld_sim import GridworldSim
+from prospective_repair.nodes.learner import LearnerNode
+from prospective_repair.nodes.learner_lane import PlainStepLane
+
+from conftest import LEARNING_YAML
+from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
+
+W, H, K = 7, 5, 3
+
+
+def percept(rng: random.Random, episode: int, step: int, **kw) -> Percept:
+    p = dict(x=rng.randrange(W), y=rng.randrange(H),
+             indicators=tuple(rng.randrange(2) for _ in range(K)),
+             reward=rng.choice([-0.01, -0.01, 0.5, -1.25]), episode_start=False,
+             episode_end=False, reached_goal=False, bumped=rng.random() < 0.2, watched=-1,
+             episode=episode, step=step)
+    p.update(kw)
+    return Percept(**p)
+
+
+def observation(p: Percept, seq: int, stage: int = 0, width: int = W, height: int = H) -> bytes:
+    wire = common.WireFormat(Float64MultiArray, common.observation_fields(len(p.indicators)))
+    return wire.encode(common.observation_values(seq, stage, width, height, p))
+
+
+def started(seed: int = 0, epsilon: float | None = None) -> tuple[ProspectiveLearner, Percept]:
+    cfg = load_learning_config(LEARNING_YAML)
+    learner = ProspectiveLearner(W, H, K, cfg, np.random.default_rng(seed))
+    learner.set_stage(0)
+    if epsilon is not None:
+        learner.epsilon = epsilon
+    p0 = percept(random.Random(seed), 0, 0, episode_start=True, reward=0.0)
+    learner.start_episode(p0)
+    return learner, p0
+
+
+def lane_for(learner: ProspectiveLearner, block: int = 4096) -> PlainStepLane:
+    lane = PlainStepLane(W, H, K, block=block)
+    assert lane.arm(learner, last_seq=0, expect=(0, 1))
+    return lane
+
+
+@pytest.mark.parametrize('seed, epsilon, learning, block', [
+    (0, None, True, 4096), (1, 0.5, True, 4096), (2, 0.3, False, 4096), (3, 0.4, True, 3)])
+def test_lane_steps_equal_python_steps(seed, epsilon, learning, block):
+    """Random plain observations (teleporting, ties in pi, exploration, a 3-number block that
+    is drawn again and again): the same actions, pi, first visits and generator state."""
+    python, _ = started(seed, epsilon)
+    python.learning = learning
+    for cell in range(0, W * H, 3):  # ties for the tie-break draws
+        python.pi[cell] = [0.5, 0.5, 0.25, 0.5] if cell % 2 else [0.1, 0.7, 0.7, 0.0]
+    fast = copy.deepcopy(python)
+    lane = lane_for(fast, block)
+    act = common.ActionReader(W, H, K)
+    armed_with = set(python._ep.first_step)
+    rng = random.Random(seed)
+    for step in range(1, 400):
+        p = percept(rng, 0, step)
+        out = lane.step(observation(p, seq=step))
+        assert out is not None
+        a = act(out)
+        assert (a.seq, a.episode, a.step, a.watch) == (step, 0, step, None)
+        assert a.action == python.step(p).action
+    back = lane.take_back()
+    assert (back.last_seq, back.expect, back.steps) == (399, (0, 400), 399)
+    assert np.array_equal(fast.pi, python.pi)
+    assert fast.rng.bit_generator.state == python.rng.bit_generator.state
+    assert list(fast._ep.first_step.items()) == list(python._ep.first_step.items())
+    assert list(fast._ep.first_bits.items()) == list(python._ep.first_bits.items())
+    assert (fast._ep.s, fast._ep.a) == (python._ep.s, python._ep.a)
+    assert back.visited == [c for c in python._ep.first_step if c not in armed_with]
+
+
+def test_generator_is_handed_back_where_single_draws_leave_it():
+    """Even with a buffered 32-bit half in the generator (which advance() alone forgets)."""
+    python, _ = started(4)
+    python.rng.integers(0, 10, dtype=np.int32)  # leaves half a 64-bit draw buffered
+    assert python.rng.bit_generator.state['has_uint32'] == 1
+    fast = copy.deepcopy(python)
+    lane = lane_for(fast, block=5)
+    rng = random.Random(4)
+    for step in range(1, 30):
+        p = percept(rng, 0, step)
+        lane.step(observation(p, seq=step))
+        python.step(p)
+    lane.take_back()
+    assert fast.rng.bit_generator.state == python.rng.bit_generator.state
+    assert fast.rng.integers(0, 2**31, 5, dtype=np.int32).tolist() == \
+        python.rng.integers(0, 2**31, 5, dtype=np.int32).tolist()
+
+
+def _declined_variants(rng: random.Random) -> list[tuple[str, bytes]]:
+    good = percept(rng, 0, 1)
+    bits = common.WireFormat(Float64MultiArray, common.observation_fields(K))
+    values = list(common.observation_values(1, 0, W, H, good))
+
+    def spoiled(i: int, v: float) -> bytes:
+        out = list(values)
+        out[i] = v
+        return bits.encode(out)
+
+    labels = Float64MultiArray(layout=common.labelled_layout(('Seq',) + bits_fields()[1:]),
+                               data=array('d', values))
+    return [
+        ('a gap', observation(good, seq=2)),
+        ('a repeat', observation(good, seq=0)),
+        ('another step', observation(percept(rng, 0, 2), seq=1)),
+        ('another episode', observation(percept(rng, 1, 1), seq=1)),
+        ('an episode start', observation(percept(rng, 0, 1, episode_start=True), seq=1)),
+        ('the episode end', observation(percept(rng, 0, 1, episode_end=True), seq=1)),
+        ('the goal', observation(percept(rng, 0, 1, episode_end=True, reached_goal=True),
+                                 seq=1)),
+        ('another width', observation(good, seq=1, width=W + 1)),
+        ('another height', observation(good, seq=1, height=H + 1)),
+        ('other indicators', observation(percept(rng, 0, 1, indicators=(0, 1)), seq=1)),
+        ('other labels', serialize_message(labels)),
+        ('no labels', serialize_message(Float64MultiArray(data=array('d', values)))),
+        ('truncated', bits.encode(values)[:-8]),
+        ('NaN reward', spoiled(8, float('nan'))),
+        ('huge reward', spoiled(8, 1e301)),
+        ('NaN step', spoiled(2, float('nan'))),
+        ('fractional x', spoiled(6, 1.5)),
+        ('x off the map', spoiled(6, W)),
+        ('negative y', spoiled(7, -1.0)),
+        ('bit 2', spoiled(14, 2.0)),
+        ('watched 2', spoiled(13, 2.0)),
+        ('bumped 0.5', spoiled(12, 0.5)),
+        ('seq beyond int32', spoiled(0, 2.0 ** 31)),
+        ('infinite stage', spoiled(3, float('inf'))),
+        ('goal without end', spoiled(11, 1.0)),
+    ]
+
+
+def bits_fields() -> tuple[str, ...]:
+    return common.observation_fields(K)
+
+
+def test_lane_declines_and_changes_nothing():
+    learner, _ = started(5)
+    lane = lane_for(learner)
+    before = (learner.pi.copy(), lane.st.copy(), lane.fl.copy(), bytes(lane.out_buf))
+    variants = _declined_variants(random.Random(5))
+    for what, msg in variants:
+        assert lane.step(msg) is None, what
+        after = (learner.pi, lane.st, lane.fl, bytes(lane.out_buf))
+        assert all(np.array_equal(a, b) for a, b in zip(before[:3], after[:3])), what
+        assert before[3] == after[3], what
+    assert lane.step(observation(percept(random.Random(5), 0, 1), seq=1)) is not None
+
+
+def test_lane_is_not_armed_outside_plain_steps():
+    learner, _ = started(6)
+    learner.set_stage(1)  # pi is frozen, the schema is executed: not plain steps
+    assert learner.plain_steps() is None
+    assert not PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
+
+
+def test_nan_in_pi_raises_as_the_python_path_does():
+    python, _ = started(7, epsilon=0.0)
+    fast = copy.deepcopy(python)
+    lane = lane_for(fast)
+    p = percept(random.Random(7), 0, 1)
+    for learner in (python, fast):
+        learner.pi[p.y * W + p.x, 0] = np.nan
+    with pytest.raises(FloatingPointError) as py_err:
+        python.step(p)
+    with pytest.raises(FloatingPointError) as lane_err:
+        lane.step(observation(p, seq=1))
+    assert str(lane_err.value) == str(py_err.value)
+    assert not lane.armed
+
+
+def test_wire_format_reads_messages_whatever_their_padding_holds():
+    """CDR leaves the padding after the label and before the doubles open (rclpy's serializer
+    leaves stale memory there): the codecs send zeros and read any padding."""
+    for msg_type, fields in ((Float64MultiArray, common.observation_fields(K)),
+                             (Float64MultiArray, common.observation_fields(2)),
+                             (Int32MultiArray, common.ACTION_FIELDS)):
+        wire = common.WireFormat(msg_type, fields)
+        pads = [i for i in range(len(wire.prefix))
+                if not (i < len(wire.head) or wire.dims_at <= i < wire.dims_at + 16)]
+        assert all(wire.prefix[i] == 0 for i in pads)
+        values = tuple(range(3, 3 + len(fields)))
+        raw = bytearray(wire.encode(values))
+        for i in pads:
+            raw[i] = 0xA5
+        assert wire.decode(bytes(raw)) == values
+        back = deserialize_message(bytes(raw), msg_type)
+        assert tuple(back.data) == values
+        assert back.layout.dim[0].label == ','.join(fields)
+    obs_pads = common.WireFormat(Float64MultiArray, common.observation_fields(K))
+    assert len(obs_pads.prefix) - len(obs_pads.head) - 16 > 0  # there was padding to spoil
+
+
+# -- the node: lane on and off give the same answers, also among bad messages -----------------
+def _lock_step_messages(ros, n: int) -> list[bytes]:
+    """The observations of a real simulator answering a real learner (the Python path), with
+    junk, repeats and stale messages mixed in, in a fixed order."""
+    sim = ros.add(GridworldSim(context=ros.context, parameter_overrides=[
+        Parameter('wait_for_command', value=False), Parameter('marker_rate', value=0.0),
+        Parameter('log_period', value=0.0), Parameter('world.step_cap', value=60)]))
+    learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=[
+        Parameter('compiled_steps', value=False), Parameter('log_period', value=0.0),
+        Parameter('policy_marker_period', value=0.0)]))
+    seen: list[bytes] = []
+    publish = sim.obs_pub.publish
+    sim.obs_pub.publish = lambda m: (seen.append(m), publish(m))
+    ros.spin_until(lambda: len(seen) >= n, timeout=60)
+    ros.remove(sim)
+    ros.remove(learner)
+    rng = random.Random(8)
+    out: list[bytes] = []
+    for i, msg in enumerate(seen[:n]):
+        out.append(msg)
+        r = rng.random()
+        if r < 0.03:
+            out.append(msg)  # a re-send
+        elif r < 0.05:
+            out.append(rng.choice([b'\x00\x01\x00\x00' + b'\xff' * 40, msg[:-8], b'junk']))
+        elif r < 0.06 and i > 3:
+            out.append(seen[i - 3])  # stale
+    return out
+
+
+def _answers(ros, messages: list[bytes], compiled: bool) -> tuple[list[bytes], dict, LearnerNode]:
+    learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=[
+        Parameter('compiled_steps', value=compiled), Parameter('log_period', value=0.0),
+        Parameter('policy_marker_period', value=0.0)]))
+    answers: list[bytes] = []
+    publish = learner.action_pub.publish
+    learner.action_pub.publish = lambda m: (answers.append(m), publish(m))
+    for msg in messages:
+        learner._on_observation(msg)
+    report = learner.report()
+    return answers, report, learner
+
+
+def test_node_answers_equal_with_and_without_the_lane(ros):
+    messages = _lock_step_messages(ros, 3000)
+    fast, fast_report, fast_node = _answers(ros, messages, True)
+    slow, slow_report, slow_node = _answers(ros, messages, False)
+    assert fast == slow
+    assert fast_report.pop('compiled_steps') > 2000
+    assert slow_report.pop('compiled_steps') == 0
+    for r in (fast_report, slow_report):
+        for k in ('cpu_us_per_observation_after_warmup',
+                  'main_thread_cpu_us_per_observation_after_warmup'):
+            r.pop(k)
+    assert fast_report == slow_report
+    assert slow_report['duplicates'] > 0 and slow_report['bad_messages']
+    assert np.array_equal(fast_node.learner.pi, slow_node.learner.pi)
+    assert fast_node.visited == slow_node.visited
+    assert fast_node.rng.bit_generator.state == slow_node.rng.bit_generator.state
+
+
+def test_lane_rejects_too_small_a_block():
+    with pytest.raises(ValueError, match='block'):
+        PlainStepLane(W, H, K, block=1)
