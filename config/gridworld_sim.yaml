@@ -17,6 +17,8 @@ gridworld_sim:
     out_dir: ''               # folder for sim.json at exit ('' = none)
     cpus: ''                  # CPUs for all of this process's threads, e.g. '0' or '1-3';
                               #   '' = the OS decides (run_stack.sh sets it)
+    compiled_steps: true      # steps within an episode in one compiled call; the same
+                              #   results; false = Python for every step
     frame_id: map             # frame of the map and the markers
     observation_topic: observation
     action_topic: action

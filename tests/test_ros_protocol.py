@@ -231,12 +231,12 @@ def test_action_and_command_round_trip():
 def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     """Same seed: the per-episode rewards through the topics equal run_prospective_trial's, and
     the stages advance at the same episodes; no observation is lost or repeated. With the
-    learner's compiled lane (the default) and without."""
+    compiled lanes of the simulator and the learner (the default) and without."""
     f = {k: str(v) for k, v in small_inputs.items()}
     seed = 0
     sim = ros.add(GridworldSim(context=ros.context, parameter_overrides=params(
         map_file=f['map'], curriculum_file=f['curriculum'], seed=seed,
-        learning_config=f['learning'], log_period=0.0)))
+        learning_config=f['learning'], log_period=0.0, compiled_steps=compiled)))
     teacher = ros.add(TeacherNode(context=ros.context, parameter_overrides=params(
         map_file=f['map'], curriculum_file=f['curriculum'], seed=seed, out_dir=f['out'],
         log_period=0.0)))
@@ -273,6 +273,10 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     assert (saved['compiled_steps'] > first_context // 2) if compiled else \
         saved['compiled_steps'] == 0
     assert saved['compiled_steps'] < first_context
+    # the simulator's lane made every step but the episodes' last ones and those after
+    # each of its hand-backs (markers, at most 10 a second, and duplicates)
+    assert (sim.counts['compiled_steps'] > sim.counts['steps'] // 2) if compiled else \
+        sim.counts['compiled_steps'] == 0
 
 
 # -- parameters --------------------------------------------------------------------------------

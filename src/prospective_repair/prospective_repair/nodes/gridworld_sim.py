@@ -12,6 +12,10 @@ The indicator layout comes from the trial's layout stream (``seeding.LAYOUT``), 
 If the learner stops answering, the last observation is re-sent every ``resend_timeout``
 seconds (the learner answers a repeat with its cached action); if the teacher's command does not
 come, the last ``episode_stats`` is re-sent. Both waits are logged.
+
+With ``compiled_steps`` (the default), the steps that do not end an episode are made by
+``sim_lane.WorldStepLane``, one compiled call from the action's bytes to the observation's, with
+the same checks and results as the Python path, which takes the world back for everything else.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from . import common
 from .common import BadMessage, Command, Param
+from .sim_lane import warm_up, WorldStepLane
 from ..core import paths
 from ..core.config import ConfigError
 from ..core.curriculum import load_curriculum
@@ -66,6 +71,9 @@ PARAMS = [
     Param('stats_topic', 'episode_stats', 'per-episode statistics out (String, JSON)'),
     Param('map_topic', 'map', 'the map out (OccupancyGrid, latched)'),
     Param('markers_topic', 'world_markers', 'doors, buttons, robot out (MarkerArray)'),
+    Param('compiled_steps', True, 'make the world steps that do not end an episode in one '
+          'compiled call (sim_lane): the same results, a fraction of the CPU; false = the '
+          'Python path for every step'),
     common.CPUS_PARAM,
 ]
 WORLD_SECTIONS = ('world',)
@@ -110,6 +118,11 @@ class GridworldSim(Node):
         self.obs_bytes = b''
         self.read_action = common.ActionReader(self.gmap.width, self.gmap.height,
                                                self.n_indicators)
+        self.lane: WorldStepLane | None = None
+        if prm['compiled_steps']:
+            warm_up()
+            self.lane = WorldStepLane(self.world, self.obs_wire)
+        self.step_reward = self.cfg.world.step_reward
         self.obs_pub = self.create_publisher(Float64MultiArray, prm['observation_topic'],
                                              common.LOCKSTEP_QOS)
         self.stats_pub = self.create_publisher(common.String, prm['stats_topic'],
@@ -138,7 +151,7 @@ class GridworldSim(Node):
         self.t_waiting_log = 0.0
         self.counts = {'actions': 0, 'steps': 0, 'episodes': 0, 'commands': 0,
                        'duplicate_actions': 0, 'stale_commands': 0, 'resent_observations': 0,
-                       'resent_stats': 0}
+                       'resent_stats': 0, 'compiled_steps': 0}
         self.t_first_step: float | None = None
         self.t_last_step = 0.0
         # steps, time, process CPU, this thread's CPU at warm-up (step 1,000)
@@ -186,6 +199,8 @@ class GridworldSim(Node):
         self._publish_observation(p)
         self.ep_first_seq = self.seq
         self._publish_markers()
+        if self.lane is not None:
+            self.lane.arm(self.seq, cmd.stage)
 
     def _publish_observation(self, p: Percept) -> None:
         self.seq += 1
@@ -196,6 +211,26 @@ class GridworldSim(Node):
 
     def _on_action(self, msg: bytes) -> None:
         self.counts['actions'] += 1
+        lane = self.lane
+        if lane is not None and lane.armed:
+            out = lane.step(msg)
+            if out is not None:  # a step within the episode, made by the lane
+                now = time.monotonic()
+                if self.t_first_step is None:
+                    self.t_first_step = now
+                self.t_last_step = self.t_sent = now
+                self.ret += self.step_reward
+                n = self.counts['steps'] = self.counts['steps'] + 1
+                self.counts['compiled_steps'] += 1
+                if n == 1000:
+                    self.t_warm = (n, now, time.process_time(), time.thread_time())
+                self.obs_bytes = out
+                self.obs_pub.publish(out)
+                if self.marker_period is not None and now - self.t_markers >= self.marker_period:
+                    self._publish_markers()  # reads the world: takes it back from the lane
+                self._check_stop(n)
+                return
+            self.settle()
         try:
             a = self.read_action(msg)
         except BadMessage as exc:
@@ -226,8 +261,19 @@ class GridworldSim(Node):
         self._publish_markers()
         if p.episode_end:
             self._end_episode(p)
+        elif lane is not None:
+            lane.arm(self.seq, self.current.stage)
+        self._check_stop(n)
+
+    def settle(self) -> None:
+        """Bring the world and ``seq`` up to date (the lane's steps), before reading them."""
+        if self.lane is not None and self.lane.armed:
+            self.seq = self.lane.take_back()
+
+    def _check_stop(self, n: int) -> None:
         stop = self.prm['stop_after_steps']
         if stop and n >= stop:
+            self.settle()
             self.state = STOPPED
             self.get_logger().info(f'{n} steps done (stop_after_steps); stopping')
             if not self.done.done():
@@ -293,6 +339,7 @@ class GridworldSim(Node):
                                        f'{self.obs_pub.topic_name!r}, publisher on '
                                        f'{self.action_sub.topic_name!r})')
         elif self.state == RUNNING and now - self.t_sent > self.resend_timeout:
+            self.settle()
             self.counts['resent_observations'] += 1
             if now - self.t_waiting_log > 5.0:
                 self.t_waiting_log = now
@@ -349,6 +396,7 @@ class GridworldSim(Node):
         now = time.monotonic()
         if now - self.t_markers < self.marker_period:
             return
+        self.settle()
         self.t_markers = now
         self.marker_pub.publish(self.world_markers())
 
@@ -395,6 +443,7 @@ class GridworldSim(Node):
     # -- end of run ---------------------------------------------------------------------------
     def report(self) -> dict:
         """Counters and speed, for sim.json and the benches."""
+        self.settle()
         n = self.counts['steps']
         span = (self.t_last_step - self.t_first_step) if self.t_first_step else 0.0
         warm = cpu = main_cpu = None
