@@ -20,7 +20,7 @@ from prospective_repair.core.world import Percept
 from prospective_repair.nodes import common
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
-from prospective_repair.nodes.learner_lane import PlainStepLane
+from prospective_repair.nodes.learner_lane import HEAD, PlainStepLane, VALUES
 
 from conftest import LEARNING_YAML
 from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
@@ -158,11 +158,15 @@ def bits_fields() -> tuple[str, ...]:
 def test_lane_declines_and_changes_nothing():
     learner, _ = started(5)
     lane = lane_for(learner)
-    before = (learner.pi.copy(), lane.st.copy(), lane.fl.copy(), bytes(lane.out_buf))
+
+    def state():  # all of st but the scratch slots the message's values are read into
+        return np.concatenate([lane.st[:VALUES], lane.st[HEAD:]])
+
+    before = (learner.pi.copy(), state(), lane.fl.copy(), bytes(lane.out_buf))
     variants = _declined_variants(random.Random(5))
     for what, msg in variants:
         assert lane.step(msg) is None, what
-        after = (learner.pi, lane.st, lane.fl, bytes(lane.out_buf))
+        after = (learner.pi, state(), lane.fl, bytes(lane.out_buf))
         assert all(np.array_equal(a, b) for a, b in zip(before[:3], after[:3])), what
         assert before[3] == after[3], what
     assert lane.step(observation(percept(random.Random(5), 0, 1), seq=1)) is not None

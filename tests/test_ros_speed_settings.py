@@ -356,6 +356,7 @@ def test_bench_ros_measures_both_sides_in_one_configuration(tmp_path):
     assert out['headline_config'] == 'pinned' and set(out['configs']) == {'pinned'}
     assert res['pinned_to_cpu'] == min(os.sched_getaffinity(0))
     assert res['fastdds_profile'].endswith('config/fastdds_profile.xml')
+    assert res['compiled_steps'] is True
     steps, trips = res['sim_learner_steps_per_s'], res['pingpong_round_trips_per_s']
     assert steps > 0 and trips > 0
     assert res['ratio_to_pingpong'] == pytest.approx(steps / trips, rel=0.01)

@@ -14,7 +14,9 @@ run so that every number sees the same machine:
 Configurations (``--configs``): ``pinned`` puts both processes of a pair on one core
 (``--cpu``) and uses ``config/fastdds_profile.xml``, as ``run.sh`` does; ``os`` lets the OS place
 them, with the profile; ``pinned_fastdds_defaults`` and ``os_fastdds_defaults`` are the same
-without the profile. Each ratio compares the stack with the ping-pong of its own configuration.
+without the profile; ``pinned_python_steps`` is ``pinned`` with the nodes' compiled lanes off
+(``compiled_steps`` false: every step on the Python path). Each ratio compares the stack with
+the ping-pong of its own configuration.
 
 Each pair runs on its own ROS_DOMAIN_ID (reserved, see ``nodes.common.reserve_domain_id``) with
 localhost discovery. Prints one JSON object on stdout (medians, every repeat, the targets of
@@ -213,12 +215,15 @@ def _tail(path: Path, n: int = 400) -> str:
 
 # -- simulator and learner ------------------------------------------------------------------------
 def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
-                profile: str | None) -> dict | None:
-    """The two nodes; with ``cpu``, pinned there by their own ``cpus`` parameter."""
+                profile: str | None, compiled: bool = True) -> dict | None:
+    """The two nodes; with ``cpu``, pinned there by their own ``cpus`` parameter; without
+    ``compiled``, both make every step on their Python path (``compiled_steps`` false)."""
     from ..nodes.common import reserve_domain_id
     domain, fd = reserve_domain_id()
     env = ros_env(domain, profile)
     pin = [] if cpu is None else ['-p', f'cpus:={cpu}']
+    if not compiled:
+        pin += ['-p', 'compiled_steps:=false']
     procs = []
     with tempfile.TemporaryDirectory(prefix='bench_ros_') as out:
         try:
@@ -271,7 +276,7 @@ def sig(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else float(f'{x:.{digits}g}')
 
 
-def measure_pingpong(args, cpu: int | None, profile: str | None):
+def measure_pingpong(args, cpu: int | None, profile: str | None, compiled: bool = True):
     """Round trips per second and the CPU split (us per round trip), or (None, None)."""
     res = pingpong(args.steps, args.timeout, cpu, profile)
     if res is None:
@@ -282,9 +287,9 @@ def measure_pingpong(args, cpu: int | None, profile: str | None):
         'pong_process': pong.get('cpu_us'), 'pong_main_thread': pong.get('main_thread_cpu_us')}
 
 
-def measure_sim_learner(args, cpu: int | None, profile: str | None):
+def measure_sim_learner(args, cpu: int | None, profile: str | None, compiled: bool = True):
     """Agent steps per second and the CPU split (us per step), or (None, None)."""
-    res = sim_learner(WARMUP + args.steps, args.timeout, args.map, cpu, profile)
+    res = sim_learner(WARMUP + args.steps, args.timeout, args.map, cpu, profile, compiled)
     if res is None:
         return None, None
     lrn = res.get('learner') or {}
@@ -297,11 +302,12 @@ def measure_sim_learner(args, cpu: int | None, profile: str | None):
 
 MEASURES = {'pingpong': (measure_pingpong, 'round trips'),
             'sim_learner': (measure_sim_learner, 'steps')}
-CONFIGS = {  # name: (pinned to one core, with config/fastdds_profile.xml)
-    'pinned': (True, True),
-    'os': (False, True),
-    'pinned_fastdds_defaults': (True, False),
-    'os_fastdds_defaults': (False, False),
+CONFIGS = {  # name: (pinned to one core, with config/fastdds_profile.xml, compiled lanes)
+    'pinned': (True, True, True),
+    'os': (False, True, True),
+    'pinned_fastdds_defaults': (True, False, True),
+    'os_fastdds_defaults': (False, False, True),
+    'pinned_python_steps': (True, True, False),
 }
 HEADLINE = 'pinned'  # what run.sh does
 
@@ -355,12 +361,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for r in range(args.repeats):
         for c in configs:
-            pinned, with_profile = CONFIGS[c]
+            pinned, with_profile, compiled = CONFIGS[c]
             where = cpu if pinned else None
             prof = profile if with_profile else None
             for name, (measure, unit) in MEASURES.items():
                 log(f'repeat {r + 1}/{args.repeats}, {c}: {name}, {args.steps} {unit}')
-                rate, cpu_split = measure(args, where, prof)
+                rate, cpu_split = measure(args, where, prof, compiled)
                 runs[c][name].append(rate)
                 cpu_us[c][name].append(cpu_split)
                 log(f'  {_round(rate)} {unit}/s')
@@ -371,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         results[c] = {
             'pinned_to_cpu': cpu if CONFIGS[c][0] else None,
             'fastdds_profile': profile if CONFIGS[c][1] else None,
+            'compiled_steps': CONFIGS[c][2],
             'sim_learner_steps_per_s': sig(stack_m),
             'pingpong_round_trips_per_s': sig(ping_m),
             'ratio_to_pingpong': sig(ratio, 3),
@@ -397,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         'configs': results,
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
                  'way found); sim_learner: the paper map, all doors open, the learner acquiring '
-                 'pi, no teacher; each ratio is against the ping-pong of the same configuration; '
+                 'pi, no teacher, the compiled lanes on (but in pinned_python_steps); each '
+                 'ratio is against the ping-pong of the same configuration; '
                  'cpu_us_per_step: CPU time per round trip (one agent step) of each '
                  'process (all its threads) and of its main thread alone (the Python callbacks '
                  'and what they call; the rest is the middleware\'s threads)',

@@ -39,7 +39,8 @@ from ..core.repair import ProspectiveLearner
 # Slots of the lane's int64 state array
 LAST_SEQ, EXP_EPISODE, EXP_STEP, S, A, WIDTH, HEIGHT, LEARN, POS, N_NEW, CELL, N_VALUES, \
     OFFSET = range(13)
-HEAD = 16  # then first_step[n_cells], first_bits[n_cells], visit order[n_cells]
+VALUES = 16  # the observation's values, as their bits (23 slots)
+HEAD = 40  # then first_step[n_cells], first_bits[n_cells], visit order[n_cells]
 # Slots of the float64 array; the drawn-ahead random numbers follow
 ALPHA, GAMMA, EPSILON = range(3)
 DRAWS = 8
@@ -55,7 +56,15 @@ def _plain_step(buf, pi, st, fl, out):  # pragma: no cover - compiled; tested th
     path raises)."""
     n = st[N_VALUES]
     off = st[OFFSET]
-    v = buf[off:off + 8 * n].view(np.float64)
+    # The little-endian doubles of buf (the message's bytes, read without numpy: np.frombuffer
+    # would cost the step a quarter of a microsecond), through their bits in st.
+    for i in range(n):
+        at = off + 8 * i
+        bits = np.int64(0)
+        for j in range(8):
+            bits |= np.int64(buf[at + j]) << (8 * j)
+        st[VALUES + i] = bits
+    v = st[VALUES:VALUES + n].view(np.float64)
     # What observation_from_values' fast path accepts: integral values (but the reward), in
     # range, flags and bits 0 or 1.
     for i in range(n):
@@ -157,8 +166,8 @@ def warm_up() -> None:
     """Compile the lane (or load it from numba's cache) now, not on the first step; the world's
     size does not change the compiled code."""
     lane = PlainStepLane(1, 1, 0)
-    probe = np.frombuffer(WireFormat(Float64MultiArray, observation_fields(0)).encode(
-        (0,) * _N_OBS), dtype=np.uint8)  # width 0: declined
+    probe = WireFormat(Float64MultiArray, observation_fields(0)).encode(
+        (0,) * _N_OBS)  # width 0: declined
     if _plain_step(probe, np.zeros((1, 4)), lane.st, lane.fl, lane.out) != DECLINED:
         raise RuntimeError('the compiled lane accepted an observation of a 0 x 0 world')
 
@@ -220,12 +229,11 @@ class PlainStepLane:
     def step(self, msg: bytes) -> bytes | None:
         if not self.matches(msg):
             return None
-        buf = np.frombuffer(msg, dtype=np.uint8)
-        code = _plain_step(buf, self.pi, self.st, self.fl, self.out)
+        code = _plain_step(msg, self.pi, self.st, self.fl, self.out)
         if code == EMPTY:
             self._sync_rng()
             self._draw_block()
-            code = _plain_step(buf, self.pi, self.st, self.fl, self.out)
+            code = _plain_step(msg, self.pi, self.st, self.fl, self.out)
         if code >= 0:
             self.steps += 1
             return bytes(self.out_buf)

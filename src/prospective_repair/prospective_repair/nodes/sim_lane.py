@@ -24,21 +24,33 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from .common import ACTION_FIELDS, observation_fields, WireFormat
 from ..core.world import GridWorld
 
-# Slots of the int64 state array
+# Slots of the int64 state array; the map's tables follow at the offsets in MOVE..DOORS
 SEQ, CELL, MASK, LIVE, STEP, EPISODE, STAGE, WIDTH, HEIGHT, N_IND, GOAL, STEP_CAP, \
-    ACT_OFFSET, OBS_OFFSET, N_OBS = range(15)
-HEAD = 16
+    ACT_OFFSET, OBS_OFFSET, N_OBS, MOVE, DOOR_OF, BUTTON_OF, DOORS, DOORS_STRIDE = range(20)
+HEAD = 20
 
 DECLINED = -1
 
 
+@numba.njit(cache=True, nogil=True, inline='always')
+def _int32_at(buf, at):  # pragma: no cover - compiled
+    """The little-endian int32 at ``buf[at:at + 4]`` (``buf`` is the message's bytes, read
+    without numpy: np.frombuffer would cost the step a quarter of a microsecond)."""
+    v = (np.int64(buf[at]) | (np.int64(buf[at + 1]) << 8) | (np.int64(buf[at + 2]) << 16)
+         | (np.int64(buf[at + 3]) << 24))
+    return v - (np.int64(1) << 32) if v >= (np.int64(1) << 31) else v
+
+
 @numba.njit(cache=True, nogil=True)
-def _world_step(buf, st, move, door_of, button_of, cell_doors, fl, out):  # pragma: no cover
+def _world_step(buf, st, out):  # pragma: no cover - compiled; tested against GridWorld.step
     """One world step from an action's bytes, its observation written to ``out``: 0, or
-    DECLINED (nothing changed)."""
-    a = buf[st[ACT_OFFSET]:st[ACT_OFFSET] + 28].view(np.int32)
-    seq, episode, step, action = np.int64(a[0]), np.int64(a[1]), np.int64(a[2]), a[3]
-    wx, wy, wb = a[4], a[5], a[6]
+    DECLINED (nothing changed). ``st`` holds the state and the map's tables (one array: each
+    argument costs the call about 0.1 us); the observation's reward is written once, by
+    ``WorldStepLane``, as no step the lane makes ends an episode."""
+    at = st[ACT_OFFSET]
+    seq, episode, step = _int32_at(buf, at), _int32_at(buf, at + 4), _int32_at(buf, at + 8)
+    action, wx, wy, wb = (_int32_at(buf, at + 12), _int32_at(buf, at + 16),
+                          _int32_at(buf, at + 20), _int32_at(buf, at + 24))
     # What action_from_values accepts, and the node's checks: the answer to the last observation.
     if seq < 0 or episode < 0 or step < 0 or not 0 <= action < 4:
         return DECLINED
@@ -49,41 +61,40 @@ def _world_step(buf, st, move, door_of, button_of, cell_doors, fl, out):  # prag
         return DECLINED
     # GridWorld.step
     cell, mask = st[CELL], st[MASK]
-    nxt = np.int64(move[cell, action])
-    door = door_of[nxt]
+    nxt = st[st[MOVE] + 4 * cell + action]
+    door = st[st[DOOR_OF] + nxt]
     if door >= 0 and (mask >> door) & 1:
         nxt = cell
     bumped = nxt == cell
-    if not bumped and st[LIVE] and button_of[nxt] >= 0:
-        mask ^= np.int64(1) << button_of[nxt]
+    button = st[st[BUTTON_OF] + nxt]
+    if not bumped and st[LIVE] and button >= 0:
+        mask ^= np.int64(1) << button
     step += 1
     if nxt == st[GOAL] or step >= st[STEP_CAP]:
         return DECLINED  # the episode ends: the Python path's
     watched = -1
     if watch:
-        watched = (mask >> cell_doors[wy * st[WIDTH] + wx, wb]) & 1
+        watched = (mask >> st[st[DOORS] + (wy * st[WIDTH] + wx) * st[DOORS_STRIDE] + wb]) & 1
     st[CELL], st[MASK], st[STEP] = nxt, mask, step
     st[SEQ] += 1
     # the observation's values, in observation_fields order
     o = out[st[OBS_OFFSET]:st[OBS_OFFSET] + 8 * st[N_OBS]].view(np.float64)
     o[0], o[1], o[2], o[3] = st[SEQ], episode, step, st[STAGE]
     o[4], o[5], o[6], o[7] = st[WIDTH], st[HEIGHT], nxt % st[WIDTH], nxt // st[WIDTH]
-    o[8] = fl[0]
     o[9] = o[10] = o[11] = 0.0
     o[12] = 1.0 if bumped else 0.0
     o[13] = watched
+    doors = st[DOORS] + nxt * st[DOORS_STRIDE]
     for i in range(st[N_IND]):
-        o[14 + i] = (mask >> cell_doors[nxt, i]) & 1
+        o[14 + i] = (mask >> st[doors + i]) & 1
     return 0
 
 
 def warm_up() -> None:
     """Compile the lane (or load it from numba's cache) now, not on the first step."""
-    i64 = np.zeros((1, 4), dtype=np.int64)
-    buf = np.zeros(64, dtype=np.uint8)  # seq -1 > the lane's: declined
-    buf[:4] = 255
-    st = np.zeros(HEAD, dtype=np.int64)
-    if _world_step(buf, st, i64, i64[0], i64[0], i64, np.zeros(1), buf) != DECLINED:
+    msg = b'\xff' * 64  # seq -1: declined
+    if _world_step(msg, np.zeros(HEAD, dtype=np.int64), np.zeros(64, dtype=np.uint8)) \
+            != DECLINED:
         raise RuntimeError('the compiled lane accepted an action with a negative seq')
 
 
@@ -104,19 +115,22 @@ class WorldStepLane:
         gmap = world.map
         self.world = world
         self.matches = act.matches
-        self.move = np.ascontiguousarray(gmap.move, dtype=np.int64)
-        self.door_of = np.ascontiguousarray(gmap.door_of, dtype=np.int64)
-        self.button_of = np.ascontiguousarray(gmap.button_of, dtype=np.int64)
-        self.cell_doors = np.ascontiguousarray(world.indicator_doors, dtype=np.int64)
-        if self.cell_doors.shape[1] == 0:
-            self.cell_doors = np.zeros((gmap.n_cells, 1), dtype=np.int64)
-        self.fl = np.array([world.cfg.step_reward])
-        st = self.st = np.zeros(HEAD, dtype=np.int64)
+        tables = [np.asarray(t, dtype=np.int64).ravel() for t in
+                  (gmap.move, gmap.door_of, gmap.button_of, world.indicator_doors)]
+        st = self.st = np.zeros(HEAD + sum(t.size for t in tables), dtype=np.int64)
+        at = HEAD
+        for slot, t in zip((MOVE, DOOR_OF, BUTTON_OF, DOORS), tables):
+            st[slot] = at
+            st[at:at + t.size] = t
+            at += t.size
+        st[DOORS_STRIDE] = world.n_indicators
         st[WIDTH], st[HEIGHT], st[N_IND] = gmap.width, gmap.height, world.n_indicators
         st[GOAL], st[STEP_CAP] = gmap.goal, world.cfg.step_cap
         st[ACT_OFFSET], st[OBS_OFFSET] = len(act.prefix), len(obs_wire.prefix)
         st[N_OBS] = len(observation_fields(world.n_indicators))
-        self.out_buf = bytearray(obs_wire.encode((0,) * int(st[N_OBS])))
+        values = [0.0] * int(st[N_OBS])
+        values[8] = world.cfg.step_reward  # the reward of every step the lane makes
+        self.out_buf = bytearray(obs_wire.encode(values))
         self.out = np.frombuffer(self.out_buf, dtype=np.uint8)
         self.armed = False
 
@@ -134,8 +148,7 @@ class WorldStepLane:
     def step(self, msg: bytes) -> bytes | None:
         if not self.matches(msg):
             return None
-        if _world_step(np.frombuffer(msg, dtype=np.uint8), self.st, self.move, self.door_of,
-                       self.button_of, self.cell_doors, self.fl, self.out) < 0:
+        if _world_step(msg, self.st, self.out) < 0:
             return None
         return bytes(self.out_buf)
 
