@@ -17,10 +17,10 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.repair import ProspectiveLearner
 from prospective_repair.core.world import Percept
-from prospective_repair.nodes import common
+from prospective_repair.nodes import common, learner_lane
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
-from prospective_repair.nodes.learner_lane import HEAD, PlainStepLane, VALUES
+from prospective_repair.nodes.learner_lane import DRAWS, HEAD, PlainStepLane, VALUES
 
 from conftest import LEARNING_YAML
 from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
@@ -43,14 +43,18 @@ def observation(p: Percept, seq: int, stage: int = 0, width: int = W, height: in
     return wire.encode(common.observation_values(seq, stage, width, height, p))
 
 
-def started(seed: int = 0, epsilon: float | None = None) -> tuple[ProspectiveLearner, Percept]:
+def started(seed: int = 0, epsilon: float | None = None,
+            probe: bool = False) -> tuple[ProspectiveLearner, Percept]:
     cfg = load_learning_config(LEARNING_YAML)
     learner = ProspectiveLearner(W, H, K, cfg, np.random.default_rng(seed))
     learner.set_stage(0)
     if epsilon is not None:
         learner.epsilon = epsilon
+    if probe:  # as after probe_after successful episodes: this one is a greedy probe of pi
+        learner._streak = cfg.repair.probe_after
     p0 = percept(random.Random(seed), 0, 0, episode_start=True, reward=0.0)
     learner.start_episode(p0)
+    assert learner._ep.probe == probe
     return learner, p0
 
 
@@ -60,12 +64,14 @@ def lane_for(learner: ProspectiveLearner, block: int = 4096) -> PlainStepLane:
     return lane
 
 
-@pytest.mark.parametrize('seed, epsilon, learning, block', [
-    (0, None, True, 4096), (1, 0.5, True, 4096), (2, 0.3, False, 4096), (3, 0.4, True, 3)])
-def test_lane_steps_equal_python_steps(seed, epsilon, learning, block):
-    """Random plain observations (teleporting, ties in pi, exploration, a 3-number block that
-    is drawn again and again): the same actions, pi, first visits and generator state."""
-    python, _ = started(seed, epsilon)
+@pytest.mark.parametrize('seed, epsilon, learning, block, probe', [
+    (0, None, True, 4096, False), (1, 0.5, True, 4096, False), (2, 0.3, False, 4096, False),
+    (3, 0.4, True, 3, False), (4, 0.5, True, 4096, True)])
+def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe):
+    """Random plain observations (teleporting, ties in pi, exploration, no learning, a greedy
+    probe, a 3-number block that is drawn again and again): the same actions, pi, first visits
+    and generator state."""
+    python, _ = started(seed, epsilon, probe)
     python.learning = learning
     for cell in range(0, W * H, 3):  # ties for the tie-break draws
         python.pi[cell] = [0.5, 0.5, 0.25, 0.5] if cell % 2 else [0.1, 0.7, 0.7, 0.0]
@@ -179,19 +185,51 @@ def test_lane_is_not_armed_outside_plain_steps():
     assert not PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
 
 
-def test_nan_in_pi_raises_as_the_python_path_does():
-    python, _ = started(7, epsilon=0.0)
-    fast = copy.deepcopy(python)
-    lane = lane_for(fast)
+def test_lane_declines_a_nan_row_and_changes_nothing():
+    learner, _ = started(7, epsilon=0.0)
+    lane = lane_for(learner)
     p = percept(random.Random(7), 0, 1)
-    for learner in (python, fast):
-        learner.pi[p.y * W + p.x, 0] = np.nan
-    with pytest.raises(FloatingPointError) as py_err:
-        python.step(p)
-    with pytest.raises(FloatingPointError) as lane_err:
-        lane.step(observation(p, seq=1))
-    assert str(lane_err.value) == str(py_err.value)
-    assert not lane.armed
+    learner.pi[p.y * W + p.x, 0] = np.nan
+    before = (learner.pi.copy(), lane.st[HEAD:].copy(), lane.st[:VALUES].copy(),
+              lane.fl[DRAWS:].copy())
+    assert lane.step(observation(p, seq=1)) is None
+    assert np.array_equal(learner.pi, before[0], equal_nan=True)
+    assert np.array_equal(lane.st[HEAD:], before[1])
+    assert np.array_equal(lane.st[:VALUES], before[2])
+    assert np.array_equal(lane.fl[DRAWS:], before[3])  # (the scratch row before it may change)
+
+
+def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
+    """A NaN in pi: the node raises the Python path's error, and what it and the learner hold
+    (the lane's steps before it included) is what they hold without the lane."""
+    rng = random.Random(9)
+    start = percept(rng, 0, 0, episode_start=True, reward=0.0)
+    steps = [percept(rng, 0, i) for i in range(1, 8)]
+    messages = [observation(p, seq=i) for i, p in enumerate([start, *steps])]
+    nodes = {}
+    for compiled in (True, False):
+        node = ros.add(LearnerNode(context=ros.context, parameter_overrides=[
+            Parameter('compiled_steps', value=compiled), Parameter('log_period', value=0.0),
+            Parameter('policy_marker_period', value=0.0)]))
+        for msg in messages[:-1]:
+            node._on_observation(msg)
+        last = steps[-1]
+        node.learner.pi[last.y * W + last.x, :] = np.nan
+        node.learner.epsilon = 0.0
+        with pytest.raises(FloatingPointError) as err:
+            node._on_observation(messages[-1])
+        nodes[compiled] = (node, str(err.value))
+    (fast, fast_err), (slow, slow_err) = nodes[True], nodes[False]
+    assert fast_err == slow_err
+    # the lane made every step after the start (armed at the learner's very first answer)
+    assert fast.counts.pop('compiled_steps') == 6 and slow.counts.pop('compiled_steps') == 0
+    assert fast.counts == slow.counts
+    for name in ('last_seq', 'expect', 'visited', 'action_bytes', 'answered', 'in_episode'):
+        assert getattr(fast, name) == getattr(slow, name), name
+    assert np.array_equal(fast.learner.pi, slow.learner.pi, equal_nan=True)
+    assert fast.rng.bit_generator.state == slow.rng.bit_generator.state
+    assert list(fast.learner._ep.first_step.items()) == \
+        list(slow.learner._ep.first_step.items())
 
 
 def test_wire_format_reads_messages_whatever_their_padding_holds():
@@ -259,7 +297,10 @@ def _answers(ros, messages: list[bytes], compiled: bool) -> tuple[list[bytes], d
     return answers, report, learner
 
 
-def test_node_answers_equal_with_and_without_the_lane(ros):
+def test_node_answers_equal_with_and_without_the_lane(ros, monkeypatch):
+    """The same answers and counters among repeats, junk and stale messages; blocks of 5 random
+    numbers, so that the lane draws again and again."""
+    monkeypatch.setattr(learner_lane, 'BLOCK', 5)
     messages = _lock_step_messages(ros, 3000)
     fast, fast_report, fast_node = _answers(ros, messages, True)
     slow, slow_report, slow_node = _answers(ros, messages, False)
@@ -280,3 +321,20 @@ def test_node_answers_equal_with_and_without_the_lane(ros):
 def test_lane_rejects_too_small_a_block():
     with pytest.raises(ValueError, match='block'):
         PlainStepLane(W, H, K, block=1)
+
+
+def test_direct_call_only_for_a_function_of_one_signature():
+    """The lanes call numba's compiled entry point directly (no type resolution) only when the
+    function has exactly one signature, the one warm_up compiled."""
+    import numba
+
+    @numba.njit
+    def add(a, b):
+        return a + b
+
+    assert common.direct_call(add) is add  # not compiled yet
+    add(1, 2)
+    direct = common.direct_call(add)
+    assert direct is not add and direct(3, 4) == 7
+    add(1.5, 2.0)
+    assert common.direct_call(add) is add  # two signatures: the dispatcher chooses

@@ -155,7 +155,8 @@ def test_learner_code_never_names_the_world_or_its_hidden_state():
     assert imports['core.gridmap'] == {'ACTION_DELTAS'}  # what the four actions mean, no map
     assert imports['core.seeding'] == {'AGENT', 'stream'}
     assert core_imports(lane) == {'common': {'_MAX_INT', '_N_OBS', 'ACTION_FIELDS',
-                                             'observation_fields', 'WireFormat'},
+                                             'direct_call', 'observation_fields',
+                                             'WireFormat'},
                                   'core.repair': {'ProspectiveLearner'}}
     common_imports = core_imports(ast.parse((NODES_DIR / 'common.py').read_text('utf-8')))
     assert set(common_imports) <= {'core', 'core.config', 'core.world'}

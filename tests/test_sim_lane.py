@@ -6,10 +6,12 @@ parity with the batch runner, lanes on and off, is ``test_ros_protocol``'s."""
 from __future__ import annotations
 
 from array import array
+import json
 import random
 
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
@@ -17,7 +19,10 @@ from prospective_repair.core.config import WorldConfig
 from prospective_repair.core.seeding import TrialStreams
 from prospective_repair.core.world import draw_indicators, GridWorld, Watch
 from prospective_repair.nodes import common
+from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.sim_lane import WorldStepLane
+
+from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
 
 ACT = common.WireFormat(Int32MultiArray, common.ACTION_FIELDS)
 
@@ -55,14 +60,18 @@ def test_lane_steps_equal_world_steps(paper_map, door_map, tiny_map, which, step
             watch = None if k == 0 or rng.random() < 0.5 else Watch(
                 rng.randrange(gmap.width), rng.randrange(gmap.height), rng.randrange(k))
             msg = action(seq, python.hidden_state(), a, watch)
+            before = lane.st.copy()
             out = lane.step(msg)
             p = python.step(a, watch)
             seq += 1
-            if out is None:  # only an episode's last step is declined
+            if out is None:  # only an episode's last step is declined, changing nothing
                 assert p.episode_end
+                assert np.array_equal(lane.st, before)
                 assert lane.take_back() == seq - 1
+                lane_world.step(a, watch)  # the node's Python path makes it
                 h, g = lane_world.hidden_state(), python.hidden_state()
-                assert (h.cell, h.step) != (g.cell, g.step)  # the lane changed nothing
+                assert (h.cell, h.closed_mask, h.step, h.done) == \
+                    (g.cell, g.closed_mask, g.step, g.done)
                 ends += 1
                 break
             made += 1
@@ -127,3 +136,68 @@ def test_lane_steps_a_world_without_indicators(door_map):
     p = python.step(2)
     assert out == wire.encode(common.observation_values(1, 0, door_map.width, door_map.height,
                                                         p))
+
+
+# -- the node: lane on and off publish the same ------------------------------------------------
+def _sim_run(ros, compiled: bool, marker_rate: float, n: int = 4000):
+    """A real simulator driven with random answers (watches, repeats, bad bytes, forced
+    re-sends, episodes of 70 steps, buttons live); what it published and reported."""
+    sim = ros.add(GridworldSim(context=ros.context, parameter_overrides=[
+        Parameter('compiled_steps', value=compiled), Parameter('wait_for_command', value=False),
+        Parameter('buttons_live', value=True), Parameter('marker_rate', value=marker_rate),
+        Parameter('log_period', value=0.0), Parameter('world.step_cap', value=70),
+        Parameter('stop_after_steps', value=n - 500)]))
+    published, stats = [], []
+    publish = sim.obs_pub.publish
+    sim.obs_pub.publish = lambda m: (published.append(m), publish(m))
+    publish_stats = sim.stats_pub.publish
+    sim.stats_pub.publish = lambda m: (stats.append(m.data), publish_stats(m))
+    sim.state = 'waiting_command'
+    sim._try_start_episode()
+    read = common.ObservationReader()
+    rng = random.Random(3)
+    prev = None
+    for i in range(n):
+        if i == n // 3:  # by hand: stage 2, doors 1 and 3 closed from the next episode
+            sim._on_command(Int32MultiArray(data=common.encode_command(-1, 2, True, [1, 3])))
+        o = read(published[-1])
+        p = o.percept
+        w = (-1, -1, -1) if rng.random() < 0.5 else (
+            rng.randrange(o.width), rng.randrange(o.height), rng.randrange(len(p.indicators)))
+        msg = ACT.encode((o.seq, p.episode, p.step, rng.randrange(4), *w))
+        r = rng.random()
+        if r < 0.03 and prev is not None:
+            sim._on_action(prev)  # an old answer again
+        elif r < 0.05:
+            sim._on_action(msg[:-4])  # bad
+        elif r < 0.06:
+            sim.t_sent = 0.0  # the learner is late: the tick re-sends
+            sim._tick()
+        sim._on_action(msg)
+        prev = msg
+        if sim.state == 'stopped':
+            break
+    report = sim.report()
+    for k in ('stepping_wall_s', 'steps_per_s', 'steps_per_s_after_warmup',
+              'cpu_us_per_step_after_warmup', 'main_thread_cpu_us_per_step_after_warmup'):
+        report.pop(k)
+    compiled_steps = report.pop('compiled_steps')
+    stats = [{k: v for k, v in json.loads(s).items() if k != 'wall_s'} for s in stats]
+    h = sim.world.hidden_state()
+    ros.remove(sim)
+    return published, stats, report, (h.cell, h.closed_mask, h.step, h.episode, h.done), \
+        compiled_steps
+
+
+@pytest.mark.parametrize('marker_rate', [0.0, 1e6], ids=['no_markers', 'markers_every_step'])
+def test_node_publishes_the_same_with_and_without_the_lane(ros, marker_rate):
+    """Observation bytes (the stage of a command by hand included), episode stats, counters and
+    the final world agree; markers on every step hand the world back every time."""
+    fast, slow = _sim_run(ros, True, marker_rate), _sim_run(ros, False, marker_rate)
+    assert fast[:4] == slow[:4]
+    assert slow[4] == 0
+    assert fast[4] > 2000 if marker_rate == 0.0 else fast[4] > 1000
+    assert slow[2]['duplicate_actions'] > 0 and slow[2]['bad_messages']
+    assert slow[2]['resent_observations'] > 0 and len(slow[1]) > 20
+    read = common.ObservationReader()
+    assert {read(m).stage for m in fast[0]} == {0, 2}

@@ -226,6 +226,20 @@ class WireFormat:
         return None
 
 
+def direct_call(dispatcher):
+    """The compiled entry point of a numba function that has one signature: a call without the
+    dispatcher's type resolution (half of the call's ~0.3 us here). Only for callers that always
+    pass arguments of that signature (the lanes, with their own arrays and the message's bytes);
+    without exactly one signature, the dispatcher itself."""
+    sigs = dispatcher.signatures
+    if len(sigs) != 1:
+        return dispatcher
+    try:
+        return dispatcher.overloads[sigs[0]].entry_point
+    except (AttributeError, KeyError):  # another numba: the dispatcher does the same, slower
+        return dispatcher
+
+
 def multiarray_values(buf: bytes, msg_type: type) -> list:
     """The data of a serialized ``Float64MultiArray`` / ``Int32MultiArray`` (any layout)."""
     typecode, size = ('d', 8) if msg_type is Float64MultiArray else ('i', 4)

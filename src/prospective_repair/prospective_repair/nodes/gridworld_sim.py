@@ -123,6 +123,7 @@ class GridworldSim(Node):
             warm_up()
             self.lane = WorldStepLane(self.world, self.obs_wire)
         self.step_reward = self.cfg.world.step_reward
+        self.stop_at = prm['stop_after_steps'] or float('inf')
         self.obs_pub = self.create_publisher(Float64MultiArray, prm['observation_topic'],
                                              common.LOCKSTEP_QOS)
         self.stats_pub = self.create_publisher(common.String, prm['stats_topic'],
@@ -228,7 +229,8 @@ class GridworldSim(Node):
                 self.obs_pub.publish(out)
                 if self.marker_period is not None and now - self.t_markers >= self.marker_period:
                     self._publish_markers()  # reads the world: takes it back from the lane
-                self._check_stop(n)
+                if n >= self.stop_at:
+                    self._check_stop(n)
                 return
             self.settle()
         try:

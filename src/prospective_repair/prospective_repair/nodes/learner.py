@@ -278,8 +278,8 @@ class LearnerNode(Node):
         self.answered = True
         self.counts['actions'] += 1
         self.action_pub.publish(self.action_bytes)
-        if lane is not None:
-            lane.arm(self.learner, self.last_seq, self.expect)
+        if self.lane is not None:  # (made at the first episode start, after `lane` was read)
+            self.lane.arm(self.learner, self.last_seq, self.expect)
 
     def _take_back(self) -> None:
         """The Python path is next: take the state back from the compiled lane."""

@@ -16,8 +16,10 @@ not accept, any other mode). Results are bit for bit those of the Python path (t
 Random numbers: compiled code cannot draw from the learner's ``numpy`` Generator cheaply, so
 the lane draws blocks ahead (``Generator.random(n)`` gives the same numbers as ``n`` calls of
 ``random()``) and, when it hands back, puts the generator where single draws would have left it
-(its state at the block's start, advanced by the numbers used). Anything else that draws from
-the generator (a new Q table, the tree, a checkpoint of its state) sees the same stream.
+(its state at the block's start, advanced by the numbers used: for PCG64 and PCG64DXSM,
+advance(n) is n draws; with another bit generator the lane stays off). Anything else that
+draws from the generator (a new Q table, the tree, a checkpoint of its state) sees the same
+stream.
 
 Like the node, this sees percepts only: the observation's bytes and pi.
 """
@@ -30,30 +32,32 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numpy.random import PCG64, PCG64DXSM
 
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from .common import _MAX_INT, _N_OBS, ACTION_FIELDS, observation_fields, WireFormat
+from .common import (_MAX_INT, _N_OBS, ACTION_FIELDS, direct_call, observation_fields,
+                     WireFormat)
 from ..core.repair import ProspectiveLearner
 
 # Slots of the lane's int64 state array
-LAST_SEQ, EXP_EPISODE, EXP_STEP, S, A, WIDTH, HEIGHT, LEARN, POS, N_NEW, CELL, N_VALUES, \
-    OFFSET = range(13)
+LAST_SEQ, EXP_EPISODE, EXP_STEP, S, A, WIDTH, HEIGHT, LEARN, POS, N_NEW, N_VALUES, \
+    OFFSET = range(12)
 VALUES = 16  # the observation's values, as their bits (23 slots)
 HEAD = 40  # then first_step[n_cells], first_bits[n_cells], visit order[n_cells]
 # Slots of the float64 array; the drawn-ahead random numbers follow
-ALPHA, GAMMA, EPSILON = range(3)
+ALPHA, GAMMA, EPSILON, ROW = 0, 1, 2, 3  # ROW..ROW+3: pi's row of the new cell, after the backup
 DRAWS = 8
 BLOCK = 4096  # random numbers drawn ahead at a time
 
-DECLINED, NOT_A_NUMBER, EMPTY = -1, -2, -3
+DECLINED, EMPTY = -1, -3
 
 
 @numba.njit(cache=True, nogil=True)
 def _plain_step(buf, pi, st, fl, out):  # pragma: no cover - compiled; tested through the node
     """One plain step from an observation's bytes: the action (0..3) written to ``out``, or
-    DECLINED / EMPTY (nothing changed), or NOT_A_NUMBER (pi's row holds NaN, as the Python
-    path raises)."""
+    DECLINED / EMPTY, with nothing changed. A NaN in the row the greedy choice reads is
+    declined too: the Python path then makes the same step and raises."""
     n = st[N_VALUES]
     off = st[OFFSET]
     # The little-endian doubles of buf (the message's bytes, read without numpy: np.frombuffer
@@ -93,16 +97,49 @@ def _plain_step(buf, pi, st, fl, out):  # pragma: no cover - compiled; tested th
     if pos + 2 > fl.size - DRAWS:
         return EMPTY
     # ProspectiveLearner.step for pi alone: the backup (q_update, non-terminal), the first visit
-    # (_record), the epsilon-greedy choice (epsilon_greedy).
+    # (_record), the epsilon-greedy choice (epsilon_greedy). Decided first, written after.
     cell = np.int64(v[7]) * st[WIDTH] + np.int64(v[6])
+    s, a = st[S], st[A]
+    backup = 0.0
     if st[LEARN]:
         best = pi[cell, 0]
         for j in range(1, 4):  # max() of the row's values: the first largest
             if pi[cell, j] > best:
                 best = pi[cell, j]
-        s, a = st[S], st[A]
         old = pi[s, a]
-        pi[s, a] = old + fl[ALPHA] * ((reward + fl[GAMMA] * best) - old)
+        backup = old + fl[ALPHA] * ((reward + fl[GAMMA] * best) - old)
+    for j in range(4):
+        fl[ROW + j] = backup if st[LEARN] and s == cell and j == a else pi[cell, j]
+    u = fl[DRAWS + pos]
+    pos += 1
+    if u < fl[EPSILON]:
+        action = np.int64(fl[DRAWS + pos] * 4)
+        pos += 1
+    else:
+        best = fl[ROW]
+        for j in range(1, 4):
+            if fl[ROW + j] > best:
+                best = fl[ROW + j]
+        if best != best:
+            return DECLINED
+        ties = 0
+        action = -1
+        for j in range(4):
+            if fl[ROW + j] == best:
+                ties += 1
+                if action < 0:
+                    action = j
+        if ties > 1:
+            pick = np.int64(fl[DRAWS + pos] * ties)
+            pos += 1
+            for j in range(4):
+                if fl[ROW + j] == best:
+                    if pick == 0:
+                        action = j
+                        break
+                    pick -= 1
+    if st[LEARN]:
+        pi[s, a] = backup
     n_cells = st[WIDTH] * st[HEIGHT]
     if st[HEAD + cell] < 0:
         bits = 0
@@ -112,36 +149,6 @@ def _plain_step(buf, pi, st, fl, out):  # pragma: no cover - compiled; tested th
         st[HEAD + n_cells + cell] = bits
         st[HEAD + 2 * n_cells + st[N_NEW]] = cell
         st[N_NEW] += 1
-    st[CELL] = cell
-    u = fl[DRAWS + pos]
-    pos += 1
-    if u < fl[EPSILON]:
-        action = np.int64(fl[DRAWS + pos] * 4)
-        pos += 1
-    else:
-        best = pi[cell, 0]
-        for j in range(1, 4):
-            if pi[cell, j] > best:
-                best = pi[cell, j]
-        if best != best:
-            st[POS] = pos
-            return NOT_A_NUMBER
-        ties = 0
-        action = -1
-        for j in range(4):
-            if pi[cell, j] == best:
-                ties += 1
-                if action < 0:
-                    action = j
-        if ties > 1:
-            pick = np.int64(fl[DRAWS + pos] * ties)
-            pos += 1
-            for j in range(4):
-                if pi[cell, j] == best:
-                    if pick == 0:
-                        action = j
-                        break
-                    pick -= 1
     st[POS] = pos
     st[S], st[A] = cell, action
     st[LAST_SEQ], st[EXP_EPISODE], st[EXP_STEP] = seq, episode, step + 1
@@ -179,7 +186,7 @@ class PlainStepLane:
     ``step(msg)`` returns the action message to publish, or None, after which the caller must
     ``take_back`` before its Python path looks at the message."""
 
-    def __init__(self, width: int, height: int, n_indicators: int, block: int = BLOCK):
+    def __init__(self, width: int, height: int, n_indicators: int, block: int | None = None):
         obs = WireFormat(Float64MultiArray, observation_fields(n_indicators))
         act = WireFormat(Int32MultiArray, ACTION_FIELDS)
         if sys.byteorder != 'little' or obs.prefix[1] != 1 or act.prefix[1] != 1:
@@ -190,6 +197,7 @@ class PlainStepLane:
         self.st = np.full(HEAD + 3 * self.n_cells, -1, dtype=np.int64)
         self.st[WIDTH], self.st[HEIGHT] = width, height
         self.st[N_VALUES], self.st[OFFSET] = _N_OBS + n_indicators, len(obs.prefix)
+        block = BLOCK if block is None else block
         if block < 2:
             raise ValueError(f'block {block}: a step may draw 2 random numbers')
         self.block = block
@@ -202,12 +210,15 @@ class PlainStepLane:
         self.pi: np.ndarray | None = None
         self.steps = 0
         self._rng_state: dict | None = None  # the generator's state at the block's start
+        self._step = direct_call(_plain_step)  # after warm_up(): its one signature
 
     def arm(self, learner: ProspectiveLearner, last_seq: int, expect: tuple[int, int]) -> bool:
         """Take over the plain steps from here, if ``learner.plain_steps()`` allows; True if so."""
         plain = learner.plain_steps()
-        if (plain is None or learner.pi.dtype != np.float64 or not learner.pi.flags.c_contiguous
-                or not hasattr(learner.rng.bit_generator, 'advance')):
+        pi = learner.pi
+        if (plain is None or pi.dtype != np.float64 or pi.ndim != 2 or pi.shape[1] != 4
+                or not pi.flags.c_contiguous or not pi.flags.writeable
+                or type(learner.rng.bit_generator) not in (PCG64, PCG64DXSM)):
             return False
         st, n = self.st, self.n_cells
         st[LAST_SEQ], (st[EXP_EPISODE], st[EXP_STEP]) = last_seq, expect
@@ -227,20 +238,16 @@ class PlainStepLane:
         return True
 
     def step(self, msg: bytes) -> bytes | None:
-        if not self.matches(msg):
+        if type(msg) is not bytes or not self.matches(msg):
             return None
-        code = _plain_step(msg, self.pi, self.st, self.fl, self.out)
+        code = self._step(msg, self.pi, self.st, self.fl, self.out)
         if code == EMPTY:
             self._sync_rng()
             self._draw_block()
-            code = _plain_step(msg, self.pi, self.st, self.fl, self.out)
+            code = self._step(msg, self.pi, self.st, self.fl, self.out)
         if code >= 0:
             self.steps += 1
             return bytes(self.out_buf)
-        if code == NOT_A_NUMBER:
-            row = self.pi[int(self.st[CELL])].tolist()
-            self.take_back()
-            raise FloatingPointError(f'Q row {row} holds NaN')
         return None
 
     def take_back(self) -> LaneState:

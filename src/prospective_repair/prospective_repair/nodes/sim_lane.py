@@ -21,7 +21,7 @@ import numba
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from .common import ACTION_FIELDS, observation_fields, WireFormat
+from .common import ACTION_FIELDS, direct_call, observation_fields, WireFormat
 from ..core.world import GridWorld
 
 # Slots of the int64 state array; the map's tables follow at the offsets in MOVE..DOORS
@@ -133,6 +133,7 @@ class WorldStepLane:
         self.out_buf = bytearray(obs_wire.encode(values))
         self.out = np.frombuffer(self.out_buf, dtype=np.uint8)
         self.armed = False
+        self._step = direct_call(_world_step)  # after warm_up(): its one signature
 
     def arm(self, seq: int, stage: int) -> None:
         """Take over the world's steps from observation ``seq`` of an episode under way."""
@@ -146,9 +147,9 @@ class WorldStepLane:
         self.armed = True
 
     def step(self, msg: bytes) -> bytes | None:
-        if not self.matches(msg):
+        if type(msg) is not bytes or not self.matches(msg):
             return None
-        if _world_step(msg, self.st, self.out) < 0:
+        if self._step(msg, self.st, self.out) < 0:
             return None
         return bytes(self.out_buf)
 
