@@ -360,6 +360,7 @@ def test_bench_ros_measures_both_sides_in_one_configuration(tmp_path):
     steps, trips = res['sim_learner_steps_per_s'], res['pingpong_round_trips_per_s']
     assert steps > 0 and trips > 0
     assert res['ratio_to_pingpong'] == pytest.approx(steps / trips, rel=0.01)
+    assert res['ratio_of_best_repeats'] == res['ratio_to_pingpong']  # one repeat: the same
     cpu = res['cpu_us_per_step']
     assert res['failed_repeats'] == {'pingpong': 0, 'sim_learner': 0}
     for side, keys in (('pingpong', ('ping', 'pong')), ('sim_learner', ('sim', 'learner'))):

@@ -272,6 +272,12 @@ def median(xs: list[float | None]) -> float | None:
     return statistics.median(xs) if xs else None
 
 
+def best(xs: list[float | None]) -> float | None:
+    """The fastest repeat: on a shared machine, the one least slowed by other work."""
+    xs = [x for x in xs if x is not None]
+    return max(xs) if xs else None
+
+
 def sig(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else float(f'{x:.{digits}g}')
 
@@ -374,6 +380,8 @@ def main(argv: list[str] | None = None) -> int:
     for c in configs:
         ping_m, stack_m = median(runs[c]['pingpong']), median(runs[c]['sim_learner'])
         ratio = None if not ping_m or stack_m is None else stack_m / ping_m
+        ping_best, stack_best = best(runs[c]['pingpong']), best(runs[c]['sim_learner'])
+        best_ratio = None if not ping_best or stack_best is None else stack_best / ping_best
         results[c] = {
             'pinned_to_cpu': cpu if CONFIGS[c][0] else None,
             'fastdds_profile': profile if CONFIGS[c][1] else None,
@@ -381,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             'sim_learner_steps_per_s': sig(stack_m),
             'pingpong_round_trips_per_s': sig(ping_m),
             'ratio_to_pingpong': sig(ratio, 3),
+            'ratio_of_best_repeats': sig(best_ratio, 3),
             'all': {k: [sig(x) for x in v] for k, v in runs[c].items()},
             'cpu_us_per_step': {k: _median_fields(cpu_us[c][k]) for k in cpu_us[c]},
             'failed_repeats': {k: sum(x is None for x in v) for k, v in runs[c].items()},
@@ -405,7 +414,9 @@ def main(argv: list[str] | None = None) -> int:
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
                  'way found); sim_learner: the paper map, all doors open, the learner acquiring '
                  'pi, no teacher, the compiled lanes on (but in pinned_python_steps); each '
-                 'ratio is against the ping-pong of the same configuration; '
+                 'ratio is against the ping-pong of the same configuration (ratio_to_pingpong: '
+                 'of the medians; ratio_of_best_repeats: of the fastest repeats, less moved by '
+                 'other load on a shared machine); '
                  'cpu_us_per_step: CPU time per round trip (one agent step) of each '
                  'process (all its threads) and of its main thread alone (the Python callbacks '
                  'and what they call; the rest is the middleware\'s threads)',
