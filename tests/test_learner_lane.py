@@ -185,18 +185,81 @@ def test_lane_is_not_armed_outside_plain_steps():
     assert not PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
 
 
-def test_lane_declines_a_nan_row_and_changes_nothing():
+@pytest.mark.parametrize('how', ['nan_in_the_row', 'nan_from_the_backup'])
+def test_lane_declines_a_nan_row_and_changes_nothing(how):
+    """A NaN where the greedy choice reads it, in pi already or made by this step's backup
+    (inf - inf when the robot stays in its cell): declined, nothing changed, a new cell's first
+    visit not recorded; the Python path then raises."""
     learner, _ = started(7, epsilon=0.0)
+    learner._ep.a = 0  # the last action: a backup of (s, 0), read first by max()
+    python = copy.deepcopy(learner)
     lane = lane_for(learner)
-    p = percept(random.Random(7), 0, 1)
-    learner.pi[p.y * W + p.x, 0] = np.nan
+    s_prev = learner._ep.s
+    x, y = s_prev % W, s_prev // W
+    if how == 'nan_in_the_row':  # a cell not visited yet
+        p = percept(random.Random(8), 0, 1, x=(x + 1) % W, y=y)
+        rows = [p.y * W + p.x]
+    else:  # a bump: the backup of (s, a) reads and writes the same row
+        p = percept(random.Random(8), 0, 1, x=x, y=y, bumped=True)
+        rows = []
+    for q in (learner.pi, python.pi):
+        if rows:
+            q[rows[0], 0] = np.nan
+        else:
+            q[s_prev] = [np.inf, 0.0, 0.0, 0.0]  # inf + alpha * (inf - inf) = NaN
     before = (learner.pi.copy(), lane.st[HEAD:].copy(), lane.st[:VALUES].copy(),
               lane.fl[DRAWS:].copy())
     assert lane.step(observation(p, seq=1)) is None
     assert np.array_equal(learner.pi, before[0], equal_nan=True)
-    assert np.array_equal(lane.st[HEAD:], before[1])
+    assert np.array_equal(lane.st[HEAD:], before[1])  # first visits, order
     assert np.array_equal(lane.st[:VALUES], before[2])
     assert np.array_equal(lane.fl[DRAWS:], before[3])  # (the scratch row before it may change)
+    with pytest.raises(FloatingPointError):
+        python.step(p)
+
+
+def test_lane_agrees_on_nan_after_the_first_entry():
+    """Python's max() keeps the first value when a later one is NaN (no error), and so does the
+    lane: rows with NaN anywhere but first, stepped both ways."""
+    python, _ = started(10, epsilon=0.3)
+    rng = np.random.default_rng(10)
+    for cell in range(W * H):
+        python.pi[cell, 1 + rng.integers(3)] = np.nan
+    fast = copy.deepcopy(python)
+    lane = lane_for(fast)
+    prng = random.Random(10)
+    for step in range(1, 300):
+        p = percept(prng, 0, step)
+        out = lane.step(observation(p, seq=step))
+        try:
+            expected = python.step(p).action
+        except FloatingPointError:  # a NaN written at index 0 by a backup: both decline/raise
+            assert out is None
+            break
+        assert out is not None and common.ActionReader(W, H, K)(out).action == expected
+    lane.take_back()
+    assert np.array_equal(fast.pi, python.pi, equal_nan=True)
+    assert fast.rng.bit_generator.state == python.rng.bit_generator.state
+
+
+def test_lane_guards_what_it_is_given():
+    """Only PCG64/PCG64DXSM generators (advance(n) = n draws; not Philox), a writeable pi,
+    and messages as bytes; after warm_up the compiled entry point is called directly."""
+    learner_lane.warm_up()
+    for bit_generator, armed in ((np.random.PCG64(1), True), (np.random.PCG64DXSM(1), True),
+                                 (np.random.Philox(1), False), (np.random.MT19937(1), False)):
+        learner, _ = started(11)
+        learner.rng = np.random.Generator(bit_generator)
+        assert PlainStepLane(W, H, K).arm(learner, 0, (0, 1)) == armed
+    learner, _ = started(12)
+    learner.pi.flags.writeable = False
+    assert not PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
+    learner.pi.flags.writeable = True
+    lane = lane_for(learner)
+    assert lane._step is not learner_lane._plain_step  # the entry point, not the dispatcher
+    msg = observation(percept(random.Random(12), 0, 1), seq=1)
+    assert lane.step(bytearray(msg)) is None
+    assert lane.step(msg) is not None
 
 
 def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
@@ -204,7 +267,10 @@ def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
     (the lane's steps before it included) is what they hold without the lane."""
     rng = random.Random(9)
     start = percept(rng, 0, 0, episode_start=True, reward=0.0)
-    steps = [percept(rng, 0, i) for i in range(1, 8)]
+    steps = [percept(rng, 0, i) for i in range(1, 7)]
+    visited = {p.y * W + p.x for p in [start, *steps]}
+    new = min(set(range(W * H)) - visited)  # the NaN step's cell: a first visit, not recorded
+    steps.append(percept(rng, 0, 7, x=new % W, y=new // W))
     messages = [observation(p, seq=i) for i, p in enumerate([start, *steps])]
     nodes = {}
     for compiled in (True, False):
@@ -230,6 +296,8 @@ def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
     assert fast.rng.bit_generator.state == slow.rng.bit_generator.state
     assert list(fast.learner._ep.first_step.items()) == \
         list(slow.learner._ep.first_step.items())
+    assert list(fast.learner._ep.first_bits.items()) == \
+        list(slow.learner._ep.first_bits.items())
 
 
 def test_wire_format_reads_messages_whatever_their_padding_holds():

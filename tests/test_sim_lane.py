@@ -112,7 +112,7 @@ def test_lane_declines_and_changes_nothing(door_map):
         assert lane.step(ACT.encode(values)) is None, what
         assert np.array_equal(lane.st, before[0]) and bytes(lane.out_buf) == before[1], what
     other = [serialize_message(Int32MultiArray(data=array('i', good))),  # no labels
-             ACT.encode(good)[:-4], b'junk']
+             ACT.encode(good)[:-4], b'junk', bytearray(ACT.encode(good))]  # bytes only
     for msg in other:
         assert lane.step(msg) is None
     assert lane.step(ACT.encode(good)) is not None

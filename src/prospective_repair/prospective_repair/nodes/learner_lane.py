@@ -36,6 +36,8 @@ from numpy.random import PCG64, PCG64DXSM
 
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+# (numba freezes _MAX_INT into the cached kernel, and its cache watches this file only: after
+# changing that constant in common.py, touch this file.)
 from .common import (_MAX_INT, _N_OBS, ACTION_FIELDS, direct_call, observation_fields,
                      WireFormat)
 from ..core.repair import ProspectiveLearner
@@ -216,7 +218,7 @@ class PlainStepLane:
         """Take over the plain steps from here, if ``learner.plain_steps()`` allows; True if so."""
         plain = learner.plain_steps()
         pi = learner.pi
-        if (plain is None or pi.dtype != np.float64 or pi.ndim != 2 or pi.shape[1] != 4
+        if (plain is None or pi.dtype != np.float64 or pi.shape != (self.n_cells, 4)
                 or not pi.flags.c_contiguous or not pi.flags.writeable
                 or type(learner.rng.bit_generator) not in (PCG64, PCG64DXSM)):
             return False
