@@ -19,6 +19,7 @@ import sys
 import time
 
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray, String
@@ -282,6 +283,13 @@ class TeacherNode(Node):
             'reward': self.reward[:n], 'steps': self.steps[:n], 'success': self.success[:n],
             'stage': self.stage[:n], 'events': self.events,
         }
+
+    def close(self) -> None:
+        """Before the process ends: wait (up to 2 s each) until every subscriber has the last
+        status and command, so that a recorder does not lose the final 'finished' status to the
+        exit (it did, now and then, on a loaded machine)."""
+        for pub in (self.status_pub, self.cmd_pub):
+            pub.wait_for_all_acked(Duration(seconds=2.0))
 
     def _finish(self) -> None:
         self.finished = True
