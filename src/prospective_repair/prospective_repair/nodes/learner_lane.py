@@ -11,7 +11,8 @@ random numbers in the same order) and writes the action message.
 
 Whatever it is not sure of, it declines before changing anything, and the node's Python path
 takes over after ``take_back`` (an episode's start or end, a gap, a repeat, a message it does
-not accept, any other mode). Results are bit for bit those of the Python path (tested).
+not accept, a NaN where the greedy choice reads, any other mode). Results are bit for bit those
+of the Python path (tested).
 
 Random numbers: compiled code cannot draw from the learner's ``numpy`` Generator cheaply, so
 the lane draws blocks ahead (``Generator.random(n)`` gives the same numbers as ``n`` calls of
