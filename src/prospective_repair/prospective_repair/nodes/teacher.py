@@ -287,7 +287,10 @@ class TeacherNode(Node):
     def close(self) -> None:
         """Before the process ends: wait (up to 2 s each) until every subscriber has the last
         status and command, so that a recorder does not lose the final 'finished' status to the
-        exit (it did, now and then, on a loaded machine)."""
+        exit (it did, now and then, on a loaded machine). After a SIGINT or SIGTERM the context
+        is already shut down and nothing more can be delivered: no wait."""
+        if not self.context.ok():
+            return
         for pub in (self.status_pub, self.cmd_pub):
             pub.wait_for_all_acked(Duration(seconds=2.0))
 
