@@ -33,6 +33,26 @@ TINY_MAP = '\n'.join([
     '######',
 ]) + '\n'
 
+# Two doors on the way, each button reachable without passing its own door.
+TWO_DOOR_MAP = '\n'.join([
+    '###########',
+    '#S..#..#..#',
+    '#...1..2..#',
+    '#a..#b.#.G#',
+    '###########',
+]) + '\n'
+
+SHORT_CURRICULUM = {
+    'name': 'short', 'episodes': 200,
+    'advance': {'window': 10, 'success_rate': 0.9, 'max_improvement': 0.05, 'max_spread': 0.6},
+    'defaults': {'min_episodes': 20, 'max_episodes': 60},
+    'stages': [{'name': 'all_open', 'closed': [], 'buttons_live': False, 'max_episodes': 150,
+                'require_event': 'general_policy_acquired'},
+               {'name': 'close_door_1', 'closed': [1]},
+               {'name': 'close_door_2', 'closed': [2]},
+               {'name': 'random', 'p_closed': 0.5}],
+}
+
 # 8 x 5, door 1 in the wall column x = 4, its button a in the bottom-left corner.
 # All open: 6 steps (never touching the button); door 1 closed: 8 steps via the button.
 DOOR_MAP = '\n'.join([

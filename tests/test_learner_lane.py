@@ -58,6 +58,13 @@ def started(seed: int = 0, epsilon: float | None = None,
     return learner, p0
 
 
+def quiet_learner(ros, compiled: bool) -> LearnerNode:
+    """A learner node in the test's Context, its lane on or off, no progress lines or markers."""
+    return ros.add(LearnerNode(context=ros.context, parameter_overrides=[
+        Parameter('compiled_steps', value=compiled), Parameter('log_period', value=0.0),
+        Parameter('policy_marker_period', value=0.0)]))
+
+
 def lane_for(learner: ProspectiveLearner, block: int = 4096) -> PlainStepLane:
     lane = PlainStepLane(W, H, K, block=block)
     assert lane.arm(learner, last_seq=0, expect=(0, 1))
@@ -274,9 +281,7 @@ def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
     messages = [observation(p, seq=i) for i, p in enumerate([start, *steps])]
     nodes = {}
     for compiled in (True, False):
-        node = ros.add(LearnerNode(context=ros.context, parameter_overrides=[
-            Parameter('compiled_steps', value=compiled), Parameter('log_period', value=0.0),
-            Parameter('policy_marker_period', value=0.0)]))
+        node = quiet_learner(ros, compiled)
         for msg in messages[:-1]:
             node._on_observation(msg)
         last = steps[-1]
@@ -329,9 +334,7 @@ def _lock_step_messages(ros, n: int) -> list[bytes]:
     sim = ros.add(GridworldSim(context=ros.context, parameter_overrides=[
         Parameter('wait_for_command', value=False), Parameter('marker_rate', value=0.0),
         Parameter('log_period', value=0.0), Parameter('world.step_cap', value=60)]))
-    learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=[
-        Parameter('compiled_steps', value=False), Parameter('log_period', value=0.0),
-        Parameter('policy_marker_period', value=0.0)]))
+    learner = quiet_learner(ros, compiled=False)
     seen: list[bytes] = []
     publish = sim.obs_pub.publish
     sim.obs_pub.publish = lambda m: (seen.append(m), publish(m))
@@ -353,9 +356,7 @@ def _lock_step_messages(ros, n: int) -> list[bytes]:
 
 
 def _answers(ros, messages: list[bytes], compiled: bool) -> tuple[list[bytes], dict, LearnerNode]:
-    learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=[
-        Parameter('compiled_steps', value=compiled), Parameter('log_period', value=0.0),
-        Parameter('policy_marker_period', value=0.0)]))
+    learner = quiet_learner(ros, compiled)
     answers: list[bytes] = []
     publish = learner.action_pub.publish
     learner.action_pub.publish = lambda m: (answers.append(m), publish(m))

@@ -8,8 +8,6 @@ with localhost discovery, and every process is stopped by its pid, also when a t
 from __future__ import annotations
 
 import contextlib
-import errno
-import fcntl
 import io
 import json
 import os
@@ -32,46 +30,21 @@ from prospective_repair.nodes import common
 from prospective_repair.nodes.recorder import Recorder
 from test_bag_writer_reader import CLASSES, check_rosbag2_layout, fake_run, QOS_OF
 
-from conftest import LEARNING_YAML, PYTHON, REPO_ROOT
+from conftest import LEARNING_YAML, PYTHON, REPO_ROOT, SHORT_CURRICULUM, TWO_DOOR_MAP
 
 SCRIPTS = REPO_ROOT / 'launch_scripts'
-DOMAIN_LOCKS = Path(common.DOMAIN_LOCK_DIR)
-TWO_DOOR_MAP = '\n'.join(['###########', '#S..#..#..#', '#...1..2..#', '#a..#b.#.G#',
-                          '###########']) + '\n'
-SHORT_CURRICULUM = {
-    'name': 'short', 'episodes': 200,
-    'advance': {'window': 10, 'success_rate': 0.9, 'max_improvement': 0.05, 'max_spread': 0.6},
-    'defaults': {'min_episodes': 20, 'max_episodes': 60},
-    'stages': [{'name': 'all_open', 'closed': [], 'buttons_live': False, 'max_episodes': 150,
-                'require_event': 'general_policy_acquired'},
-               {'name': 'close_door_1', 'closed': [1]},
-               {'name': 'close_door_2', 'closed': [2]},
-               {'name': 'random', 'p_closed': 0.5}],
-}
 
 
 # -- shared with the other bag tests ------------------------------------------------------------
 @contextlib.contextmanager
 def reserved_domain(offset: int):
-    """A ROS_DOMAIN_ID in 150-199, from 150 + offset on, held with the same lock files as
-    ``common.reserve_domain_id`` so that concurrent runs never share one."""
-    DOMAIN_LOCKS.mkdir(parents=True, exist_ok=True)
-    for k in range(50):
-        i = 150 + (offset + k) % 50
-        fd = os.open(DOMAIN_LOCKS / f'{i}.lock', os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            os.close(fd)
-            if exc.errno in (errno.EAGAIN, errno.EACCES):
-                continue
-            raise
-        try:
-            yield i
-        finally:
-            os.close(fd)
-        return
-    raise RuntimeError('no free ROS_DOMAIN_ID in 150-199')
+    """A ROS_DOMAIN_ID in 150-199, from 150 + offset on, held with ``common.reserve_domain_id``'s
+    lock files so that concurrent runs never share one."""
+    i, fd = common.reserve_domain_id([150 + (offset + k) % 50 for k in range(50)])
+    try:
+        yield i
+    finally:
+        os.close(fd)
 
 
 def ros_env(domain: int) -> dict:

@@ -27,13 +27,8 @@ from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
 from prospective_repair.nodes.teacher import TeacherNode
 
-TWO_DOOR_MAP = '\n'.join([
-    '###########',
-    '#S..#..#..#',
-    '#...1..2..#',
-    '#a..#b.#.G#',
-    '###########',
-]) + '\n'
+from conftest import TWO_DOOR_MAP
+
 CURRICULUM = ('name: tiny\nepisodes: 1000\nadvance: {window: 5}\n'
               'defaults: {min_episodes: 5, max_episodes: 10}\n'
               'stages: [{name: all_open, buttons_live: false}, {name: close_door_1, closed: [1]},'

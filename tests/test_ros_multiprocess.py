@@ -22,26 +22,9 @@ from prospective_repair.core.gridmap import load_map
 from prospective_repair.core.prospective import run_prospective_trial
 from prospective_repair.nodes.common import reserve_domain_id
 
-from conftest import LEARNING_YAML, PYTHON, REPO_ROOT
+from conftest import LEARNING_YAML, PYTHON, REPO_ROOT, SHORT_CURRICULUM, TWO_DOOR_MAP
 
 SCRIPTS = REPO_ROOT / 'launch_scripts'
-TWO_DOOR_MAP = '\n'.join([
-    '###########',
-    '#S..#..#..#',
-    '#...1..2..#',
-    '#a..#b.#.G#',
-    '###########',
-]) + '\n'
-SHORT_CURRICULUM = {
-    'name': 'short', 'episodes': 200,
-    'advance': {'window': 10, 'success_rate': 0.9, 'max_improvement': 0.05, 'max_spread': 0.6},
-    'defaults': {'min_episodes': 20, 'max_episodes': 60},
-    'stages': [{'name': 'all_open', 'closed': [], 'buttons_live': False, 'max_episodes': 150,
-                'require_event': 'general_policy_acquired'},
-               {'name': 'close_door_1', 'closed': [1]},
-               {'name': 'close_door_2', 'closed': [2]},
-               {'name': 'random', 'p_closed': 0.5}],
-}
 
 
 @pytest.fixture

@@ -30,29 +30,10 @@ from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
 from prospective_repair.nodes.teacher import TeacherNode
 
-from conftest import LEARNING_YAML, REPO_ROOT
+from conftest import LEARNING_YAML, REPO_ROOT, SHORT_CURRICULUM, TWO_DOOR_MAP
 
 NODES_DIR = REPO_ROOT / 'src' / 'prospective_repair' / 'prospective_repair' / 'nodes'
 
-# Two doors on the way, each button reachable without passing its own door.
-TWO_DOOR_MAP = '\n'.join([
-    '###########',
-    '#S..#..#..#',
-    '#...1..2..#',
-    '#a..#b.#.G#',
-    '###########',
-]) + '\n'
-
-SHORT_CURRICULUM = {
-    'name': 'short', 'episodes': 200,
-    'advance': {'window': 10, 'success_rate': 0.9, 'max_improvement': 0.05, 'max_spread': 0.6},
-    'defaults': {'min_episodes': 20, 'max_episodes': 60},
-    'stages': [{'name': 'all_open', 'closed': [], 'buttons_live': False, 'max_episodes': 150,
-                'require_event': 'general_policy_acquired'},
-               {'name': 'close_door_1', 'closed': [1]},
-               {'name': 'close_door_2', 'closed': [2]},
-               {'name': 'random', 'p_closed': 0.5}],
-}
 
 
 @pytest.fixture

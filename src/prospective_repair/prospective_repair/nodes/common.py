@@ -220,8 +220,8 @@ class WireFormat:
     def decode(self, buf: bytes) -> tuple | None:
         """The values of ``buf`` if it is this layout byte for byte up to the data, else None
         (then ``multiarray_values`` reads it)."""
-        if (len(buf) == self.size and buf.startswith(self.head)
-                and buf.startswith(self.dims, self.dims_at)):
+        if (len(buf) == self.size and buf.startswith(self.head)  # matches(), inlined: this
+                and buf.startswith(self.dims, self.dims_at)):   # runs for every message
             return self._unpack_from(buf, len(self.prefix))
         return None
 
@@ -815,13 +815,15 @@ DOMAIN_LOCK_DIR = '/tmp/prospective_repair_domains'
 DOMAIN_RANGE = (10, 100)
 
 
-def reserve_domain_id() -> tuple[int, int]:
+def reserve_domain_id(ids: list[int] | None = None) -> tuple[int, int]:
     """A ROS_DOMAIN_ID no other run of this project holds: ``(id, fd)``; the id stays reserved
     while ``fd`` is open (a ``flock`` on ``DOMAIN_LOCK_DIR/<id>.lock``, the same lock the
-    launch scripts take)."""
+    launch scripts take). ``ids``: the ones to try, in order (default: ``DOMAIN_RANGE``,
+    shuffled)."""
     os.makedirs(DOMAIN_LOCK_DIR, exist_ok=True)
-    ids = list(range(DOMAIN_RANGE[0], DOMAIN_RANGE[1] + 1))
-    random.SystemRandom().shuffle(ids)
+    if ids is None:
+        ids = list(range(DOMAIN_RANGE[0], DOMAIN_RANGE[1] + 1))
+        random.SystemRandom().shuffle(ids)
     for i in ids:
         fd = os.open(os.path.join(DOMAIN_LOCK_DIR, f'{i}.lock'), os.O_CREAT | os.O_RDWR, 0o666)
         try:
@@ -832,7 +834,8 @@ def reserve_domain_id() -> tuple[int, int]:
                 continue
             raise
         return i, fd
-    raise RuntimeError(f'no free ROS_DOMAIN_ID in {DOMAIN_RANGE} (locks in {DOMAIN_LOCK_DIR})')
+    raise RuntimeError(f'no free ROS_DOMAIN_ID among {min(ids)}-{max(ids)} (locks in '
+                       f'{DOMAIN_LOCK_DIR})')
 
 
 def write_json(path: str, obj: Any) -> None:
