@@ -2,7 +2,9 @@
 and the teacher node.
 
 A curriculum is a list of stages; each fixes how an episode's doors start and whether buttons
-work. The teacher advances when the learner's performance in the stage has settled (the last
+work. A curriculum file may list its stages or say ``stages: from_map``: then the teacher derives
+them from the map (``derive_stages``): the first context, one stage per door in teaching order,
+then the random stage. The teacher advances when the learner's performance in the stage has settled (the last
 window's success rate is high, its mean steps no longer improve on the window before, and their
 spread is small) or the stage's episode cap is hit. The last stage runs until the experiment's
 episode budget is spent.
@@ -18,6 +20,7 @@ import numpy as np
 
 from .config import ConfigError, check_value, load_yaml
 from .gridmap import GridMap
+from .oracle import optimal_steps
 from .seeding import random_door_mask
 
 
@@ -122,6 +125,100 @@ class Teacher:
         return False
 
 
+@dataclass(frozen=True)
+class DoorLesson:
+    """Why the derived curriculum teaches a door where it does (``derive_stages``)."""
+
+    door: str  # the door's digit
+    context: tuple[str, ...]  # doors closed with it: the lesson's stage closes context + door
+    depth: int | None  # 0: it cuts the all-open path; d: it matters once its context is closed
+    extra_steps: int  # optimal steps (buttons working) added by closing it in its context
+
+
+def door_lessons(gmap: GridMap, optimum=None) -> list[DoorLesson]:
+    """The teacher's view of the map (the teacher may know the map; the learner never does):
+    for every door, the context in which closing it first costs the robot something.
+
+    Depth 0 are the doors on the path: closed alone, they lengthen the shortest way to the goal
+    that presses no button (a button on the way may make the optimum no longer, but the robot has
+    to learn to press it), in the order the all-open path meets them. A door of depth d + 1
+    lengthens the optimum (buttons working) only once the context of a depth-d lesson is closed
+    as well: it guards the way to that door's button (a nested dependency), and its lesson closes
+    that context and the door. Doors that matter in none of these contexts (a dead-end room) come
+    last, alone, with depth None.
+    """
+    opt = optimal_steps(gmap) if optimum is None else optimum
+    walk = optimal_steps(gmap, buttons_live=False)
+    n = gmap.n_doors
+    dist = _distances_from_start(gmap)
+    lessons: list[DoorLesson] = []
+    placed: set[int] = set()
+    frontier = [0]  # context masks of the previous depth, in teaching order
+    depth = 0
+    while frontier:
+        nxt = []
+        for ctx in frontier:
+            found = []
+            for k in range(n):
+                if k in placed or (ctx >> k) & 1:
+                    continue
+                mask = ctx | 1 << k
+                cost = walk if ctx == 0 else opt
+                if cost[ctx] >= 0 and (cost[mask] < 0 or cost[mask] > cost[ctx]):
+                    found.append(k)
+            found.sort(key=lambda k: (dist[gmap.door_cells[k]], k))
+            for k in found:
+                placed.add(k)
+                mask = ctx | 1 << k
+                extra = -1 if opt[mask] < 0 else int(opt[mask] - opt[ctx])
+                lessons.append(DoorLesson(gmap.door_labels[k], _labels(gmap, ctx), depth, extra))
+                nxt.append(mask)
+        frontier = nxt
+        depth += 1
+    for k in range(n):
+        if k not in placed:
+            lessons.append(DoorLesson(gmap.door_labels[k], (), None, 0))
+    return lessons
+
+
+def derive_stages(gmap: GridMap) -> list[dict]:
+    """``stages: from_map``: the first context (all doors open, buttons inert, until the learner
+    reports its general policy acquired), one stage per door as ``door_lessons`` orders them
+    (``close_door_<k>``, or ``close_doors_<context>_<k>`` for a nested lesson), then the task
+    itself, every door closed with probability 0.5."""
+    stages = [{'name': 'all_open', 'closed': [], 'buttons_live': False,
+               'require_event': 'general_policy_acquired'}]
+    for lesson in door_lessons(gmap):
+        doors = [*lesson.context, lesson.door]
+        name = ('close_door_' if len(doors) == 1 else 'close_doors_') + '_'.join(doors)
+        stages.append({'name': name, 'closed': doors})
+    stages.append({'name': 'random', 'p_closed': 0.5})
+    return stages
+
+
+def auto_episodes(gmap: GridMap) -> int:
+    """``episodes: auto``: the paper's 2,000 episodes for up to 6 doors, 300 more per door
+    beyond (each door adds a stage and doubles the task's door configurations)."""
+    return 2000 + 300 * max(0, gmap.n_doors - 6)
+
+
+def _labels(gmap: GridMap, mask: int) -> tuple[str, ...]:
+    return tuple(gmap.door_labels[k] for k in range(gmap.n_doors) if (mask >> k) & 1)
+
+
+def _distances_from_start(gmap: GridMap) -> list[int]:
+    """Steps from the start to every cell with every door open (-1: unreachable)."""
+    dist = [-1] * gmap.n_cells
+    dist[gmap.start] = 0
+    queue = [gmap.start]
+    for c in queue:
+        for n in gmap.move[c].tolist():
+            if dist[n] < 0:
+                dist[n] = dist[c] + 1
+                queue.append(n)
+    return dist
+
+
 def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
     """Build and validate a curriculum from its YAML data against a map's doors."""
     if not isinstance(data, dict):
@@ -143,11 +240,16 @@ def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
                                     adv.get('max_improvement', 0.05), float, {'lo': 0.0}),
         max_spread=check_value(f'{where}.advance.max_spread', adv.get('max_spread', 0.5), float,
                                {'lo': 0.0}))
-    episodes = check_value(f'{where}.episodes', data.get('episodes'), int, {'lo': 1})
+    episodes = data.get('episodes')
+    if episodes == 'auto':
+        episodes = auto_episodes(gmap)
+    episodes = check_value(f'{where}.episodes', episodes, int, {'lo': 1})
     defaults = data.get('defaults') or {}
     raw = data.get('stages')
+    if raw == 'from_map':
+        raw = derive_stages(gmap)
     if not isinstance(raw, list) or not raw:
-        raise ConfigError(f'{where}.stages: expected a non-empty list of stages')
+        raise ConfigError(f'{where}.stages: expected a non-empty list of stages or "from_map"')
     stages = []
     for i, item in enumerate(raw):
         key = f'{where}.stages[{i}]'
