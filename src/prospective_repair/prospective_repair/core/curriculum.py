@@ -132,7 +132,7 @@ class DoorLesson:
     door: str  # the door's digit
     context: tuple[str, ...]  # doors closed with it: the lesson's stage closes context + door
     depth: int | None  # 0: it cuts the all-open path; d: it matters once its context is closed
-    extra_steps: int  # optimal steps (buttons working) added by closing it in its context
+    extra_steps: int  # steps it adds in its context, its own button unused (-1: no way)
 
 
 def door_lessons(gmap: GridMap, optimum=None) -> list[DoorLesson]:
@@ -142,13 +142,15 @@ def door_lessons(gmap: GridMap, optimum=None) -> list[DoorLesson]:
     Depth 0 are the doors on the path: closed alone, they lengthen the shortest way to the goal
     that presses no button (a button on the way may make the optimum no longer, but the robot has
     to learn to press it), in the order the all-open path meets them. A door of depth d + 1
-    lengthens the optimum (buttons working) only once the context of a depth-d lesson is closed
-    as well: it guards the way to that door's button (a nested dependency), and its lesson closes
-    that context and the door. Doors that matter in none of these contexts (a dead-end room) come
-    last, alone, with depth None.
+    guards the way to the buttons of a depth-d lesson's context: with that context closed, also
+    closing it (and not using its own button) lengthens the optimum (a nested dependency); its
+    lesson closes that context and the door. Doors that matter in none of these contexts (a
+    dead-end room) come last, alone, with depth None.
     """
     opt = optimal_steps(gmap) if optimum is None else optimum
     walk = optimal_steps(gmap, buttons_live=False)
+    every = (1 << gmap.n_doors) - 1
+    without = {}  # door -> optimum with its own button out of use
     n = gmap.n_doors
     dist = _distances_from_start(gmap)
     lessons: list[DoorLesson] = []
@@ -163,14 +165,18 @@ def door_lessons(gmap: GridMap, optimum=None) -> list[DoorLesson]:
                 if k in placed or (ctx >> k) & 1:
                     continue
                 mask = ctx | 1 << k
-                cost = walk if ctx == 0 else opt
-                if cost[ctx] >= 0 and (cost[mask] < 0 or cost[mask] > cost[ctx]):
-                    found.append(k)
-            found.sort(key=lambda k: (dist[gmap.door_cells[k]], k))
-            for k in found:
+                if ctx == 0:
+                    cost, base = walk[mask], walk[0]
+                else:
+                    if k not in without:
+                        without[k] = optimal_steps(gmap, buttons_live=every & ~(1 << k))
+                    cost, base = without[k][mask], opt[ctx]
+                if base >= 0 and (cost < 0 or cost > base):
+                    found.append((k, -1 if cost < 0 else int(cost - base)))
+            found.sort(key=lambda f: (dist[gmap.door_cells[f[0]]], f[0]))
+            for k, extra in found:
                 placed.add(k)
                 mask = ctx | 1 << k
-                extra = -1 if opt[mask] < 0 else int(opt[mask] - opt[ctx])
                 lessons.append(DoorLesson(gmap.door_labels[k], _labels(gmap, ctx), depth, extra))
                 nxt.append(mask)
         frontier = nxt

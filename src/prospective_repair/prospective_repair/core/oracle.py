@@ -13,27 +13,31 @@ from .gridmap import GridMap, N_ACTIONS
 UNREACHABLE = -1
 
 
-def transitions(gmap: GridMap, buttons_live: bool = True) -> np.ndarray:
-    """int64[n_masks * n_cells, 4]: the (mask, cell) state each action leads to."""
+def transitions(gmap: GridMap, buttons_live: bool | int = True) -> np.ndarray:
+    """int64[n_masks * n_cells, 4]: the (mask, cell) state each action leads to.
+    ``buttons_live``: all buttons work (True), none (False), or a mask of the doors whose
+    buttons work."""
     n_masks, n_cells = 1 << gmap.n_doors, gmap.n_cells
     mask = np.repeat(np.arange(n_masks), n_cells)
     cell = np.tile(np.arange(n_cells), n_masks)
     out = np.empty((n_masks * n_cells, N_ACTIONS), dtype=np.int64)
     door_of = gmap.door_of.astype(np.int64)
     button_of = gmap.button_of.astype(np.int64)
+    live = (n_masks - 1 if buttons_live else 0) if isinstance(buttons_live, bool) \
+        else int(buttons_live)
     for a in range(N_ACTIONS):
         nxt = gmap.move[cell, a].astype(np.int64)
         d = door_of[nxt]
         blocked = (d >= 0) & (((mask >> np.maximum(d, 0)) & 1) == 1)
         nxt = np.where(blocked, cell, nxt)
         b = button_of[nxt]
-        toggles = buttons_live & (nxt != cell) & (b >= 0)
+        toggles = (nxt != cell) & (b >= 0) & ((live >> np.maximum(b, 0)) & 1 == 1)
         nmask = np.where(toggles, mask ^ (1 << np.maximum(b, 0)), mask)
         out[:, a] = nmask * n_cells + nxt
     return out
 
 
-def distances_to_goal(gmap: GridMap, buttons_live: bool = True) -> np.ndarray:
+def distances_to_goal(gmap: GridMap, buttons_live: bool | int = True) -> np.ndarray:
     """int64[n_masks, n_cells]: fewest steps to the goal from each state, -1 if impossible."""
     n_masks, n_cells = 1 << gmap.n_doors, gmap.n_cells
     trans = transitions(gmap, buttons_live)
@@ -51,7 +55,7 @@ def distances_to_goal(gmap: GridMap, buttons_live: bool = True) -> np.ndarray:
     return dist.reshape(n_masks, n_cells)
 
 
-def optimal_steps(gmap: GridMap, buttons_live: bool = True) -> np.ndarray:
+def optimal_steps(gmap: GridMap, buttons_live: bool | int = True) -> np.ndarray:
     """int64[n_masks]: the optimal episode length from the start for each start door mask."""
     return distances_to_goal(gmap, buttons_live)[:, gmap.start]
 
@@ -60,3 +64,71 @@ def mask_label(gmap: GridMap, mask: int) -> str:
     """Closed doors as in ``paper_30x30.optimal.json``: '1,3' or 'none'."""
     closed = [gmap.door_labels[k] for k in range(gmap.n_doors) if (mask >> k) & 1]
     return ','.join(closed) if closed else 'none'
+
+
+def exploring_optimal_steps(gmap: GridMap, epsilon: float, buttons_live: bool = True,
+                            trapped: float | None = None) -> np.ndarray:
+    """float64[n_masks]: the expected episode length, from the start of each door
+    configuration, of the optimal policy when it explores as the learners do: with probability
+    ``epsilon`` a random action, otherwise an optimal one (ties broken at random). The best any
+    learner with that exploration can average (no step cap); inf where no solution exists.
+
+    Exact policy evaluation over (door mask, cell): a sparse linear solve of
+    ``V(s) = 1 + sum_a pi(a | s) V(s_a)`` with ``V = 0`` at the goal. If a random step can lead
+    where the goal is out of reach for good (a button that locks the robot in), the expectation
+    is infinite: such states cost ``trapped`` steps (say, the step cap) if given, else
+    ValueError.
+    """
+    from scipy.sparse import csr_matrix, identity
+    from scipy.sparse.linalg import spsolve
+
+    n_cells = gmap.n_cells
+    trans = transitions(gmap, buttons_live)
+    dist = distances_to_goal(gmap, buttons_live).reshape(-1)
+    n = trans.shape[0]
+    solvable = dist >= 0
+    nxt = dist[trans]  # distance after each action
+    nxt = np.where(nxt >= 0, nxt, np.iinfo(np.int64).max)
+    best = nxt.min(axis=1, keepdims=True)
+    optimal = (nxt == best) & solvable[:, None]
+    n_opt = np.maximum(optimal.sum(axis=1, keepdims=True), 1)
+    prob = epsilon / N_ACTIONS + (1.0 - epsilon) * optimal / n_opt
+    is_goal = (np.arange(n) % n_cells) == gmap.goal
+    # Only the states the exploring policy reaches from the start of a solvable configuration.
+    keep = np.zeros(n, dtype=bool)
+    frontier = np.nonzero(solvable & (np.arange(n) % n_cells == gmap.start))[0]
+    keep[frontier] = True
+    while frontier.size:
+        reach = trans[frontier][~is_goal[frontier]].ravel()
+        reach = np.unique(reach[~keep[reach]])
+        keep[reach] = True
+        frontier = reach
+    trap = keep & ~solvable
+    if trap.any() and trapped is None:
+        raise ValueError(f'{gmap.name}: exploring can reach a state without a way to the goal')
+    inner = keep & ~is_goal & solvable
+    idx = np.full(n, -1)
+    idx[inner] = np.arange(int(inner.sum()))
+    rows, cols, vals = [], [], []
+    src = np.nonzero(inner)[0]
+    for a in range(N_ACTIONS):
+        dst = trans[src, a]
+        ok = inner[dst]
+        rows.append(idx[src[ok]])
+        cols.append(idx[dst[ok]])
+        vals.append(prob[src[ok], a])
+    m = int(inner.sum())
+    p = csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                   shape=(m, m))
+    cost = np.ones(m)
+    if trap.any():  # each step into a trap ends the expectation at ``trapped`` more steps
+        for a in range(N_ACTIONS):
+            dst = trans[src, a]
+            cost += np.where(trap[dst], prob[src, a] * trapped, 0.0)
+    v = spsolve((identity(m, format='csr') - p).tocsc(), cost)
+    out = np.full(1 << gmap.n_doors, np.inf)
+    starts = np.arange(1 << gmap.n_doors) * n_cells + gmap.start
+    ok = inner[starts]
+    out[ok] = v[idx[starts[ok]]]
+    out[is_goal[starts]] = 0.0
+    return out
