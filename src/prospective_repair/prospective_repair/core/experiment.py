@@ -23,10 +23,11 @@ from . import measures
 from .config import LearningConfig
 from .flat import FLAT_ENCODING, run_flat_trial
 from .gridmap import GridMap
-from .oracle import optimal_steps
+from .oracle import exploring_optimal_steps, optimal_steps
 
 TrialRunner = Callable[..., dict]
-CURVE_KEYS = ('reward', 'steps', 'success')
+# Per episode: outcome, and the door configuration and button liveness it started with.
+CURVE_KEYS = ('reward', 'steps', 'success', 'mask', 'buttons_live')
 
 
 def trial_runners() -> dict[str, TrialRunner]:
@@ -182,10 +183,20 @@ def summarize(result: ExperimentResult) -> dict:
     c = curves(result)
     mean_reward = c['reward'].mean(axis=0)
     optimum = optimal_steps(exp.gmap)
-    greedy_steps = np.stack([t['greedy_steps'] for t in result.trials])
-    greedy_ok = np.stack([t['greedy_success'] for t in result.trials])
-    eps_steps = np.stack([t['epsilon_steps'] for t in result.trials])
-    eps_ok = np.stack([t['epsilon_success'] for t in result.trials])
+    # Configurations without a solution (a button only behind its own door) are left out of
+    # the final evaluation and counted apart; the generator never writes such a map.
+    solvable = optimum >= 0
+    greedy_steps = np.stack([t['greedy_steps'] for t in result.trials])[:, solvable]
+    greedy_ok = np.stack([t['greedy_success'] for t in result.trials])[:, solvable]
+    eps_steps = np.stack([t['epsilon_steps'] for t in result.trials])[:, solvable]
+    eps_ok = np.stack([t['epsilon_success'] for t in result.trials])[:, solvable]
+    optimum = optimum[solvable]
+    eps = exp.cfg.q_learning.epsilon
+    cap = float(exp.cfg.world.step_cap)
+    reference = np.where(c['buttons_live'],
+                         exploring_optimal_steps(exp.gmap, eps, True, trapped=cap)[c['mask']],
+                         exploring_optimal_steps(exp.gmap, eps, False, trapped=cap)[c['mask']])
+    eff = measures.efficiency(c['steps'], c['success'], reference)
     agent_steps = int(c['steps'].sum()) + sum(int(t.get('extra_steps', 0)) for t in result.trials)
     summary = {
         'method': exp.method,
@@ -194,11 +205,13 @@ def summarize(result: ExperimentResult) -> dict:
         'episodes': exp.episodes,
         'seed': exp.seed,
         'episode_cap': exp.cfg.world.step_cap,
+        'convergence': measures.convergence_summary(eff, c['steps']),
         'episodes_to_convergence': measures.episodes_to_convergence(mean_reward),
         'final_mean_reward': measures.final_value(mean_reward),
         'final_success_rate': measures.final_value(c['success'].mean(axis=0)),
         'final_evaluation': {
             'door_configurations': int(len(optimum)),
+            'unsolvable_configurations': int((~solvable).sum()),
             'mean_optimal_steps': float(optimum.mean()),
             'greedy': measures.performance(
                 greedy_steps, greedy_ok, np.broadcast_to(optimum, greedy_steps.shape)).to_dict(),

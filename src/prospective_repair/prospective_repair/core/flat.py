@@ -54,7 +54,8 @@ def run_flat_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed: int, t
             progress(len(parts[-1][0]))
     reward, steps, success = (np.concatenate(p) for p in zip(*parts)) if parts else (
         np.empty(0), np.empty(0, np.int32), np.empty(0, bool))
-    result = {'reward': reward, 'steps': steps, 'success': success}
+    result = {'reward': reward, 'steps': steps, 'success': success,
+              'mask': masks.astype(np.int32), 'buttons_live': np.ones(episodes, dtype=bool)}
     result.update(evaluate_q(kw, q, gmap.n_doors, cfg, streams.evaluation))
     return result
 

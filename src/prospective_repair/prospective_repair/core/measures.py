@@ -1,4 +1,18 @@
-"""The measures of SPEC section 5: learning curves, episodes to convergence, final performance."""
+"""The measures of SPEC section 5: learning curves, episodes to convergence, final performance.
+
+Two readings of convergence:
+
+- ``episodes_to_convergence`` (the first reading): when the trial-averaged reward curve settles
+  near its own final value. Each method is measured against itself, and a mean curve of a few
+  trials is too noisy for its tolerance.
+- ``efficiency`` and ``trial_convergence`` (the headline): every episode is scored against the
+  best any learner exploring the same way could do in that episode's door configuration (the
+  optimal policy with the same epsilon, ``oracle.exploring_optimal_steps``): efficiency =
+  that expectation / the episode's steps, 0 for a failed episode. A trial has converged at the
+  first episode after which the moving average of its efficiency stays at or above one level,
+  the same for every method and map (``EFFICIENCY_LEVEL``). Measured per trial, it is reported
+  as a median with its spread, so it holds at small trial counts.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +23,10 @@ import numpy as np
 CONVERGENCE_WINDOW = 100
 CONVERGENCE_TOLERANCE = 0.05
 FINAL_FRACTION = 0.1
+# A trial has converged once its moving-average efficiency stays at or above this: on average at
+# most 25% more steps than the optimal policy would need with the same exploration.
+EFFICIENCY_LEVEL = 0.8
+EFFICIENCY_WINDOW = 100
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
@@ -73,3 +91,58 @@ def performance(steps: np.ndarray, success: np.ndarray, optimum: np.ndarray) -> 
                        mean_steps=float(s.mean()), mean_optimal_steps=float(o.mean()),
                        mean_steps_over_optimum=float(s.mean() / o.mean()),
                        mean_excess_steps=float((s - o).mean()))
+
+
+def efficiency(steps: np.ndarray, success: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per episode: the reference steps (the exploring optimum of its configuration) over the
+    steps taken, 0 for a failed episode, NaN where the configuration has no solution."""
+    steps = np.asarray(steps, dtype=np.float64)
+    ref = np.asarray(reference, dtype=np.float64)
+    out = np.where(np.asarray(success, dtype=bool), ref / np.maximum(steps, 1.0), 0.0)
+    return np.where(np.isfinite(ref), out, np.nan)
+
+
+def trial_convergence(eff: np.ndarray, level: float = EFFICIENCY_LEVEL,
+                      window: int = EFFICIENCY_WINDOW) -> int | None:
+    """The first episode (1-based count) after which the trailing moving average of one
+    trial's efficiency stays at or above ``level`` to the end of the run (episodes without a
+    solution are left out of the average); None if it ends below."""
+    eff = np.asarray(eff, dtype=np.float64)
+    n = len(eff)
+    if n == 0:
+        return None
+    ok = ~np.isnan(eff)
+    c = np.cumsum(np.insert(np.where(ok, eff, 0.0), 0, 0.0))
+    k = np.cumsum(np.insert(ok.astype(np.float64), 0, 0.0))
+    i = np.arange(1, n + 1)
+    lo = np.maximum(0, i - window)
+    count = k[i] - k[lo]
+    ma = np.where(count > 0, (c[i] - c[lo]) / np.maximum(count, 1), np.inf)
+    below = np.nonzero(ma < level)[0]
+    if len(below) == 0:
+        return 0
+    if below[-1] == n - 1:
+        return None
+    return int(below[-1]) + 1
+
+
+def convergence_summary(eff: np.ndarray, steps: np.ndarray, level: float = EFFICIENCY_LEVEL,
+                        window: int = EFFICIENCY_WINDOW) -> dict:
+    """Per-trial convergence (arrays trials x episodes): the episodes and agent steps to it in
+    every trial, and their median and quartiles over the trials (a trial that never converged
+    counts as later than any that did; a median that falls on one is None: never)."""
+    per = [trial_convergence(e, level, window) for e in eff]
+    agent = [None if e is None else int(np.asarray(s[:e], dtype=np.int64).sum())
+             for e, s in zip(per, steps)]
+
+    def quantiles(values: list[int | None]) -> dict:
+        x = np.array([np.inf if v is None else v for v in values], dtype=np.float64)
+        q = np.quantile(x, [0.25, 0.5, 0.75], method='lower') if len(x) else [np.inf] * 3
+        return {name: (None if not np.isfinite(v) else int(v))
+                for name, v in zip(('q25', 'median', 'q75'), q)}
+
+    return {'measure': 'efficiency against the exploring optimum', 'level': level,
+            'window': window, 'trials': len(per),
+            'converged_trials': int(sum(e is not None for e in per)),
+            'episodes': quantiles(per), 'agent_steps': quantiles(agent),
+            'episodes_per_trial': per, 'agent_steps_per_trial': agent}

@@ -92,11 +92,13 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
     steps = np.empty(episodes, dtype=np.int32)
     success = np.empty(episodes, dtype=bool)
     stage = np.empty(episodes, dtype=np.int16)
+    masks = np.empty(episodes, dtype=np.int32)
+    lives = np.empty(episodes, dtype=bool)
     learner.set_stage(0)
     seen_events = 0
     for e in range(episodes):
         mask, live = teacher.episode_config()
-        stage[e] = teacher.stage_index
+        stage[e], masks[e], lives[e] = teacher.stage_index, mask, live
         if fast_path is not None and learner.mode == ACQUIRE:
             reward[e], steps[e], success[e] = fast_path.run(learner, mask, live)
         else:
@@ -109,7 +111,8 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
             progress(100)
     if progress is not None and episodes % 100:
         progress(episodes % 100)
-    result = {'reward': reward, 'steps': steps, 'success': success, 'stage': stage}
+    result = {'reward': reward, 'steps': steps, 'success': success, 'stage': stage,
+              'mask': masks, 'buttons_live': lives}
     if evaluate:
         result.update(evaluate_learner(world, learner, cfg, streams.evaluation, gmap.n_doors))
     result['details'] = {
