@@ -69,7 +69,7 @@ def mid_repair(cfg):
                                  stream(SEED, 0, AGENT))
     learner.set_stage(0)
     e = 0
-    while learner.mode != REPAIR or learner._repair.episodes < 5:
+    while learner.mode != REPAIR or learner._repair.episodes < 2:
         run(world, learner, e, e + 1)
         e += 1
         assert e < 400, f'no repair under way after {e} episodes (mode {learner.mode})'

@@ -15,14 +15,14 @@ import pytest
 
 from prospective_repair.core import prospective, repair
 from prospective_repair.core.config import RepairConfig
-from prospective_repair.core.curriculum import parse_curriculum
+from prospective_repair.core.curriculum import load_curriculum, parse_curriculum
 from prospective_repair.core.gridmap import Action, GridMap, parse_map
 from prospective_repair.core.oracle import optimal_steps
 from prospective_repair.core.repair import (Contingency, Decision, EpisodeTrace, EXECUTE,
-                                            fit_classifier, ProspectiveLearner)
+                                            fit_classifier, PI, Policy, ProspectiveLearner)
 from prospective_repair.core.world import GridWorld, HiddenState, Percept, Watch
 
-from conftest import DOOR_MAP
+from conftest import DOOR_MAP, REPO_ROOT
 
 U, D, L, R = (int(a) for a in Action)
 
@@ -268,8 +268,8 @@ def hand_built(cfg, contingencies: list[dict], n_indicators=1, width=8, height=5
         q = np.zeros((width * height, 4))
         q[:, spec['action']] = 1.0
         learner.contingencies.append(Contingency(
-            index=i, reject_value=1, features=spec['features'], zone=frozenset(spec['zone']),
-            trigger=(0, 0, 0), q=q))
+            index=i, parent=PI, reject_value=1, features=spec['features'],
+            zone=frozenset(spec['zone']), trigger=(0, 0, 0), policy=Policy(q, cfg.repair)))
     learner.mode = EXECUTE
     return learner.frozen(np.random.default_rng(1), 0.0)
 
@@ -320,7 +320,8 @@ def test_accepting_reading_disarms_before_the_zone(cfg):
 
 def test_older_contingency_fires_on_top_of_a_running_one(cfg):
     """A button behind a door: pi_g of contingency 1 walks into contingency 0's zone with its
-    percept rejecting; contingency 0 runs first, then control returns to pi."""
+    percept rejecting; contingency 0 runs on top of it, hands control back to contingency 1
+    when it restored its percept, and contingency 1 hands it back to pi."""
     policy = hand_built(cfg, [
         {'features': {cell8(3, 1): 0}, 'zone': [cell8(3, 1)], 'action': U},
         {'features': {cell8(1, 1): 1}, 'zone': [cell8(1, 1)], 'action': D},
@@ -329,8 +330,11 @@ def test_older_contingency_fires_on_top_of_a_running_one(cfg):
     assert policy.start_episode(percept(1, 1, [0, 1], 0)) == Decision(D, Watch(1, 1, 1))
     assert policy.step(percept(3, 1, [1, 1], 1, watched=1)) == Decision(U, Watch(3, 1, 0))
     assert (c0.activations, c1.activations) == (1, 1)
-    # Contingency 0 restores its percept: the stack is dropped and pi acts, still watching.
-    assert policy.step(percept(3, 0, [0, 0], 2, watched=0)) == Decision(R, Watch(3, 1, 0))
+    # Contingency 0 restores its percept: contingency 1 goes on where it was interrupted.
+    assert policy.step(percept(3, 0, [0, 0], 2, watched=0)) == Decision(D, Watch(1, 1, 1))
+    # Contingency 1 restores its own: pi acts, keeping that indicator in view.
+    assert policy.step(percept(3, 1, [0, 0], 3, watched=0)) == Decision(R, Watch(1, 1, 1))
+    assert (c0.activations, c1.activations) == (1, 1)
 
 
 def test_newer_contingency_does_not_interrupt_an_older_one(cfg):
@@ -488,12 +492,10 @@ def test_nested_with_one_indicator_per_cell(cfg):
     assert failed == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'algorithm limitation: a door that matters only inside a compensatory policy (door 1 guards '
-    'the room of button b but not the path) is never repaired: its close_door stage does not '
-    'fail pi, and failures of episodes where a contingency fired count as contingency_failed, '
-    'which never starts a repair'))
 def test_nested_door_off_the_path(cfg):
+    """Door 1 guards the room of button b but not the path: it matters only inside door 2's
+    compensatory policy. pi_g of door 2 fails when door 1 is shut too, and that failure is
+    repaired like pi's (Algorithm 1's loop back to step 3): a contingency of pi_g itself."""
     stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
               {'name': 'close_door_2', 'closed': [2]},
               {'name': 'close_both', 'closed': [1, 2]}, {'name': 'random', 'p_closed': 0.5}]
@@ -501,6 +503,30 @@ def test_nested_door_off_the_path(cfg):
                                             stages=stages, episodes=800)
     run = rollout(gmap, c, result['details']['indicators'], learner, mask=0b11)
     assert run.reached_goal
+    assert result['greedy_success'].all()  # every door configuration
+    (door2,) = [c for c in learner.contingencies if c.parent == PI and not c.retired]
+    nested = [c for c in learner.contingencies if c.parent == door2.index and not c.retired]
+    assert nested, 'no contingency of pi_g itself'
+    ind = result['details']['indicators']
+    x, y, bit = nested[0].trigger
+    assert gmap.door_labels[ind[gmap.cell(x, y), bit]] == '1'  # it watches door 1
+    assert any(e['event'] == 'failure' and e['policy'] == door2.index
+               for e in result['details']['events'])
+
+
+@pytest.mark.parametrize('seed', [0, 2, 3])
+def test_nested_door_with_the_derived_curriculum(cfg, seed):
+    """The same map with no curriculum given: the derived one teaches door 2, then doors 2 and 1
+    together (door 1 guards door 2's button); every configuration is solved greedily."""
+    gmap = parse_map(OFF_PATH_NESTED_MAP, 'off_path.txt')
+    cur = load_curriculum(REPO_ROOT / 'config' / 'curriculum' / 'derived.yaml', gmap)
+    assert [s.name for s in cur.stages] == ['all_open', 'close_door_2', 'close_doors_2_1',
+                                            'random']
+    c = small_cfg(cfg)
+    result, learner = run_keeping_learner(gmap, c, seed, dataclasses.replace(cur, episodes=800))
+    assert result['details']['curriculum_finished']
+    assert result['greedy_success'].all()
+    assert any(c.parent != PI for c in learner.contingencies if not c.retired)
 
 
 # --- the learner sees percepts only (SPEC section 2) --------------------------------------------

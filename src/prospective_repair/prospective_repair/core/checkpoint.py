@@ -1,11 +1,12 @@
 """Checkpoints of a ``ProspectiveLearner``: its whole schema saved between episodes, atomically,
 so a learner that is stopped or killed goes on from where it was.
 
-What is saved (``SAVED``): the general policy pi, the contingencies (each pi_g, its features,
-zone and trigger), the repair records and the repair in progress (its candidates and
-schedule), the events, the stage, mode and flags, the episode counter and the data set D
-(the snapshot of first-context successes, the recent successes, the baseline and the
-failures), plus the state of the learner's random generator (``bit_generator.state``).
+What is saved (``SAVED``): the schema, that is pi and the contingencies (each pi_g, its
+features, zone and trigger), with every policy's data set D and judging state (the successes
+of the context it was learned in, the recent successes and failures, its budget and recent
+outcomes); the repair records and the repair in progress (its candidates and schedule), the
+events, the stage, mode and flags, the episode counter, plus the state of the learner's random
+generator (``bit_generator.state``).
 The learning parameters go into the header and must match on load. Call ``save_checkpoint``
 between episodes (after ``step`` returned None): the state of an episode in progress is not
 saved.
@@ -40,9 +41,10 @@ from .repair import ProspectiveLearner
 MAGIC = b'prospective_repair learner checkpoint\n'
 FORMAT = 1
 # The learner's attributes a checkpoint holds; every other attribute is derived or given anew.
-SAVED = ('width', 'height', 'n_indicators', 'pi', 'pi_frozen', 'contingencies', 'repairs',
+SAVED = ('width', 'height', 'n_indicators', 'root', 'pi_frozen', 'pi_path', 'contingencies',
+         'repairs',
          'events', 'mode', 'stage', 'episode', 'learning', 'acquired', 'epsilon', '_streak',
-         '_last_probe', '_snapshot', '_recent', '_baseline', '_failures', '_repair')
+         '_last_probe', '_last_check', '_repair')
 # Given when loading (cfg and its sections, the generator whose state is restored) or derived.
 NOT_SAVED = ('cfg', 'qc', 'rc', 'rng', 'n_cells', '_ep')
 _MAX_HEADER = 1 << 20
@@ -217,8 +219,13 @@ def _restore(path: Path, header: dict, data: dict, cfg: LearningConfig, rng: np.
     learner = ProspectiveLearner(width, height, k, cfg, np.random.default_rng(0))
     for name, value in state.items():
         setattr(learner, name, value)
+    # The configuration is given anew (it matched the header): every part that holds it
+    # gets the loaded one.
+    for policy in [learner.root, *(c.policy for c in learner.contingencies)]:
+        policy.rc = cfg.repair
     if learner._repair is not None:
         learner._repair.rc = cfg.repair
+        learner._repair.contingency.policy.rc = cfg.repair
     learner._ep = None
     rng.bit_generator.state = data['rng']
     learner.rng = rng

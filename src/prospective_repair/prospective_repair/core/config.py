@@ -60,7 +60,14 @@ class RepairConfig:
     failure_factor: float = _spec(
         3.0, 1.0, None, 'an episode fails when it takes more than this times the mean steps of '
         "the schema's recent successes, exploration on (SPEC P8)")
-    repeated_failures: int = _spec(3, 1, None, 'consecutive failures that start a repair')
+    failure_margin: float = _spec(
+        10.0, 0.0, None, 'steps added to every failure budget: a few random moves cost the same '
+        'whatever the length of the path (without it a 2-step pi_g fails after 7 steps)')
+    repeated_failures: int = _spec(
+        3, 1, None, 'failures among the last failure_window activations of a policy that start '
+        'its repair (a failure rate, SPEC P11)')
+    failure_window: int = _spec(10, 1, None, "a policy's recent activations judged for that rate")
+    failure_memory: int = _spec(30, 1, None, "a policy's most recent failures kept for D")
     baseline_window: int = _spec(50, 1, None, 'recent successes averaged for the failure budget')
     snapshot: int = _spec(50, 1, None, 'successes of the first context kept for D')
     success_memory: int = _spec(100, 1, None, 'later successes kept for D')
@@ -68,17 +75,40 @@ class RepairConfig:
                             'a cell is a feature of D if visited in this share of the failures')
     success_coverage: float = _spec(0.1, 0.0, 1.0, '... and in this share of the successes')
     tree_max_depth: int = _spec(3, 1, None, 'depth limit of the C4.5-style tree')
-    max_candidates: int = _spec(8, 1, None, 'most candidate triggers pi_g is learned from')
-    rounds: int = _spec(5, 1, None, 'learning episodes per candidate trigger')
+    significance: float = _spec(
+        0.01, 0.0, 1.0, "g's root split must pass a one-sided Fisher test at this level, divided "
+        'by the number of percepts that vary in D (else D grows until it does)')
+    candidate_agreement: float = _spec(
+        0.9, 0.0, 1.0, "a candidate trigger reads like g's percept on this share of the "
+        'activations where both were seen (the same door)')
+    trigger_slack: float = _spec(
+        0.05, 0.0, None, 'a trigger later along the failing policy is kept over the cheapest one '
+        'if it costs at most this fraction more: the repair widens its scope only when that '
+        'pays')
+    rounds: int = _spec(5, 1, None, 'most episodes pi_g is tried from one candidate trigger')
     measure_last: int = _spec(2, 1, None, 'last sub-episodes averaged to measure a candidate')
-    patience: int = _spec(2, 1, None, 'candidates in a row no better than the best: stop')
     subgoal_reward: float = _spec(1.0, None, None, "R': reward for restoring the percept")
     replay_sweeps: int = _spec(3, 0, None,
                                'backward replays of a successful pi_g sub-episode (0: none)')
     replay_alpha: float = _spec(1.0, 0.0, 1.0, 'learning rate of those replays')
     probe_after: int = _spec(30, 1, None, 'successes in a row before pi is probed greedily')
     probe_every: int = _spec(20, 1, None, 'episodes between greedy probes of pi (P7)')
-    max_repair_episodes: int = _spec(120, 1, None, 'most episodes one repair may take')
+    check_every: int = _spec(
+        10, 1, None, "after the first context, every this many episodes pi' runs greedily (a "
+        'check; exploration resumes once an activation runs over its budget): exploration can '
+        'hide a failure, such as a door the robot closes itself and reopens only by chance')
+    check_failures: int = _spec(2, 1, None, "failed checks of a policy in a row that start its "
+                                            'repair')
+    ablation_tests: int = _spec(
+        2, 0, None, 'checks in which a new contingency is held back where it would fire: if its '
+        'policy reaches its goal greedily without it every time, it is not needed and is '
+        'removed (0: never test)')
+    feature_strikes: int = _spec(
+        2, 1, None, "failed activations armed by one of a contingency's percepts, none of them "
+        'restored, after which that percept no longer arms it (it shows another door)')
+    max_repair_episodes: int = _spec(
+        120, 1, None, 'most episodes one repair may take with pi_g running (and as many more '
+        'in which the failing context did not occur)')
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,18 @@ def q_update(q: np.ndarray, s: int, a: int, r: float, s2: int, terminal: bool,
     q[s, a] = old + cfg.alpha * (target - old)
 
 
+def q_raise(q: np.ndarray, s: int, a: int, r: float, s2: int, terminal: bool,
+            cfg: QConfig) -> None:
+    """The same backup, kept only where it raises the value: a policy that assumes every door
+    open learns better ways (a way back from a button) but no closed door it knows nothing of
+    lowers what it knows (SPEC P10)."""
+    target = r if terminal else r + cfg.gamma * max(q[s2].tolist())
+    old = q.item(s, a)
+    new = old + cfg.alpha * (target - old)
+    if new > old:
+        q[s, a] = new
+
+
 class QLearner:
     """A Q-table and its exploration stream; ``act`` then ``learn`` once per step."""
 

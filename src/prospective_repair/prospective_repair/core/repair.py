@@ -1,25 +1,33 @@
 """Prospective repair: Algorithm 1 of Ou & Grupen, as a learner driven one step at a time.
 
-The learner sees ``Percept`` objects only (SPEC section 2). Its schema is the general policy pi on
-(x, y) plus a list of contingencies; executing both is the hybrid policy pi'. The steps follow the
-paper's Algorithm 1:
+The learner sees ``Percept`` objects only (SPEC section 2). Its schema is a tree of policies on
+(x, y): the general policy pi at the root, and below any policy the contingencies merged into it,
+each with its own compensatory policy pi_g, which may have contingencies of its own (a button
+behind another door). Executing the tree is the hybrid policy pi'. The steps follow the paper's
+Algorithm 1, applied to every policy of the tree in the same way:
 
 1-2. Learn pi with Q-learning on (x, y) in the teacher's first, simple context.
-3.   Execute pi' until it fails repeatedly; the data set D holds, per episode, the auxiliary
-     percepts (indicator bits first seen in each cell) and whether pi' succeeded.
+3.   Execute pi' and judge every activation of every policy against what that policy cost in the
+     context it was learned in (its own steps, exploration on). When a policy fails repeatedly
+     (a failure *rate*, P11), its data set D holds, per activation, the auxiliary percepts
+     (indicator bits first seen in each cell) and whether the activation succeeded.
 4.   Fit a C4.5-style tree (scikit-learn, entropy criterion) on D; its root split is the percept
-     g: an indicator (cell, bit) and the value for which g accepts (predicts success).
+     g: an indicator (cell, bit) and the value for which g accepts (predicts success). The split
+     must be significant (a one-sided Fisher test over the features that vary).
 5.   The subgoal MDP <S, A, R'>: same states and actions, R' paid when the watched indicator is
      restored to the value g accepts (SPEC P1).
-6-8. For the states where g rejects (the candidate triggers: the cells along pi whose indicator
-     splits D like g does), learn a compensatory policy pi_g starting from each; keep the trigger
-     whose measured path is shortest (SPEC P2).
-9.   Merge pi_g into pi' as a contingency that fires wherever its percept rejects, from the chosen
-     trigger onward along pi (SPEC P9); nested contingencies stack. Loop back to 3.
+6-8. For the states where g rejects (the candidate triggers: the cells along the failing policy
+     whose indicator reads like g's), learn one compensatory policy pi_g, starting from one
+     candidate at a time. The search widens from the failure backwards until the first restore
+     shows where the percept is restored, then measures the candidates in the order of a lower
+     bound on their cost (their place along the policy plus the grid distance to that cell),
+     until no unmeasured one can beat the best measured (SPEC P2, P14).
+9.   Merge pi_g into the failing policy as a contingency that fires wherever its percept rejects,
+     from the chosen trigger onward along that policy (SPEC P9). Loop back to 3: a contingency
+     that fails repeatedly is repaired like pi (P13), and its own contingencies interrupt it.
 
 Every decision is returned as plain data (``events``, ``repairs``) for nodes to publish and
-tests to check. pi keeps learning only in the first context and after a contingency restored its
-percept (SPEC P10).
+tests to check. After the first context pi learns only what raises its values (SPEC P3, P10).
 """
 
 from __future__ import annotations
@@ -31,13 +39,15 @@ from collections import deque
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from scipy.stats import fisher_exact
 from sklearn.tree import DecisionTreeClassifier
 
-from .config import LearningConfig
-from .qlearning import epsilon_greedy, init_q, q_update
+from .config import LearningConfig, RepairConfig
+from .qlearning import epsilon_greedy, init_q, q_raise, q_update
 from .world import Percept, Watch
 
 ACQUIRE, EXECUTE, REPAIR = 'acquire', 'execute', 'repair'
+PI = -1  # the parent of a contingency merged into pi itself
 
 
 @dataclass(slots=True)
@@ -63,13 +73,16 @@ class PlainSteps:
 
 @dataclass
 class EpisodeTrace:
-    """What one episode taught the learner: outcome and the percepts it keeps for D."""
+    """What one activation of a policy taught the learner: its outcome and the percepts D keeps.
+    For pi an activation is an episode; for a compensatory policy, one run from firing to
+    restoring. Steps are counted from the activation's start."""
 
-    steps: int
-    success: bool
-    failed: bool  # over the failure budget or capped
+    steps: int  # the policy's own steps (while it was in control)
+    success: bool  # reached its goal (pi: G; pi_g: the percept restored)
+    failed: bool  # over its failure budget, or cut off
     first_step: dict[int, int]  # cell -> step of first visit
     first_bits: dict[int, int]  # cell -> packed indicator bits seen on that visit
+    greedy: bool = False  # it ran without exploring (a check of pi')
 
 
 @dataclass
@@ -79,14 +92,20 @@ class Candidate:
     x: int
     y: int
     bit: int
-    order: float  # mean step at which successful episodes reached it (its place along pi)
-    lengths: list[int] = field(default_factory=list)  # pi_g sub-episode lengths from here
-    restore_steps: list[int] = field(default_factory=list)  # episode step of each restore
+    order: float  # mean step at which successful activations reached it (its place along)
+    lengths: list[int] = field(default_factory=list)  # pi_g's own steps to each restore
+    restore_steps: list[int] = field(default_factory=list)  # greedy runs: step of the restore
+    fire_steps: list[int] = field(default_factory=list)  # greedy runs: step pi_g took over
+    attempts: int = 0  # repair episodes designated to it in which its percept rejected
     last_path: list[tuple[int, int]] = field(default_factory=list)
+    bound: float | None = None  # lower bound on its cost once a restore cell is known
+    is_g: bool = False  # the tree's own percept g
+    foreign: bool = False  # restored elsewhere than g: the percept of another door
 
     def measured(self, last: int) -> float | None:
-        """Mean steps from the episode start until the percept was restored, over the last
-        ``last`` sub-episodes from this trigger: the cost of repairing here (P2)."""
+        """Mean steps from the failing policy's start until the percept was restored, over the
+        last ``last`` greedy runs (the failing policy and pi_g both greedy) from this trigger:
+        what repairing here costs the greedy hybrid policy (P2)."""
         if len(self.restore_steps) < last:
             return None
         return float(np.mean(self.restore_steps[-last:]))
@@ -106,6 +125,47 @@ class TreeResult:
     n_success: int
     n_failure: int
     n_features: int
+    p_value: float = 0.0  # one-sided Fisher test of g's root split
+
+
+@dataclass
+class Policy:
+    """A policy of the schema (pi or a pi_g) and what judging its activations needs: the budget
+    (its own steps in successful activations), the recent outcomes (the failure rate) and D."""
+
+    q: np.ndarray
+    rc: RepairConfig
+    frozen_budget: float | None = None  # pi after the first context: its budget stays fixed
+    baseline: deque = field(default=None)  # own steps of recent successful activations
+    outcomes: deque = field(default=None)  # recent judged activations: True = failed
+    snapshot: deque = field(default=None)  # successes in the context it was learned in
+    recent: deque = field(default=None)  # later successes
+    failures: list[EpisodeTrace] = field(default_factory=list)
+    failure_episodes: list[int] = field(default_factory=list)
+    checks: deque = field(default=None)  # outcomes of its greedy activations: True = failed
+
+    def __post_init__(self):
+        rc = self.rc
+        self.baseline = deque(maxlen=rc.baseline_window)
+        self.outcomes = deque(maxlen=rc.failure_window)
+        self.checks = deque(maxlen=rc.check_failures)
+        self.snapshot = deque(maxlen=rc.snapshot)
+        self.recent = deque(maxlen=rc.success_memory)
+
+    def budget(self) -> float:
+        """Own steps after which an activation fails (SPEC P8): ``failure_factor`` times the
+        mean of its successful activations. Unknown (infinite) before the first success."""
+        if self.frozen_budget is not None:
+            return self.frozen_budget
+        if not self.baseline:
+            return math.inf
+        return self.rc.failure_factor * float(np.mean(self.baseline)) + self.rc.failure_margin
+
+    def failing(self) -> bool:
+        """Step 3's "repeated failure": enough failures among the recent activations (P11), or
+        every one of the last few greedy runs failed."""
+        return (sum(self.outcomes) >= self.rc.repeated_failures
+                or (len(self.checks) == self.checks.maxlen and all(self.checks)))
 
 
 @dataclass
@@ -113,20 +173,38 @@ class Contingency:
     """A merged compensatory policy: what arms it, where it fires, and pi_g itself.
 
     It is armed when the robot reads one of its features (cell, bit) at the rejecting value,
-    disarmed when it reads one at the accepted value, and fires when armed in its zone: the
-    cells along pi from the chosen trigger onward (P9). While it runs it watches the indicator
-    that armed it (P1).
+    disarmed when it reads one at the accepted value, and fires when armed in its zone while its
+    parent policy is in control: the cells along the parent from the chosen trigger onward (P9).
+    While it runs it watches the indicator that armed it (P1).
     """
 
     index: int
+    parent: int  # PI, or the index of the contingency whose pi_g it is merged into
     reject_value: int
     features: dict[int, int]  # cell -> indicator bit: every candidate, the percepts that arm it
-    zone: frozenset[int]  # cells along pi from the trigger onward
+    zone: frozenset[int]  # cells along the parent from the trigger onward
     trigger: tuple[int, int, int]  # (x, y, bit)
-    q: np.ndarray  # pi_g on (x, y)
-    measured_steps: float | None = None  # steps from the start until restored, via the trigger
+    policy: Policy  # pi_g
+    measured_steps: float | None = None  # steps from the parent's start until restored
     measured_length: float | None = None  # pi_g's own path length from the trigger
     activations: int = 0
+    # The parent's own steps from this one's restore to the parent's goal, in recent successful
+    # activations: what judges the parent there (pi resumes at a button it may know little of,
+    # SPEC P3). Unknown (not judged) before the first.
+    returns: deque = field(default_factory=lambda: deque(maxlen=50))
+    # cell -> [restores, failures] of the activations each feature armed: a percept of another
+    # door (D could not tell them apart) never restores, and is dropped (``feature_strikes``).
+    votes: dict[int, list[int]] = field(default_factory=dict)
+    # Checks in which it was held back where it would have fired (``ablation_tests``): its
+    # parent then failed (needed) or reached its goal anyway (not needed).
+    needed: int = 0
+    not_needed: int = 0
+    last_check_ok: bool = False  # the last check in which it fired reached the goal
+    retired: bool = False  # found not needed: it no longer arms or fires
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.policy.q
 
 
 @dataclass
@@ -134,13 +212,16 @@ class RepairRecord:
     """One pass of steps 3-9, as plain data."""
 
     index: int
+    policy: int  # the failing policy: PI, or a contingency's index
     failure_episodes: list[int]
     tree_episode: int
     tree: TreeResult | None = None
     candidates: list[Candidate] = field(default_factory=list)
     schedule: list[int] = field(default_factory=list)  # candidates pi_g was learned from
+    restore_cell: tuple[int, int] | None = None  # where the first restore happened
     chosen: int | None = None  # index into candidates
     merged_episode: int | None = None
+    abandoned: bool = False  # no candidate ever restored the percept
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -153,13 +234,29 @@ class RepairRecord:
 
 
 @dataclass
-class _Active:
-    contingency: Contingency
-    watch: Watch
-    start_step: int
+class _Frame:
+    """One activation of a policy in the current episode (the stack of the hybrid policy)."""
+
+    contingency: Contingency | None  # None: pi
+    watch: Watch | None
+    start: int  # episode step at which it took control
+    segment: int = 0  # own steps since it took control or a child handed it back
+    own: int = 0  # own steps in all
+    after: Contingency | None = None  # the child whose restore began the current segment
+    interrupted: bool = False  # a child ran during this activation
+    failed: bool = False
+    greedy_failure: bool = False  # it ran over its budget while pi' ran greedily (a check)
     candidate: Candidate | None = None
+    explored: bool = False  # (pi_g in a repair) it acted epsilon-greedily in this activation
+    monitor: tuple[Contingency, Watch] | None = None  # pi: the last restored child, kept in view
     path: list[tuple[int, int]] = field(default_factory=list)
     transitions: list[tuple[int, int, float, int]] = field(default_factory=list)
+    first_step: dict[int, int] = field(default_factory=dict)
+    first_bits: dict[int, int] = field(default_factory=dict)
+
+    @property
+    def key(self) -> int:
+        return PI if self.contingency is None else self.contingency.index
 
 
 class ProspectiveLearner:
@@ -172,8 +269,9 @@ class ProspectiveLearner:
         self.cfg, self.qc, self.rc = cfg, cfg.q_learning, cfg.repair
         self.rng = rng
         self.n_cells = width * height
-        self.pi = init_q(self.n_cells, self.qc, rng)  # the general policy pi
+        self.root = Policy(init_q(self.n_cells, self.qc, rng), self.rc)  # pi
         self.pi_frozen: np.ndarray | None = None
+        self.pi_path: frozenset[int] = frozenset()  # where pi went in the first context
         self.contingencies: list[Contingency] = []
         self.repairs: list[RepairRecord] = []
         self.events: list[dict] = []
@@ -185,12 +283,14 @@ class ProspectiveLearner:
         self.epsilon = self.qc.epsilon
         self._streak = 0
         self._last_probe = -10**9
-        self._snapshot: deque[EpisodeTrace] = deque(maxlen=self.rc.snapshot)
-        self._recent: deque[EpisodeTrace] = deque(maxlen=self.rc.success_memory)
-        self._baseline: deque[int] = deque(maxlen=self.rc.baseline_window)
-        self._failures: list[tuple[int, EpisodeTrace]] = []
+        self._last_check = -10**9
         self._repair: _RepairState | None = None
         self._ep: _EpisodeState | None = None
+
+    @property
+    def pi(self) -> np.ndarray:
+        """The general policy pi's Q-table, (x, y) -> action values."""
+        return self.root.q
 
     # -- the teacher's signal -------------------------------------------------------------------
     def set_stage(self, index: int) -> None:
@@ -200,8 +300,20 @@ class ProspectiveLearner:
         if index > 0 and self.mode == ACQUIRE:
             self.mode = EXECUTE
             self.pi_frozen = self.pi.copy()  # pi as step 2 left it (the paper's Figure 5)
-            self._event('general_policy_frozen', baseline_steps=float(np.mean(self._baseline))
-                        if self._baseline else None)
+            snap = self.root.snapshot
+            counts: dict[int, int] = {}
+            for t in snap:
+                for c in t.first_step:
+                    counts[c] = counts.get(c, 0) + 1
+            # pi's path: the cells most of its last successes in the first context passed.
+            self.pi_path = frozenset(c for c, n in counts.items() if 2 * n >= len(snap))
+            base = self.root.baseline
+            mean = float(np.mean(base)) if base else None
+            # pi's budget stays what it cost in the context it was learned in: episodes made
+            # longer by doors pi knows nothing of must not raise it (P8, P11).
+            self.root.frozen_budget = (math.inf if mean is None else
+                                       self.rc.failure_factor * mean + self.rc.failure_margin)
+            self._event('general_policy_frozen', baseline_steps=mean)
 
     def begin_episode(self) -> bool:
         """Count a new episode; True if it is a greedy probe of pi (P7): in the first context,
@@ -216,47 +328,78 @@ class ProspectiveLearner:
         return probe
 
     def failure_budget(self) -> float:
-        """Steps after which an episode counts as a failure (SPEC P8)."""
-        if not self._baseline:
-            return math.inf
-        return self.rc.failure_factor * float(np.mean(self._baseline))
+        """pi's own steps after which an episode counts as a failure (SPEC P8)."""
+        return self.root.budget()
 
     # -- stepping ---------------------------------------------------------------------------------
     def start_episode(self, p: Percept) -> Decision:
-        self._ep = _EpisodeState(budget=self.failure_budget(), probe=self.begin_episode())
+        self._ep = ep = _EpisodeState(probe=self.begin_episode())
+        if (self.judging and self._repair is None
+                and self.episode - self._last_check >= self.rc.check_every):
+            ep.check = True  # pi' runs greedily: do exploration's successes hide a failure?
+            self._last_check = self.episode
+        ep.stack.append(_Frame(None, None, 0))
         if self.mode == REPAIR:
-            self._ep.designated = self._repair.next_designated()
-        self._record(p)
+            ep.designated = self._repair.next_designated()
+        self._record(p, p.y * self.width + p.x)
         return self._decide(p)
 
     def step(self, p: Percept) -> Decision | None:
         """Learn from the last transition, then decide; None once the episode has ended."""
         ep = self._ep
         cell = p.y * self.width + p.x
-        top = ep.controller
-        if top is None:
-            # pi learns in the first context, and after a contingency restored its percept
-            # while no contingency is armed (a door pi knows nothing of may be shut, P10).
-            if self.learning and not ep.probe and (
-                    self.mode == ACQUIRE or (ep.pi_learns and not ep.armed)):
-                q_update(self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal, self.qc)
+        acting = ep.stack[-1]
+        acting.own += 1
+        acting.segment += 1
+        c = acting.contingency
+        if c is None and ep.held_back is not None and p.watched != ep.held_back.reject_value:
+            ep.held_rejecting = False  # its percept was restored without it: no verdict
+        if c is None:
+            # pi learns freely in the first context, and later where it has hardly been (the
+            # way back from a button, P3). On its own path it then only learns what raises its
+            # values: a door it knows nothing of may be shut, and must not lower them (P10).
+            if self.learning and not ep.probe:
+                if self.mode == ACQUIRE or ep.s not in self.pi_path:
+                    q_update(self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal, self.qc)
+                else:
+                    q_raise(self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal, self.qc)
         else:
-            restored = p.watched >= 0 and p.watched != top.contingency.reject_value
+            restored = p.watched >= 0 and p.watched != c.reject_value
             r = p.reward + (self.rc.subgoal_reward if restored else 0.0)
             if self.learning:
-                q_update(top.contingency.q, ep.s, ep.a, r, cell, restored or p.reached_goal,
-                         self.qc)
-                top.transitions.append((ep.s, ep.a, r, cell))
-            top.path.append((p.x, p.y))
+                q_update(c.q, ep.s, ep.a, r, cell, restored or p.reached_goal, self.qc)
+                acting.transitions.append((ep.s, ep.a, r, cell))
+            acting.path.append((p.x, p.y))
             if restored:
-                self._finish_activation(top, p)
-        self._record(p)
+                self._restored(p, cell)
+        self._record(p, cell)
         if p.episode_end:
             self._end_episode(p)
             return None
-        if not ep.failed and p.step > ep.budget and self.mode == EXECUTE:
-            ep.failed = True
+        top = ep.stack[-1]
+        if not top.failed and self.judging and top.segment > self._budget(top):
+            top.failed = True
+            if ep.check and not ep.check_over:
+                top.greedy_failure = True
+                ep.check_over = True  # the check failed: explore again from here
         return self._decide(p)
+
+    def _budget(self, frame: _Frame) -> float:
+        """Own steps the current segment of an activation may take: its policy's budget, or,
+        after a child restored its percept, what the returns from that child cost."""
+        if frame.after is None:
+            return self._policy(frame).budget()
+        if not frame.after.returns:
+            return math.inf
+        return (self.rc.failure_factor * float(np.mean(frame.after.returns))
+                + self.rc.failure_margin)
+
+    @property
+    def judging(self) -> bool:
+        """Activations are judged (step 3) while the schema is executed and learning is on (not
+        in a check that holds a contingency back: its failures are the test's)."""
+        return (self.mode == EXECUTE and self.learning
+                and (self._ep is None or self._ep.held_back is None))
 
     # -- plain steps, for a compiled caller ----------------------------------------------------
     def plain_steps(self) -> PlainSteps | None:
@@ -267,199 +410,427 @@ class ProspectiveLearner:
         compiled lane) and hand the result back with ``plain_steps_done``. None otherwise."""
         ep = self._ep
         if (self.mode != ACQUIRE or ep is None or ep.s < 0 or self.contingencies
-                or self._repair is not None or ep.stack or ep.monitor is not None
-                or ep.controller is not None):
+                or self._repair is not None or len(ep.stack) != 1
+                or ep.stack[0].monitor is not None):
             return None
         return PlainSteps(s=ep.s, a=ep.a, learn=self.learning and not ep.probe,
-                          epsilon=0.0 if ep.probe else self.epsilon, first_step=ep.first_step)
+                          epsilon=0.0 if ep.probe else self.epsilon,
+                          first_step=ep.stack[0].first_step)
 
     def plain_steps_done(self, s: int, a: int, first_visits: list[tuple[int, int, int]]) -> None:
         """Take back the state after plain steps made by a caller: the last (state, action),
         and the cells first visited meanwhile, in visit order, as (cell, step, packed bits)."""
         ep = self._ep
         ep.s, ep.a = s, a
+        frame = ep.stack[0]
         for cell, step, bits in first_visits:
-            ep.first_step[cell] = step
-            ep.first_bits[cell] = bits
+            frame.first_step[cell] = step
+            frame.first_bits[cell] = bits
 
+    # -- pi': which policy acts -------------------------------------------------------------------
     def _decide(self, p: Percept) -> Decision:
         ep = self._ep
         cell = p.y * self.width + p.x
+        self._arm(p, cell)
         self._maybe_fire(p, cell)
-        top = ep.stack[-1] if ep.stack else None
-        q = self.pi if top is None else top.contingency.q
-        a = epsilon_greedy(q[cell], 0.0 if ep.probe else self.epsilon, self.rng)
-        ep.s, ep.a, ep.controller = cell, a, top
-        if top is not None:
+        top = ep.stack[-1]
+        c = top.contingency
+        q = self.pi if c is None else c.q
+        a = epsilon_greedy(q[cell], self._epsilon(top), self.rng)
+        ep.s, ep.a = cell, a
+        if c is not None:
+            ep.held_rejecting = False  # the held-back percept is out of view: no verdict
             return Decision(a, top.watch)
-        return Decision(a, None if ep.monitor is None else ep.monitor.watch)
+        if ep.held_back is not None:
+            return Decision(a, ep.held_watch)  # keep the held-back percept in view
+        return Decision(a, None if top.monitor is None else top.monitor[1])
 
-    def _maybe_fire(self, p: Percept, cell: int) -> None:
-        """Arm on a rejecting reading, disarm on an accepting one, fire when armed in the zone
-        (P9). One that fires while another runs is stacked on it (a button behind a door)."""
+    def _epsilon(self, frame: _Frame) -> float:
+        """Exploration of the acting policy. During a repair the failing policy runs greedily up
+        to the trigger, and pi_g greedily once a restore is known (falling back to exploring
+        when a run gets long), so that a candidate's cost is what the greedy hybrid policy will
+        pay there (P2); everything else explores as usual."""
         ep = self._ep
-        mon = ep.monitor
-        if not ep.stack and mon is not None and p.watched == mon.contingency.reject_value:
-            # The percept it restored was lost again (a step back onto the button, P9).
-            ep.monitor = None
-            mon.contingency.activations += 1
-            ep.stack.append(_Active(mon.contingency, mon.watch, p.step))
-            return
-        order = self._firing_order()
-        if not order:  # nothing learned yet (stage 1)
-            return
-        running = {id(a.contingency) for a in ep.stack}
-        # Only a contingency learned before the running one may interrupt it: pi_g of the running
-        # one was learned in a world where the older percepts accepted (a button behind a door),
-        # never the other way round.
-        below = ep.stack[-1].contingency.index if ep.stack else None
-        fire = None
-        for c in order:
+        if ep.probe or (ep.check and not ep.check_over):
+            return 0.0
+        rs = self._repair
+        if rs is not None:
+            if frame.key == rs.parent and not ep.fired_repair:
+                return 0.0
+            if frame.contingency is rs.contingency:
+                if rs.measuring and not frame.explored and frame.own <= rs.limit:
+                    return 0.0
+                frame.explored = True
+        return self.epsilon
+
+    def _arm(self, p: Percept, cell: int) -> None:
+        """Arm every contingency that reads a feature of its at the rejecting value here; disarm
+        it on an accepting reading."""
+        ep = self._ep
+        armed = ep.armed
+        for c in self._all_contingencies():
             bit = c.features.get(cell)
             if bit is not None:
                 if p.indicators[bit] == c.reject_value:
-                    ep.armed[id(c)] = Watch(p.x, p.y, bit)
+                    armed[c.index] = Watch(p.x, p.y, bit)
                 else:
-                    ep.armed.pop(id(c), None)
-            if (fire is None and id(c) not in running and id(c) in ep.armed
-                    and cell in self._zone(c) and (below is None or c.index < below)):
-                fire = c
-        if fire is not None:
-            act = _Active(fire, ep.armed[id(fire)], p.step)
-            if self._repair is not None and fire is self._repair.contingency:
-                act.candidate = self._repair.candidates[ep.designated]
-            fire.activations += 1
-            ep.stack.append(act)
-            ep.fired = True
-            ep.monitor = None
+                    armed.pop(c.index, None)
+        rs = self._repair
+        if rs is not None and rs.contingency.index in armed:
+            ep.armed_repair = True
 
-    def _firing_order(self) -> list[Contingency]:
+    def _maybe_fire(self, p: Percept, cell: int) -> None:
+        """Fire a contingency when it is armed in its zone (P9): first one of the policy in
+        control, then an older one of a policy it serves (a compensatory path that crosses a
+        door pi already has a contingency for reuses it); either may then fire on top of it."""
+        ep = self._ep
+        while True:
+            top = ep.stack[-1]
+            mon = top.monitor
+            if mon is not None and p.watched == mon[0].reject_value:
+                # The percept it restored was lost again (a step back onto the button, P9).
+                top.monitor = None
+                self._push(mon[0], mon[1], p, cell)
+                continue
+            fire = None
+            for c in self._fireable(ep.stack):
+                if c.index in ep.armed and cell in self._zone(c) and not self._hold_back(c):
+                    fire = c
+                    break
+            if fire is None:
+                return
+            self._push(fire, ep.armed[fire.index], p, cell)
+
+    def _hold_back(self, c: Contingency) -> bool:
+        """In a check, hold back a contingency that is still on trial where it would fire (once
+        per episode, one contingency): does its policy reach its goal without it?"""
+        ep = self._ep
+        if ep.held_back is not None:
+            return ep.held_back is c
+        if (ep.check and not ep.check_over and self.learning and self.mode == EXECUTE
+                and c.last_check_ok and c.needed == 0 and len(ep.stack) == 1
+                and c.not_needed < self.rc.ablation_tests and c.index not in ep.fired_set):
+            ep.held_back = c
+            ep.held_watch = ep.armed[c.index]
+            ep.held_rejecting = True
+            return True
+        return False
+
+    def _fireable(self, stack: list[_Frame]) -> list[Contingency]:
+        """The contingencies that may take over from the top of ``stack``: its policy's own,
+        then, from the policy below it down to pi, theirs that were learned before the one on
+        top (its pi_g was learned with their percepts accepting, so their doors may lie on its
+        way). None that is running already."""
+        top = stack[-1]
+        running = {f.key for f in stack}
+        out = [c for c in self._children(top.key) if c.index not in running]
+        if top.contingency is not None:
+            below = top.contingency.index
+            for frame in reversed(stack[:-1]):
+                out += [c for c in self._children(frame.key)
+                        if c.index not in running and c.index < below]
+        return out
+
+    def _push(self, c: Contingency, watch: Watch, p: Percept, cell: int) -> None:
+        ep = self._ep
+        parent = ep.stack[-1]
+        frame = _Frame(c, watch, p.step)
+        frame.first_step[cell] = 0
+        frame.first_bits[cell] = parent.first_bits.get(cell, 0)
+        rs = self._repair
+        if rs is not None and c is rs.contingency:
+            frame.candidate = rs.candidates[ep.designated]
+            ep.fired_repair = True
+            ep.fire_step = p.step - parent.start
+            if self.learning:
+                rs.greedy_path(parent.first_step)
+        self._end_segment(parent, goal=False)
+        c.activations += 1
+        parent.monitor = None
+        parent.interrupted = True
+        ep.stack.append(frame)
+        ep.fired = True
+        ep.fired_set.add(c.index)
+
+    def _end_segment(self, frame: _Frame, goal: bool) -> None:
+        """A segment of an activation ends: it reached its goal or handed control to a child.
+        A return from a child's restore all the way to the goal is that child's return cost."""
+        if goal and frame.after is not None and not frame.failed and self.judging:
+            frame.after.returns.append(frame.segment)
+        frame.segment = 0
+        frame.after = None
+
+    def _handlers(self, key: int) -> list[Contingency]:
+        """The contingencies that may fire while policy ``key`` is in control (``_fireable``
+        with every ancestor of it running)."""
+        chain = [key]
+        while chain[-1] != PI:
+            chain.append(self.contingencies[chain[-1]].parent)
+        live = [c for c in self.contingencies if not c.retired]
+        out = [c for c in live if c.parent == key]
+        if key != PI:
+            out += [c for c in live if c.parent in chain[1:] and c.index < key]
+        return out
+
+    def _all_contingencies(self) -> list[Contingency]:
+        live = [c for c in self.contingencies if not c.retired]
         if self._repair is not None:
-            return [*self.contingencies, self._repair.contingency]
-        return self.contingencies
+            live.append(self._repair.contingency)
+        return live
+
+    def _children(self, key: int) -> list[Contingency]:
+        return [c for c in self._all_contingencies() if c.parent == key]
 
     def _zone(self, c: Contingency) -> frozenset[int]:
         if self._repair is not None and c is self._repair.contingency:
             return self._repair.zones[self._ep.designated]
         return c.zone
 
-    def _finish_activation(self, act: _Active, p: Percept) -> None:
-        """The watched percept is restored: R' was paid; replay the sub-episode backwards so the
-        value of restoring reaches its start (``replay``), and hand control back."""
+    def _policy(self, frame: _Frame) -> Policy:
+        return self.root if frame.contingency is None else frame.contingency.policy
+
+    def _restored(self, p: Percept, cell: int) -> None:
+        """The watched percept of the acting contingency is restored: R' was paid; replay the
+        sub-episode backwards so the value of restoring reaches its start, judge the activation
+        and hand control back to the policy it interrupted."""
         ep = self._ep
-        # Contingencies this one interrupted are dropped: they fire again from their own zone,
-        # which pi passes on its way, rather than running pi_g from where this one left off.
-        ep.stack.clear()
+        frame = ep.stack.pop()
+        c = frame.contingency
+        parent = ep.stack[-1]
         if self.learning and self.rc.replay_sweeps:
             replay = dataclasses.replace(self.qc, alpha=self.rc.replay_alpha)
             for _ in range(self.rc.replay_sweeps):
-                for i, (s, a, r, s2) in enumerate(reversed(act.transitions)):
-                    q_update(act.contingency.q, s, a, r, s2, i == 0, replay)
-        if act.candidate is not None and not ep.measured:
-            act.candidate.lengths.append(p.step - act.start_step)
-            act.candidate.restore_steps.append(p.step)
-            act.candidate.last_path = act.path
+                for i, (s, a, r, s2) in enumerate(reversed(frame.transitions)):
+                    q_update(c.q, s, a, r, s2, i == 0, replay)
+        rs = self._repair
+        if frame.candidate is not None and not ep.measured and self.learning:
+            cand = frame.candidate
+            cand.lengths.append(frame.own)
+            cand.last_path = frame.path
+            if rs.restored_at(p.x, p.y, cand):
+                if rs.measuring and not frame.explored:
+                    cand.restore_steps.append(p.step - parent.start)
+                    cand.fire_steps.append(ep.fire_step)
+            else:
+                c.features.pop(cand.y * self.width + cand.x, None)
             ep.measured = True
-        ep.armed.pop(id(act.contingency), None)
-        ep.monitor = act  # keep the restored indicator in view for the rest of the episode
-        ep.pi_learns = True  # the world matches what pi assumes again (P10)
+        if rs is not None and c is rs.contingency and self.learning:
+            rs.activations.append(self._trace(frame, True))
+        self._judge(frame, success=True)
+        ep.armed.pop(c.index, None)
+        parent.segment = 0  # the parent's clock starts again where it takes over
+        parent.after = c
+        if parent.contingency is None:
+            parent.monitor = (c, frame.watch)  # keep the restored indicator in view
 
-    def _record(self, p: Percept) -> None:
+    def _record(self, p: Percept, cell: int) -> None:
+        """Note the cell's indicator bits on the first visit of every running activation."""
+        bits = -1
+        for frame in self._ep.stack:
+            if cell not in frame.first_step:
+                if bits < 0:
+                    bits = 0
+                    for i, b in enumerate(p.indicators):
+                        bits |= b << i
+                frame.first_step[cell] = p.step - frame.start
+                frame.first_bits[cell] = bits
+
+    def _trace(self, frame: _Frame, success: bool) -> EpisodeTrace:
         ep = self._ep
-        cell = p.y * self.width + p.x
-        if cell not in ep.first_step:
-            ep.first_step[cell] = p.step
-            bits = 0
-            for i, b in enumerate(p.indicators):
-                bits |= b << i
-            ep.first_bits[cell] = bits
+        greedy = frame.greedy_failure or (ep.check and not ep.check_over)
+        return EpisodeTrace(frame.own, success, frame.failed or not success, frame.first_step,
+                            frame.first_bits, greedy)
 
-    # -- episode ends: steps 3, 4 and 9 ----------------------------------------------------------
+    # -- step 3: judging activations, and when a policy fails repeatedly --------------------------
+    def _judge(self, frame: _Frame, success: bool) -> None:
+        """Record a finished activation of a policy (success: it reached its goal)."""
+        if success:
+            self._end_segment(frame, goal=True)
+        if not self.judging:
+            return
+        c = frame.contingency
+        if c is not None:
+            self._vote(c, frame.watch, success)
+        self._outcome(self._policy(frame), self._trace(frame, success),
+                      PI if c is None else c.index, baseline=not frame.interrupted)
+
+    def _vote(self, c: Contingency, watch: Watch, restored: bool) -> None:
+        """The feature that armed an activation restored it, or not; one that has armed
+        ``feature_strikes`` failed activations and never a restore shows another door."""
+        cell = watch.y * self.width + watch.x
+        votes = c.votes.setdefault(cell, [0, 0])
+        votes[0 if restored else 1] += 1
+        trigger = c.trigger[1] * self.width + c.trigger[0]
+        if (not restored and votes[0] == 0 and votes[1] >= self.rc.feature_strikes
+                and cell != trigger and cell in c.features):
+            del c.features[cell]
+            self._event('feature_dropped', contingency=c.index, x=watch.x, y=watch.y,
+                        bit=watch.bit)
+
+    def _outcome(self, policy: Policy, trace: EpisodeTrace, key: int,
+                 baseline: bool = True) -> None:
+        policy.outcomes.append(trace.failed)
+        if trace.greedy:
+            policy.checks.append(trace.failed)
+        if not trace.failed:
+            policy.recent.append(trace)
+            if baseline and policy.frozen_budget is None:
+                policy.baseline.append(trace.steps)
+            return
+        policy.failures.append(trace)
+        policy.failure_episodes.append(self.episode)
+        del policy.failures[:-self.rc.failure_memory]
+        del policy.failure_episodes[:-self.rc.failure_memory]
+        budget = policy.budget()
+        self._event('failure', policy=key, steps=trace.steps,
+                    budget=budget if budget < math.inf else None, greedy=trace.greedy,
+                    recent_failures=int(sum(policy.outcomes)))
+        if key != PI:
+            self._event('contingency_failed', contingency=key, steps=trace.steps)
+        if policy.failing() and self._repair is None:
+            self._start_repair(policy, key)  # again after every further failure until g is found
+
     def _end_episode(self, p: Percept) -> None:
         ep = self._ep
         if not self.learning:
             return
-        for act in ep.stack:  # an activation cut off by the cap still measured its candidate
-            if act.candidate is not None and not ep.measured:
-                act.candidate.lengths.append(p.step - act.start_step)
-                act.candidate.restore_steps.append(self.cfg.world.step_cap)
-                ep.measured = True
-        failed = ep.failed or not p.reached_goal
-        trace = EpisodeTrace(p.step, p.reached_goal, failed, ep.first_step, ep.first_bits)
-        # A failure in an episode where a contingency fired is that contingency's, not pi's.
-        self.absorb(trace, pi_failed=failed and not ep.fired, probe=ep.probe)
-
-    def absorb(self, trace: EpisodeTrace, pi_failed: bool | None = None,
-               probe: bool = False) -> None:
-        """Bookkeeping at an episode's end (also used for episodes run by the fast kernel)."""
-        if self.mode == ACQUIRE:
-            if probe:
-                self._event('greedy_probe', success=trace.success, steps=trace.steps)
-                if trace.success:
-                    self.acquired = True
-                    self._event('general_policy_acquired', greedy_steps=trace.steps)
-            elif trace.success:
-                self._streak += 1
-                self._snapshot.append(trace)
-                self._baseline.append(trace.steps)
-            else:
-                self._streak = 0
-        elif self.mode == EXECUTE:
-            if not trace.failed:
-                self._recent.append(trace)
-                self._baseline.append(trace.steps)
-                self._failures.clear()
-            elif pi_failed is None or pi_failed:
-                self._failures.append((self.episode, trace))
-                self._event('failure', steps=trace.steps, budget=self.failure_budget(),
-                            consecutive=len(self._failures))
-                if len(self._failures) >= self.rc.repeated_failures:
-                    self._start_repair()  # again after every further failure until g is found
-            else:
-                self._event('contingency_failed', steps=trace.steps)
-        elif self.mode == REPAIR:
-            self._repair.episode_done()
-            if self._repair.done():
+        if self._repair is not None:
+            rs = self._repair
+            for frame in ep.stack:  # an activation cut off by the episode's end
+                if frame.candidate is not None and not ep.measured:
+                    frame.candidate.lengths.append(frame.own)
+                    ep.measured = True
+            rs.episode_done(ep.fired_repair, ep.armed_repair)
+            if rs.done():
                 self._merge()
+            return
+        if self.mode == ACQUIRE:
+            root = ep.stack[0]
+            self.absorb(EpisodeTrace(p.step, p.reached_goal, not p.reached_goal,
+                                     root.first_step, root.first_bits), probe=ep.probe)
+            return
+        if ep.check:
+            self._check_done(p)
+            if ep.held_back is not None:
+                return  # the test's episode: no verdicts on the policies
+        # At the goal pi succeeded (unless it ran over its budget on the way), and a
+        # contingency still running was not needed. Otherwise every activation still running
+        # was cut off: the one in control failed; one waiting under it failed only if it had
+        # run over its own budget before (else: no verdict).
+        top = ep.stack[-1]
+        for frame in ep.stack:
+            if p.reached_goal:
+                if frame.contingency is None:
+                    self._judge(frame, success=True)
+            elif frame is top or frame.failed:
+                frame.failed = True
+                self._judge(frame, success=False)
 
-    def _start_repair(self) -> None:
-        """Steps 3-5: D from the schema's successes and its repeated failures, then g."""
-        record = RepairRecord(index=len(self.repairs),
-                              failure_episodes=[e for e, _ in self._failures],
+    def _check_done(self, p: Percept) -> None:
+        """A check ended: it passed if the goal was reached with no activation over its budget.
+        A contingency held back in it was needed if the check failed."""
+        ep = self._ep
+        ok = p.reached_goal and not ep.check_over
+        c = ep.held_back
+        if c is not None:
+            # Not needed: the goal was reached greedily while its percept kept rejecting (its
+            # door stayed shut). If the percept was restored without it (pi pressed the button
+            # on its way) or went out of view, the test says nothing.
+            if ok and ep.held_rejecting:
+                c.not_needed += 1
+                if c.not_needed >= self.rc.ablation_tests:
+                    c.retired = True
+                    self._event('contingency_removed', contingency=c.index,
+                                tests=c.not_needed)
+            elif not ok:
+                c.needed += 1
+            return
+        for i in ep.fired_set:
+            if i < len(self.contingencies):
+                self.contingencies[i].last_check_ok = ok
+
+    def absorb(self, trace: EpisodeTrace, probe: bool = False) -> None:
+        """Bookkeeping at the end of a first-context episode (also used for the episodes the
+        fast kernel runs): the greedy probes (P7), and pi's successes for D and its budget."""
+        if self.mode != ACQUIRE:
+            raise RuntimeError('absorb() is for episodes of the first context')
+        if probe:
+            self._event('greedy_probe', success=trace.success, steps=trace.steps)
+            if trace.success:
+                self.acquired = True
+                self._event('general_policy_acquired', greedy_steps=trace.steps)
+        elif trace.success:
+            self._streak += 1
+            self.root.snapshot.append(trace)
+            self.root.baseline.append(trace.steps)
+        else:
+            self._streak = 0
+
+    # -- step 4: the percept g that predicts the failure ------------------------------------------
+    def _start_repair(self, policy: Policy, key: int) -> None:
+        """Steps 3-5: D from the policy's successes and its recent failures, then g."""
+        record = RepairRecord(index=len(self.repairs), policy=key,
+                              failure_episodes=list(policy.failure_episodes),
                               tree_episode=self.episode)
-        self.repairs.append(record)
-        failures = [t for _, t in self._failures]
-        found = fit_classifier([*self._snapshot, *self._recent], failures, self.width,
-                               self.n_indicators, self.rc, self.rng)
+        # Percepts a contingency of this policy already watches are handled: a repeated failure
+        # there is not theirs (a second contingency on them would never fire).
+        handled = {(cell, bit) for c in self._handlers(key) for cell, bit in c.features.items()}
+        found = fit_classifier([*policy.snapshot, *policy.recent], policy.failures, self.width,
+                               self.n_indicators, self.rc, self.rng, exclude=handled)
+        greedy = [t for t in policy.failures if t.greedy]
+        if found is None and greedy:
+            # Exploration's successes may hide the cause (they recovered by chance): D of the
+            # greedy runs alone, against the context the policy was learned in.
+            found = fit_classifier([*policy.snapshot, *(t for t in policy.recent if t.greedy)],
+                                   greedy, self.width, self.n_indicators, self.rc, self.rng,
+                                   exclude=handled)
         if found is None:
             # Keep the failures: D grows until some percept separates it (step 3 goes on).
-            self.repairs.pop()
-            self._event('no_percept_found', failures=len(failures))
+            self._event('no_percept_found', policy=key, failures=len(policy.failures))
             return
-        self._failures = []
+        self.repairs.append(record)
+        policy.failures, policy.failure_episodes = [], []
+        policy.outcomes.clear()
+        policy.checks.clear()
         record.tree, record.candidates, order = found
-        self._event('tree_learned', repair=record.index, **asdict(record.tree),
+        self._event('tree_learned', repair=record.index, policy=key, **asdict(record.tree),
                     candidates=len(record.candidates))
         features: dict[int, int] = {}
         for c in record.candidates:
             features.setdefault(c.y * self.width + c.x, c.bit)
-        pi_g = Contingency(index=len(self.contingencies), reject_value=record.tree.reject_value,
-                           features=features, zone=frozenset(),
+        pi_g = Contingency(index=len(self.contingencies), parent=key,
+                           reject_value=record.tree.reject_value, features=features,
+                           zone=frozenset(),
                            trigger=(record.tree.x, record.tree.y, record.tree.bit),
-                           q=init_q(self.n_cells, self.qc, self.rng))
+                           policy=Policy(init_q(self.n_cells, self.qc, self.rng), self.rc))
         self._repair = _RepairState(record, pi_g, order, self.width, self.rc,
-                                    good_enough=self.failure_budget())
+                                    good_enough=policy.budget(), parent=key)
         record.schedule = self._repair.schedule
         self.mode = REPAIR
 
+    # -- steps 8-9: choose the trigger, merge pi_g into the schema --------------------------------
     def _merge(self) -> None:
-        """Steps 8-9: keep the trigger whose measured path is shortest; merge pi_g into pi'."""
+        """Keep the trigger whose measured path is shortest and merge pi_g as a contingency of
+        the policy that failed; without any restore, give the repair up."""
         rs = self._repair
         record = rs.record
+        self._repair = None
+        self.mode = EXECUTE
         last = self.rc.measure_last
         scored = [(c.measured(last), i) for i, c in enumerate(record.candidates)
-                  if c.measured(last) is not None]
-        best = min(scored)[1] if scored else rs.schedule[0]
+                  if c.measured(last) is not None and not c.foreign]
+        if not scored:
+            record.abandoned = True
+            self._event('repair_abandoned', repair=record.index, policy=record.policy,
+                        episodes=rs.episodes)
+            return
+        # The cheapest trigger, or a later one along the failing policy that costs hardly more:
+        # a compensatory path that starts later crosses less of the world (fewer doors that
+        # may be shut on it), so the scope widens only when that pays.
+        cheapest = min(m for m, _ in scored)
+        near = [i for m, i in scored if m <= cheapest * (1 + self.rc.trigger_slack)]
+        best = max(near, key=lambda i: (np.mean(record.candidates[i].fire_steps[-last:]),
+                                        record.candidates[i].order))
         record.chosen = best
         record.merged_episode = self.episode + 1
         c = rs.contingency
@@ -467,13 +838,16 @@ class ProspectiveLearner:
         chosen = record.candidates[best]
         c.trigger = (chosen.x, chosen.y, chosen.bit)
         c.measured_steps = chosen.measured(last)
-        c.measured_length = (float(np.mean(chosen.lengths[-last:])) if chosen.lengths
-                             else None)
+        c.measured_length = float(np.mean(chosen.lengths[-last:]))
+        # pi_g's own context: its restores during the repair are its reference successes, and
+        # its length from the chosen trigger seeds its budget.
+        for trace in rs.activations:
+            if trace.success:
+                c.policy.snapshot.append(trace)
+        c.policy.baseline.extend(chosen.lengths[-last:])
         self.contingencies.append(c)
-        self._repair = None
-        self.mode = EXECUTE
         self._event('contingency_added', repair=record.index, contingency=c.index,
-                    trigger=list(c.trigger), measured_steps=c.measured_steps,
+                    parent=c.parent, trigger=list(c.trigger), measured_steps=c.measured_steps,
                     measured_length=c.measured_length, zone_cells=len(c.zone))
 
     def _event(self, kind: str, **data) -> None:
@@ -492,9 +866,12 @@ class ProspectiveLearner:
 
     def summary(self) -> dict:
         return {'mode': self.mode, 'contingencies': [
-            {'index': c.index, 'trigger': list(c.trigger), 'reject_value': c.reject_value,
-             'measured_steps': c.measured_steps, 'measured_length': c.measured_length,
-             'zone_cells': len(c.zone), 'features': len(c.features)}
+            {'index': c.index, 'parent': c.parent, 'trigger': list(c.trigger),
+             'reject_value': c.reject_value, 'measured_steps': c.measured_steps,
+             'measured_length': c.measured_length, 'zone_cells': len(c.zone),
+             'features': len(c.features), 'activations': c.activations,
+             'held_back': {'needed': c.needed, 'not_needed': c.not_needed},
+             'retired': c.retired}
             for c in self.contingencies], 'repairs': [r.to_dict() for r in self.repairs]}
 
 
@@ -502,88 +879,181 @@ class ProspectiveLearner:
 class _EpisodeState:
     s: int = -1
     a: int = -1
-    controller: _Active | None = None
-    stack: list[_Active] = field(default_factory=list)
-    armed: dict[int, Watch] = field(default_factory=dict)
-    monitor: _Active | None = None  # the last restored activation, still watched
-    pi_learns: bool = False
-    failed: bool = False
+    stack: list[_Frame] = field(default_factory=list)  # pi at the bottom, the acting one on top
+    armed: dict[int, Watch] = field(default_factory=dict)  # contingency index -> arming watch
     fired: bool = False
+    fired_repair: bool = False  # the contingency being learned took over in this episode
+    armed_repair: bool = False  # ... or at least its percept rejected
+    fire_step: int = -1  # where it took over, counted from its parent's start
     measured: bool = False
     designated: int = 0
-    budget: float = math.inf
-    probe: bool = False
-    first_step: dict[int, int] = field(default_factory=dict)
-    first_bits: dict[int, int] = field(default_factory=dict)
+    probe: bool = False  # first context: pi runs greedily without learning (P7)
+    check: bool = False  # later: pi' runs greedily until an activation fails (a check)
+    check_over: bool = False
+    held_back: Contingency | None = None  # the contingency this check tests by holding back
+    held_watch: Watch | None = None  # its percept, kept in view while pi acts
+    held_rejecting: bool = False  # ... and still rejecting, always in view, since held back
+    fired_set: set[int] = field(default_factory=set)  # contingencies that fired
+
+    @property
+    def first_step(self) -> dict[int, int]:
+        """The episode's first visits (pi's activation is the episode): cell -> step."""
+        return self.stack[0].first_step
+
+    @property
+    def first_bits(self) -> dict[int, int]:
+        return self.stack[0].first_bits
 
 
 class _RepairState:
-    """Steps 6-8 in progress: "local adjustments whose scope expands" (the paper). pi_g is
-    learned from the candidate nearest the failure first, then from candidates further back
-    along pi, ``rounds`` episodes each, until ``patience`` candidates in a row measure no better
-    than the best so far and the best repairs within the failure budget. Without such a best
-    after ``max_candidates`` candidates, the search starts again from the nearest, up to
-    ``max_repair_episodes`` in all."""
+    """Steps 6-8 in progress: "local adjustments whose scope expands" (the paper).
+
+    pi_g is learned from the candidate nearest the failure first, widening backwards along the
+    failing policy (``rounds`` episodes each) until a first restore shows the cell where the
+    percept is restored. From then on the failing policy and pi_g run greedily, so a run from a
+    candidate measures what the greedy hybrid policy would pay there; each candidate's cost is
+    bounded below by the step at which the greedy failing policy enters its zone plus the grid
+    distance from there to that cell. Candidates are measured in the order of that bound, and
+    the search stops when no unmeasured candidate can beat the best measured one (which must
+    restore within the failing policy's budget), or after ``max_repair_episodes`` episodes with
+    pi_g running (and as many in which the failing context did not occur)."""
 
     def __init__(self, record: RepairRecord, contingency: Contingency, order: dict[int, float],
-                 width: int, rc, good_enough: float = math.inf):
+                 width: int, rc, good_enough: float = math.inf, parent: int = PI):
         self.record, self.contingency, self.rc = record, contingency, rc
         self.good_enough = good_enough
+        # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on.
+        self.limit = min(good_enough, float(len(order) + width))
+        self.parent = parent  # the failing policy: PI or a contingency's index
+        self.width = width
         self.candidates = record.candidates
-        # The zone of candidate i: every cell of D whose place along pi is not before it.
+        # The zone of candidate i: every cell of D whose place along the policy is not before it.
         self.zones = [frozenset(cell for cell, o in order.items() if o >= c.order)
                       | {c.y * width + c.x} for c in self.candidates]
-        self.schedule: list[int] = []  # candidates tried so far, nearest the failure first
-        self._next = len(self.candidates) - 1
-        self._episodes_here = 0
-        self._best = math.inf
-        self._worse = 0
-        self.episodes = 0
+        self.schedule: list[int] = []  # candidates tried so far, in the order tried
+        self.activations: list[EpisodeTrace] = []  # pi_g's runs during the repair
+        self.greedy_steps: dict[int, int] = {}  # cell -> step of the greedy failing policy
+        # g's own percept first (the surest), else the candidate nearest the failure.
+        self._current = next((i for i, c in enumerate(self.candidates) if c.is_g),
+                             len(self.candidates) - 1)
+        self._restore: tuple[int, int] | None = None
+        self.episodes = 0  # episodes in which pi_g ran
+        self.idle = 0  # episodes in which its percept never rejected (the context was absent)
+        self.unfired = 0  # episodes in which it rejected but pi_g did not take over
         self._done = not self.candidates
 
-    def next_designated(self) -> int:
-        if self._episodes_here == 0:
-            self.schedule.append(self._next)
-        self._episodes_here += 1
-        return self._next
+    @property
+    def measuring(self) -> bool:
+        """A restore was seen: runs are greedy and measure the candidates."""
+        return self._restore is not None
 
-    def episode_done(self) -> None:
-        """After each repair episode: move on to the next candidate back, or stop."""
-        if self._episodes_here < self.rc.rounds:
+    def next_designated(self) -> int:
+        if not self.schedule or self.schedule[-1] != self._current:
+            self.schedule.append(self._current)
+        return self._current
+
+    def greedy_path(self, first_step: dict[int, int]) -> None:
+        """The failing policy's first visits, greedy, up to where pi_g took over."""
+        self.greedy_steps.update(first_step)
+        if self._restore is not None:
+            self._bound_all()
+
+    def restored_at(self, x: int, y: int, cand: Candidate) -> bool:
+        """A restore of ``cand``'s percept happened with the robot at (x, y) (a button's cell).
+        The first one fixes the bound's target; a candidate restored anywhere else shows
+        another door (D could not tell them apart): it is dropped. True if it counts."""
+        if self._restore is None:
+            self._restore = (x, y)
+            self.record.restore_cell = (x, y)
+            self._bound_all()
+            return True
+        if (x, y) != self._restore:
+            cand.foreign = True
+            return False
+        return True
+
+    def _bound_all(self) -> None:
+        bx, by = self._restore
+        w = self.width
+        for c, zone in zip(self.candidates, self.zones):
+            steps = [self.greedy_steps[z] + abs(z % w - bx) + abs(z // w - by)
+                     for z in zone if z in self.greedy_steps]
+            c.bound = float(min(steps)) if steps else None  # None: not on the greedy path
+
+    def episode_done(self, fired: bool, armed: bool) -> None:
+        """After each repair episode: stay with the candidate, move on to the next, or stop."""
+        if not armed:
+            self.idle += 1
+            self._done = self.idle >= self.rc.max_repair_episodes
             return
-        measured = self.candidates[self._next].measured(self.rc.measure_last)
-        if measured is not None and measured < self._best:
-            self._best, self._worse = measured, 0
+        cand = self.candidates[self._current]
+        cand.attempts += 1
+        if fired:
+            self.episodes += 1
+            if self.episodes >= self.rc.max_repair_episodes:
+                self._done = True
+                return
         else:
-            self._worse += 1
-        self._next -= 1
-        self._episodes_here = 0
-        self.episodes += self.rc.rounds
-        settled = self._worse >= self.rc.patience and self._best <= self.good_enough
-        exhausted = self._next < 0 or len(self.schedule) % self.rc.max_candidates == 0
-        if exhausted and not settled:
-            self._next, self._worse = len(self.candidates) - 1, 0  # widen again, from the start
-        self._done = (settled or self.episodes >= self.rc.max_repair_episodes
-                      or (exhausted and self._best <= self.good_enough))
+            self.unfired += 1
+            if self.episodes == 0 and self.unfired >= 2 * self.rc.rounds:
+                # Its percept rejects but it never gets to fire (the greedy policy does not
+                # reach its zones, or an older contingency for the same door fires first).
+                self._done = True
+                return
+        last = self.rc.measure_last
+        if not self.measuring:
+            if cand.attempts >= self.rc.rounds:
+                # Not restored from here: widen backwards along the policy (wrapping around).
+                self._current = (self._current - 1) % len(self.candidates)
+                cand.attempts = 0
+            return
+        if (cand.measured(last) is None and not cand.foreign
+                and cand.attempts < self.rc.rounds + last):
+            return  # not measured yet: more runs from here
+        measured = [None if c.foreign else c.measured(last) for c in self.candidates]
+        best = min((m for m in measured if m is not None), default=math.inf)
+        open_ = [i for i, c in enumerate(self.candidates)
+                 if measured[i] is None and not c.foreign
+                 and c.attempts < self.rc.rounds + last and c.bound is not None]
+        if not open_:
+            self._done = True
+            return
+        nxt = min(open_, key=lambda i: (self.candidates[i].bound, -i))
+        if best <= self.good_enough and best <= self.candidates[nxt].bound:
+            self._done = True  # no candidate left can be cheaper than the best measured
+            return
+        self._current = nxt
 
     def done(self) -> bool:
         return self._done
 
 
-def stump_accuracy(x: np.ndarray, y: np.ndarray, reject_value: int) -> float:
-    """How well "reads reject_value" predicts failure (y == 0), on the rows where x is seen."""
+def association(x: np.ndarray, y: np.ndarray, reject_value: int) -> tuple[float, float]:
+    """On the rows where x is seen: the failure rate when it reads ``reject_value`` minus the
+    failure rate when it does not (how much that reading raises the risk of failure), and the
+    one-sided Fisher test of that rise."""
     ok = ~np.isnan(x)
-    if not ok.any():
-        return 0.0
-    return float(np.mean((x[ok] == reject_value) == (y[ok] == 0)))
+    rej = x[ok] == reject_value
+    fail = y[ok] == 0
+    a, b = int(np.sum(rej & fail)), int(np.sum(rej & ~fail))
+    c, d = int(np.sum(~rej & fail)), int(np.sum(~rej & ~fail))
+    if a + b == 0 or c + d == 0:
+        return 0.0, 1.0
+    rise = a / (a + b) - c / (c + d)
+    return rise, float(fisher_exact([[a, b], [c, d]], alternative='greater')[1])
 
 
 def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], width: int,
-                   n_indicators: int, rc, rng: np.random.Generator
+                   n_indicators: int, rc, rng: np.random.Generator,
+                   exclude: set[tuple[int, int]] | frozenset = frozenset()
                    ) -> tuple[TreeResult, list[Candidate], dict[int, float]] | None:
     """Step 4 on data set D: the percept g that separates success from failure, the candidate
-    triggers (every feature along pi that splits D as g does) in path order, and the place along
-    pi (mean first-visit step in the successes) of every cell in D."""
+    triggers (every feature along the policy that reads like g) in path order, and the place
+    along the policy (mean first-visit step in the successes) of every cell in D.
+
+    Failure may be intermittent (the robot sometimes presses a button by chance, P11): g need
+    not predict every failure; its rejecting reading must raise the failure rate, significantly
+    given how many percepts vary in D. ``exclude`` holds (cell, bit) features not to use."""
     if not successes or not failures or n_indicators == 0:
         return None
     rows = [*successes, *failures]
@@ -612,9 +1082,11 @@ def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], 
     # cell was visited at all (its missing values), not on what its indicator showed.
     for j in range(X.shape[1]):
         seen = X[~np.isnan(X[:, j]), j]
-        if seen.size == 0 or seen.min() == seen.max():
+        if (seen.size == 0 or seen.min() == seen.max()
+                or (cells[j // n_indicators], j % n_indicators) in exclude):
             X[:, j] = np.nan
-    if np.isnan(X).all():
+    varying = int((~np.isnan(X)).any(axis=0).sum())
+    if varying == 0:
         return None
     tree = DecisionTreeClassifier(criterion='entropy', max_depth=rc.tree_max_depth,
                                   random_state=int(rng.integers(2**31 - 1)))
@@ -627,11 +1099,11 @@ def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], 
     left, right = t.children_left[0], t.children_right[0]
     fail_share = [t.value[c][0][0] / t.value[c][0].sum() for c in (left, right)]
     reject_value = 0 if fail_share[0] > fail_share[1] else 1
-    best = stump_accuracy(X[:, root], y, reject_value)
-    seen = ~np.isnan(X[:, root])
-    if best <= max(np.mean(y[seen] == 0), np.mean(y[seen] == 1)):
-        return None  # g predicts no better than "always the majority": no percept found
-    order = {}  # a cell's place along pi: its mean first-visit step when pi succeeds
+    g = X[:, root]
+    rise, p_value = association(g, y, reject_value)
+    if rise <= 0 or p_value > rc.significance / varying:
+        return None  # no percept raises the failure rate beyond chance: wait for more data
+    order = {}  # a cell's place along the policy: its mean first-visit step in the successes
     for cell in cells:
         steps = [s.first_step[cell] for s in successes if cell in s.first_step]
         order[cell] = float(np.mean(steps))
@@ -641,14 +1113,20 @@ def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], 
         ok = ~np.isnan(col)
         if (y[ok] == 0).sum() < min(2, len(failures)) or (y[ok] == 1).sum() < 2:
             continue
-        if stump_accuracy(col, y, reject_value) >= best - 1e-9:
+        # The same door as g: its reading agrees with g's wherever both were seen (P12: a door
+        # the robot closed itself may fail the policy too; its percepts are another repair's).
+        both = ok & ~np.isnan(g)
+        if both.any() and np.mean(col[both] == g[both]) < rc.candidate_agreement:
+            continue
+        if association(col, y, reject_value)[0] > 0:
             cell, bit = cells[j // n_indicators], j % n_indicators
-            candidates.append(Candidate(cell % width, cell // width, bit, order[cell]))
+            candidates.append(Candidate(cell % width, cell // width, bit, order[cell],
+                                        is_g=j == root))
     candidates.sort(key=lambda c: (c.order, c.y, c.x, c.bit))
     cell = cells[root // n_indicators]
     result = TreeResult(x=cell % width, y=cell // width, bit=root % n_indicators,
                         reject_value=reject_value, depth=int(tree.get_depth()),
                         leaves=int(tree.get_n_leaves()), accuracy=float(tree.score(X, y)),
                         n_success=len(successes), n_failure=len(failures),
-                        n_features=int(X.shape[1]))
+                        n_features=int(X.shape[1]), p_value=p_value)
     return result, candidates, order
