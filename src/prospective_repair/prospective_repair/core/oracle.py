@@ -1,7 +1,7 @@
 """Evaluation-only oracle: the optimal episode length for every door configuration.
 
 Breadth-first search over (position, door states) with buttons live, done backwards from the goal
-as a vectorised shortest-path sweep over the whole (mask, cell) space. No learner ever sees it.
+over the whole (mask, cell) space at once, vectorised level by level. No learner ever sees it.
 """
 
 from __future__ import annotations
@@ -34,20 +34,31 @@ def transitions(gmap: GridMap, buttons_live: bool = True) -> np.ndarray:
 
 
 def distances_to_goal(gmap: GridMap, buttons_live: bool = True) -> np.ndarray:
-    """int64[n_masks, n_cells]: fewest steps to the goal from each state, -1 if impossible."""
+    """int64[n_masks, n_cells]: fewest steps to the goal from each state, -1 if impossible.
+
+    A breadth-first search backwards from the goal states (the goal cell under every mask), one
+    level a step: the predecessors of the current frontier, found in the transitions sorted by
+    the state they lead to, that have no distance yet get the next one. Each transition is looked
+    at once, so a 9-door map (512 masks) takes a fraction of a second.
+    """
     n_masks, n_cells = 1 << gmap.n_doors, gmap.n_cells
-    trans = transitions(gmap, buttons_live)
-    inf = np.iinfo(np.int64).max // 2
-    dist = np.full(n_masks * n_cells, inf, dtype=np.int64)
-    is_goal = (np.arange(n_masks * n_cells) % n_cells) == gmap.goal
-    dist[is_goal] = 0
-    while True:
-        new = np.minimum(dist, 1 + dist[trans].min(axis=1))
-        new[is_goal] = 0
-        if np.array_equal(new, dist):
-            break
-        dist = new
-    dist[dist >= inf] = UNREACHABLE
+    n_states = n_masks * n_cells
+    to = transitions(gmap, buttons_live).ravel()
+    source = np.argsort(to, kind='stable') // N_ACTIONS  # transitions' sources, by target
+    n_into = np.bincount(to, minlength=n_states)
+    first_into = np.concatenate(([0], np.cumsum(n_into)[:-1]))
+    dist = np.full(n_states, UNREACHABLE, dtype=np.int64)
+    frontier = np.arange(n_masks) * n_cells + gmap.goal
+    dist[frontier] = 0
+    level = 0
+    while frontier.size:
+        level += 1
+        counts = n_into[frontier]
+        ends = np.cumsum(counts)
+        into = np.repeat(first_into[frontier] - ends + counts, counts) + np.arange(ends[-1])
+        pred = source[into]
+        frontier = np.unique(pred[dist[pred] == UNREACHABLE])
+        dist[frontier] = level
     return dist.reshape(n_masks, n_cells)
 
 
