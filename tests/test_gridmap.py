@@ -166,11 +166,28 @@ def test_unreadable_file_directory(tmp_path):
     assert str(err.value).startswith(f'{tmp_path}: cannot read map')
 
 
-def test_unreadable_file_not_utf8(write_file):
-    path = write_file('m.bin', b'#S\xff#\n')
-    with pytest.raises(MapError) as err:
-        load_map(path)
-    assert str(err.value).startswith(f'{path}: cannot read map')
+def test_not_utf8_names_line_and_column(write_file):
+    _expect(write_file('m.bin', b'#S\xff#\n'), 1, 3, 'not UTF-8 text (byte 0xff)')
+    # Columns count characters, not bytes, and a byte-order mark is not a column.
+    text = DOOR_MAP.encode().replace(b'#...1.G#', '#\u00e9..1.G#'.encode() + b'\xfe', 1)
+    _expect(write_file('m2.bin', b'\xef\xbb\xbf' + text), 3, 9, 'byte 0xfe')
+
+
+def test_byte_order_mark_is_accepted(write_file):
+    assert load_map(write_file('bom.txt', b'\xef\xbb\xbf' + DOOR_MAP.encode())).n_doors == 1
+
+
+def test_blank_line_inside_or_before_the_map(write_file):
+    rows = list(GOOD)
+    _expect(write_file('m.txt', '\n'.join(rows[:2] + [''] + rows[2:]) + '\n'), 3, 1,
+            'blank line inside the map')
+    _expect(write_file('m2.txt', '\n' + DOOR_MAP), 1, 1, 'blank line inside the map')
+
+
+def test_only_newline_ends_a_line(write_file):
+    # str.splitlines would split at a form feed and shift every later line number.
+    _expect(write_file('m.txt', _variant(3, 2, '\x0c')), 3, 2, "unknown character '\\x0c'")
+    _expect(write_file('m2.txt', DOOR_MAP.replace('\n', '\r')), 1, 9, "unknown character '\\r'")
 
 
 def test_parse_map_names_the_source():

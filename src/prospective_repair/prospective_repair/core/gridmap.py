@@ -94,8 +94,13 @@ class GridMap:
 
 
 def parse_map(text: str, name: str = '<string>') -> GridMap:
-    """Parse and validate map text; raise MapError naming name:line:column on the first problem."""
-    lines = text.splitlines()
+    """Parse and validate map text; raise MapError naming name:line:column on the first problem.
+
+    Lines end at ``\n`` (a ``\r`` before it is dropped), so line numbers are an editor's: any other
+    control character is an unknown character where it stands. Blank lines may follow the map,
+    not precede or split it.
+    """
+    lines = [row[:-1] if row.endswith('\r') else row for row in text.split('\n')]
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
@@ -103,6 +108,9 @@ def parse_map(text: str, name: str = '<string>') -> GridMap:
     width = len(lines[0])
     positions: dict[str, list[tuple[int, int]]] = {}
     for y, row in enumerate(lines):
+        if not row:
+            raise MapError(f'{name}:{y + 1}:1: blank line inside the map '
+                           f'(its rows must follow each other)')
         if len(row) != width:
             raise MapError(
                 f'{name}:{y + 1}:{min(len(row), width) + 1}: ragged row: {len(row)} characters, '
@@ -168,12 +176,21 @@ def parse_map(text: str, name: str = '<string>') -> GridMap:
 
 
 def load_map(path: str | Path) -> GridMap:
-    """Load and validate a map file."""
+    """Load and validate a map file (UTF-8, a leading byte-order mark allowed)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding='utf-8')
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MapError(f'{path}: cannot read map: {exc}') from None
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MapError(f'{path}: cannot read map: {exc.strerror or exc}') from None
+    data = data.removeprefix(b'\xef\xbb\xbf')
+    try:
+        text = data.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        before = data[:exc.start]
+        line = before.count(b'\n') + 1
+        column = len(before[before.rfind(b'\n') + 1:].decode('utf-8', 'replace')) + 1
+        raise MapError(f'{path}:{line}:{column}: not UTF-8 text (byte '
+                       f'0x{data[exc.start]:02x})') from None
     return parse_map(text, name=str(path))
 
 
