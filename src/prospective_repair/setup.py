@@ -33,6 +33,7 @@ CONSOLE_SCRIPTS = [
     'recorder = prospective_repair.nodes.recorder:main',
     'bag_player = prospective_repair.bag.player:main',
     'prospective-analyze = prospective_repair.bag.analyze:main',
+    'prospective-worlds = prospective_repair.cli.worlds:main',
 ]
 
 setup(

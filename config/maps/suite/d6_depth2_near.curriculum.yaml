@@ -1,0 +1,23 @@
+# Curriculum for d6_depth2_near.txt, written by prospective-worlds: the stages
+# core.curriculum.derive_stages derives from the map (what `stages: from_map`
+# gives), with the advance rule and stage defaults of derived.yaml.
+# Doors are named by their map digit; edit freely.
+name: d6_depth2_near
+episodes: 2000  # derived.yaml: auto
+advance:
+  window: 30
+  success_rate: 0.95
+  max_improvement: 0.05
+  max_spread: 0.5
+defaults:
+  min_episodes: 60
+  max_episodes: 1500
+stages:
+  - {name: all_open, closed: [], buttons_live: false, require_event: general_policy_acquired}
+  - {name: close_door_2, closed: [2]}  # depth 0, +18 optimal steps
+  - {name: close_door_4, closed: [4]}  # depth 0, +8 optimal steps
+  - {name: close_door_6, closed: [6]}  # depth 0, +8 optimal steps
+  - {name: close_doors_6_3, closed: [6, 3]}  # depth 1, +38 optimal steps
+  - {name: close_doors_3_6_1, closed: [3, 6, 1]}  # depth 2, +20 optimal steps
+  - {name: close_door_5, closed: [5]}  # never lengthens the optimum
+  - {name: random, p_closed: 0.5}

@@ -1,0 +1,147 @@
+"""``prospective-worlds``: generate worlds (map, derived curriculum, oracle), check any map, and
+regenerate the committed suite.
+
+    prospective-worlds generate --seed S [--width W ...] --out DIR [--name NAME]
+    prospective-worlds check MAP [MAP ...] [--json]
+    prospective-worlds suite --out config/maps/suite [--recipe config/maps/suite.yaml]
+
+Exit codes: 0 done (check: every door configuration solvable); 1 check found a configuration
+with no solution (the map is valid and was described); 2 bad input: a broken map (one line
+``file:line:column: message``), bad parameters, or no world found for them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields, replace
+import json
+from pathlib import Path
+import shlex
+import sys
+
+from ..core import paths
+from ..core.config import ConfigError
+from ..core.experiment import atomic_write
+from ..core.gridmap import load_map, MapError
+from ..core.mapinfo import describe, format_report
+from ..core.worldgen import (BUTTON_MODES, generate_world, GenerationError, World, world_files,
+                             WorldParams, WorldParamsError)
+from ..core.worldsuite import load_recipe, NAME, readme
+
+PROG = 'prospective-worlds'
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split('\n\n', 1)[1])
+    sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
+    gen = sub.add_parser('generate', help='write a world: MAP.txt, MAP.curriculum.yaml, '
+                                          'MAP.optimal.json, MAP.json')
+    gen.add_argument('--seed', type=int, required=True, help='the world seed (>= 0)')
+    for f in fields(WorldParams):
+        default = 'doors - depth' if f.default is None else f.default
+        extra = {'choices': BUTTON_MODES} if f.name == 'buttons' else {'type': int}
+        gen.add_argument(f'--{f.name.replace("_", "-")}', dest=f.name, default=None,
+                         help=f'{f.metadata["doc"]} (default: {default})', **extra)
+    gen.add_argument('--out', type=Path, required=True, help='output folder')
+    gen.add_argument('--name', default=None,
+                     help='file stem (default w<W>x<H>_<D>doors_depth<K>_s<SEED>)')
+    chk = sub.add_parser('check', help='validate maps and print what they contain')
+    chk.add_argument('maps', nargs='+', type=Path, metavar='MAP')
+    chk.add_argument('--json', action='store_true', help='print the report as JSON')
+    suite = sub.add_parser('suite', help='regenerate the suite of worlds from its recipe')
+    suite.add_argument('--out', type=Path, required=True, help='output folder')
+    suite.add_argument('--recipe', type=Path, default=None,
+                       help='the recipe (default: config/maps/suite.yaml)')
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return {'generate': cmd_generate, 'check': cmd_check, 'suite': cmd_suite}[args.command](
+            args)
+    except (WorldParamsError, GenerationError, ConfigError) as exc:
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 2
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    given = {f.name: getattr(args, f.name) for f in fields(WorldParams)
+             if getattr(args, f.name) is not None}
+    params = WorldParams(**given).resolved()
+    if args.out.exists() and not args.out.is_dir():
+        raise WorldParamsError(f'--out {args.out} exists and is not a folder')
+    name = args.name or (f'w{params.width}x{params.height}_{params.doors}doors_'
+                         f'depth{params.depth}_s{args.seed}')
+    if not NAME.match(name):
+        raise WorldParamsError(f'--name {name!r}: expected a file stem (letters, digits, _ . -)')
+    world = generate_world(params, args.seed)
+    written = write_world(world, name, args.out)
+    print(format_report(replace(world.report, map=str(written[0]))))
+    print(f'wrote {", ".join(str(p) for p in written)}')
+    return 0
+
+
+def write_world(world: World, name: str, out: Path) -> list[Path]:
+    """The world's four files in ``out``, each written atomically; the map's path first."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for file_name, text in world_files(world, name).items():
+        path = out / file_name
+        atomic_write(path, lambda tmp, text=text: tmp.write_text(text, encoding='utf-8'))
+        written.append(path)
+    return written
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    code, docs = 0, []
+    for path in args.maps:
+        try:
+            gmap = load_map(path)
+        except MapError as exc:
+            print(exc, file=sys.stderr)
+            docs.append({'map': str(path), 'error': str(exc)})
+            code = 2
+            continue
+        rep = describe(gmap)
+        if rep.unsolvable:
+            code = max(code, 1)
+        if args.json:
+            docs.append(rep.to_json())
+        else:
+            print(format_report(rep))
+    if args.json:
+        print(json.dumps(docs[0] if len(docs) == 1 else docs, indent=1))
+    return code
+
+
+def cmd_suite(args: argparse.Namespace) -> int:
+    recipe = args.recipe or paths.config_dir() / 'maps' / 'suite.yaml'
+    entries = load_recipe(recipe)
+    worlds, names = [], {'README.md'}
+    for e in entries:
+        world = generate_world(e.params, e.seed)
+        names |= {p.name for p in write_world(world, e.name, args.out)}
+        rep = world.report
+        print(f'{e.name}: {rep.width}x{rep.height}, {len(rep.doors)} doors, '
+              f'{rep.doors_on_path} on the path, depth {rep.depth}, buttons {e.params.buttons}, '
+              f'optimum {rep.all_open_optimum} (mean {rep.mean_optimum:.2f})', flush=True)
+        worlds.append(world)
+    command = f'{PROG} suite --out {shlex.quote(str(args.out))}'
+    if args.recipe is not None:
+        command += f' --recipe {shlex.quote(str(args.recipe))}'
+    shown = str(args.recipe) if args.recipe is not None else 'config/maps/suite.yaml'
+    text = readme(entries, worlds, shown, command)
+    atomic_write(args.out / 'README.md', lambda tmp: tmp.write_text(text, encoding='utf-8'))
+    stale = sorted(p.name for p in args.out.iterdir() if p.is_file() and p.name not in names)
+    if stale:
+        print(f'{PROG}: note: {args.out} also holds files the recipe does not make: '
+              f'{", ".join(stale)}', file=sys.stderr)
+    print(f'wrote {len(entries)} worlds and README.md to {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
