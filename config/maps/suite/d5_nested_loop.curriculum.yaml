@@ -14,9 +14,9 @@ defaults:
   max_episodes: 1500
 stages:
   - {name: all_open, closed: [], buttons_live: false, require_event: general_policy_acquired}
-  - {name: close_door_1, closed: [1]}  # depth 0, +4 optimal steps
-  - {name: close_door_3, closed: [3]}  # depth 0, +8 optimal steps
-  - {name: close_door_4, closed: [4]}  # depth 0, +16 optimal steps
-  - {name: close_doors_4_2, closed: [4, 2]}  # depth 1, +4 optimal steps
-  - {name: close_door_5, closed: [5]}  # never lengthens the optimum
+  - {name: close_door_2, closed: [2]}  # depth 0, +6 optimal steps
+  - {name: close_door_4, closed: [4]}  # depth 0, +26 optimal steps
+  - {name: close_door_5, closed: [5]}  # depth 0, +2 optimal steps
+  - {name: close_doors_4_3, closed: [4, 3]}  # depth 1, -2 optimal steps
+  - {name: close_door_1, closed: [1]}  # never lengthens the optimum
   - {name: random, p_closed: 0.5}

@@ -14,13 +14,13 @@ defaults:
   max_episodes: 1500
 stages:
   - {name: all_open, closed: [], buttons_live: false, require_event: general_policy_acquired}
-  - {name: close_door_2, closed: [2]}  # depth 0, +4 optimal steps
+  - {name: close_door_2, closed: [2]}  # depth 0, +2 optimal steps
   - {name: close_door_4, closed: [4]}  # depth 0, +4 optimal steps
-  - {name: close_door_5, closed: [5]}  # depth 0, +8 optimal steps
-  - {name: close_door_6, closed: [6]}  # depth 0, +4 optimal steps
-  - {name: close_door_8, closed: [8]}  # depth 0, +18 optimal steps
-  - {name: close_door_9, closed: [9]}  # depth 0, +22 optimal steps
-  - {name: close_doors_9_3, closed: [9, 3]}  # depth 1, +62 optimal steps
-  - {name: close_doors_3_9_7, closed: [3, 9, 7]}  # depth 2, +4 optimal steps
+  - {name: close_door_6, closed: [6]}  # depth 0, +24 optimal steps
+  - {name: close_door_7, closed: [7]}  # depth 0, +6 optimal steps
+  - {name: close_door_8, closed: [8]}  # depth 0, +28 optimal steps
+  - {name: close_door_9, closed: [9]}  # depth 0, +6 optimal steps
+  - {name: close_doors_8_5, closed: [8, 5]}  # depth 1, +38 optimal steps
+  - {name: close_doors_5_8_3, closed: [5, 8, 3]}  # depth 2, +0 optimal steps
   - {name: close_door_1, closed: [1]}  # never lengthens the optimum
   - {name: random, p_closed: 0.5}
