@@ -17,7 +17,8 @@
 # reader without a cross-core wake-up (about twice the steps/s here; launch_scripts/bench_ros.sh
 # measures it). The teacher and the recorder get the other cores. --no-pin leaves it to the OS.
 # Fast DDS reads config/fastdds_profile.xml unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
-# Defaults: the paper map, config/curriculum/paper.yaml, seed 0, trial 0, config/learning.yaml,
+# Defaults: the paper map, the curriculum derived from the map (config/curriculum/derived.yaml),
+# seed 0, trial 0, config/learning.yaml,
 # the curriculum's episode budget, --out results/ros_stack. The per-episode rewards equal
 # `prospective-experiment --method prospective --trials 1` with the same seed and inputs.
 set -euo pipefail
@@ -65,7 +66,7 @@ fi
 [ -n "${PROSPECTIVE_REPAIR_SETUP_DONE:-}" ] || "$HERE/setup.sh" >&2
 export PROSPECTIVE_REPAIR_SETUP_DONE=1
 MAP="$(realpath "${MAP:-$ROOT/config/maps/paper_30x30.txt}")"
-CURRICULUM="$(realpath "${CURRICULUM:-$ROOT/config/curriculum/paper.yaml}")"
+CURRICULUM="$(realpath "${CURRICULUM:-$ROOT/config/curriculum/derived.yaml}")"
 LEARNING="$(realpath "${LEARNING:-$ROOT/config/learning.yaml}")"
 mkdir -p "$OUT"
 OUT="$(realpath "$OUT")"

@@ -16,7 +16,7 @@ from conftest import DOOR_MAP, PAPER_MAP, PYTHON, REPO_ROOT
 
 SUMMARY_KEYS = {'method', 'map', 'trials', 'episodes', 'seed', 'episode_cap',
                 'episodes_to_convergence', 'final_mean_reward', 'final_evaluation',
-                'agent_steps', 'wall_s', 'steps_per_s'}
+                'agent_steps', 'wall_s', 'steps_per_s', 'convergence'}
 
 
 def cli_command(*args: str | Path) -> list[str]:
@@ -55,8 +55,11 @@ def test_writes_curves_summary_and_plot(runs, cfg):
     assert sorted(p.name for p in out.iterdir()) == ['curves.npz', 'learning_curve.png',
                                                       'summary.json']
     with np.load(out / 'curves.npz') as data:
-        assert sorted(data.files) == ['reward', 'steps', 'success']
+        assert sorted(data.files) == ['buttons_live', 'mask', 'reward', 'steps', 'success']
         reward, steps, success = data['reward'], data['steps'], data['success']
+        mask, live = data['mask'], data['buttons_live']
+    # The random stage: every door configuration of the paper map's 6 doors, buttons live.
+    assert live.all() and mask.min() >= 0 and mask.max() < 64 and len(np.unique(mask)) > 20
     assert reward.shape == steps.shape == success.shape == (2, 50)
     assert reward.dtype == np.float64 and success.dtype == np.bool_
     assert np.issubdtype(steps.dtype, np.integer)

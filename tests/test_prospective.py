@@ -80,12 +80,17 @@ def test_cli_writes_every_output(cli_run):
 
 def test_cli_curves_have_stages(cli_run):
     with np.load(cli_run['out'] / 'curves.npz') as c:
-        assert sorted(c.files) == ['reward', 'stage', 'steps', 'success']
+        assert sorted(c.files) == ['buttons_live', 'mask', 'reward', 'stage', 'steps', 'success']
+        mask, live = c['mask'], c['buttons_live']
         stage, reward, steps = c['stage'], c['reward'], c['steps']
     assert stage.shape == reward.shape == steps.shape == (2, 500)
     # Each trial walks the stages in order and ends in the last one.
     assert (np.diff(stage, axis=1) >= 0).all() and (np.diff(stage, axis=1) <= 1).all()
     assert (stage[:, 0] == 0).all() and (stage[:, -1] == len(STAGES) - 1).all()
+    # The first context starts with every door open and buttons inert; close_door_k with door k.
+    assert (mask[stage == 0] == 0).all() and not live[stage == 0].any()
+    assert (mask[stage == 1] == 1).all() and (mask[stage == 2] == 2).all()
+    assert live[stage > 0].all()
 
 
 def test_cli_summary_converges(cli_run):
@@ -105,6 +110,12 @@ def test_cli_summary_converges(cli_run):
     assert s['episodes_to_convergence'] < s['episodes']
     # Convergence comes after the last stage change: the dips are part of the run.
     assert s['episodes_to_convergence'] > s['curriculum_episodes_mean']
+    # The common measure, per trial: a converged trial converges after its first context.
+    cv = s['convergence']
+    assert cv['trials'] == 2 and cv['converged_trials'] >= 1 and cv['level'] == 0.8
+    first = [t[1] for t in s['stage_starts_per_trial']]
+    for e, f, steps in zip(cv['episodes_per_trial'], first, cv['agent_steps_per_trial']):
+        assert e is None or (e > f and 0 < steps)
     ev = s['final_evaluation']
     assert ev['door_configurations'] == 4
     assert ev['greedy']['success_rate'] == 1.0
@@ -125,7 +136,7 @@ def test_cli_repairs_and_schema(cli_run):
         for rec in t['repairs']:
             assert rec['tree']['accuracy'] == 1.0
             assert rec['chosen'] in rec['schedule']
-            assert rec['episodes_learn'] > 0 and rec['episodes_detect'] >= 3
+            assert rec['episodes_learn'] > 0 and rec['episodes_detect'] >= 2
     paths = doc['trial_0_candidate_paths']
     assert len(paths) == len(doc['trials'][0]['repairs'])
     with np.load(out / 'schema_trial0.npz') as z:

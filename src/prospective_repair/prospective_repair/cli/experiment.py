@@ -33,8 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--config', type=Path, default=None,
                    help='learning parameters (default config/learning.yaml)')
     p.add_argument('--curriculum', type=Path, default=None,
-                   help='teacher curriculum for prospective '
-                        '(default config/curriculum/paper.yaml)')
+                   help='teacher curriculum for prospective (default: derived from the map, '
+                        'config/curriculum/derived.yaml)')
     p.add_argument('--out', type=Path, required=True, help='output folder')
     p.add_argument('--workers', type=int, default=None, help='processes (default: all cores)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
@@ -98,6 +98,10 @@ def headline(summary: dict) -> dict:
     ev = summary['final_evaluation']
     out['greedy_success_rate'] = ev['greedy']['success_rate']
     out['greedy_steps_over_optimum'] = ev['greedy']['mean_steps_over_optimum']
+    cv = summary['convergence']
+    out['convergence_episodes_median'] = cv['episodes']['median']
+    out['convergence_agent_steps_median'] = cv['agent_steps']['median']
+    out['converged_trials'] = cv['converged_trials']
     return out
 
 

@@ -41,8 +41,7 @@ from .repair import ProspectiveLearner
 MAGIC = b'prospective_repair learner checkpoint\n'
 FORMAT = 1
 # The learner's attributes a checkpoint holds; every other attribute is derived or given anew.
-SAVED = ('width', 'height', 'n_indicators', 'root', 'pi_frozen', 'pi_path', 'contingencies',
-         'repairs',
+SAVED = ('width', 'height', 'n_indicators', 'root', 'pi_frozen', 'contingencies', 'repairs',
          'events', 'mode', 'stage', 'episode', 'learning', 'acquired', 'epsilon', '_streak',
          '_last_probe', '_last_check', '_repair')
 # Given when loading (cfg and its sections, the generator whose state is restored) or derived.

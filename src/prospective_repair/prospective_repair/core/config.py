@@ -88,6 +88,10 @@ class RepairConfig:
     rounds: int = _spec(5, 1, None, 'most episodes pi_g is tried from one candidate trigger')
     measure_last: int = _spec(2, 1, None, 'last sub-episodes averaged to measure a candidate')
     subgoal_reward: float = _spec(1.0, None, None, "R': reward for restoring the percept")
+    known_visits: int = _spec(
+        10, 1, None, "a policy knows its way from a cell that this many of its successful "
+        'activations passed; pi_g retraces its steps after restoring until its parent does '
+        '(SPEC P3)')
     replay_sweeps: int = _spec(3, 0, None,
                                'backward replays of a successful pi_g sub-episode (0: none)')
     replay_alpha: float = _spec(1.0, 0.0, 1.0, 'learning rate of those replays')

@@ -215,6 +215,8 @@ def summarize(result: ExperimentResult) -> dict:
             'mean_optimal_steps': float(optimum.mean()),
             'greedy': measures.performance(
                 greedy_steps, greedy_ok, np.broadcast_to(optimum, greedy_steps.shape)).to_dict(),
+            'greedy_per_trial': [measures.performance(s, ok, optimum).to_dict()
+                                 for s, ok in zip(greedy_steps, greedy_ok)],
             'epsilon': {'epsilon': exp.cfg.evaluation.epsilon, **measures.performance(
                 eps_steps, eps_ok, np.broadcast_to(optimum[:, None], eps_steps.shape)).to_dict()},
         },

@@ -35,4 +35,5 @@ def default_learning_config() -> Path:
 
 
 def default_curriculum() -> Path:
-    return config_dir() / 'curriculum' / 'paper.yaml'
+    """The curriculum derived from the map (``stages: from_map``), whatever the map."""
+    return config_dir() / 'curriculum' / 'derived.yaml'

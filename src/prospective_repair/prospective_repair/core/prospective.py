@@ -155,13 +155,22 @@ def summarize_details(exp, result) -> dict:
         'curriculum_episodes_mean': float(np.mean([t['details']['stage_starts'][-1]
                                                    for t in result.trials])),
         'dips': dips,
-        'contingencies_per_trial_mean': float(np.mean([len(c) for c in contingencies])),
-        'contingencies_per_trial': [len(c) for c in contingencies],
+        'stage_starts_per_trial': [t['details']['stage_starts'] for t in result.trials],
+        # in the final schema (a contingency found not needed is removed, and counted apart)
+        'contingencies_per_trial_mean': float(np.mean([_live(c) for c in contingencies])),
+        'contingencies_per_trial': [_live(c) for c in contingencies],
+        'contingencies_removed_per_trial': [len(c) - _live(c) for c in contingencies],
+        'nested_contingencies_per_trial': [sum(x['parent'] != -1 and not x['retired']
+                                               for x in c) for c in contingencies],
         'repairs_per_trial_mean': float(np.mean([len(r) for r in repairs])),
         'repair_learning_episodes_mean': float(np.mean(learn_eps)) if learn_eps else None,
         'trial_0': {'contingencies': contingencies[0], 'repairs': repairs[0],
                     'stage_starts': result.trials[0]['details']['stage_starts']},
     }
+
+
+def _live(contingencies: list[dict]) -> int:
+    return sum(not c['retired'] for c in contingencies)
 
 
 def find_dips(reward: np.ndarray, stage_starts: list[list[int]], stages: list[str],

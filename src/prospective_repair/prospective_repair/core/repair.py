@@ -27,7 +27,8 @@ Algorithm 1, applied to every policy of the tree in the same way:
      that fails repeatedly is repaired like pi (P13), and its own contingencies interrupt it.
 
 Every decision is returned as plain data (``events``, ``repairs``) for nodes to publish and
-tests to check. After the first context pi learns only what raises its values (SPEC P3, P10).
+tests to check. Once a policy is part of the schema it only learns what raises its values along
+its own path (SPEC P3, P10).
 """
 
 from __future__ import annotations
@@ -136,6 +137,19 @@ class Policy:
     q: np.ndarray
     rc: RepairConfig
     frozen_budget: float | None = None  # pi after the first context: its budget stays fixed
+    designed: float = 0.0  # pi_g: its greedy length from the chosen trigger, the budget's floor
+    # The cells most of its successful activations passed in the context it was learned in
+    # (set when it joins the schema): there it only learns what raises its values (P10).
+    path: frozenset = frozenset()
+    # cell -> successful activations that passed it: where it has learned its way (P3)
+    visited: dict = field(default_factory=dict)
+
+    def knows(self, cell: int) -> bool:
+        return self.visited.get(cell, 0) >= self.rc.known_visits
+
+    def passed(self, trace: EpisodeTrace) -> None:
+        for cell in trace.first_step:
+            self.visited[cell] = self.visited.get(cell, 0) + 1
     baseline: deque = field(default=None)  # own steps of recent successful activations
     outcomes: deque = field(default=None)  # recent judged activations: True = failed
     snapshot: deque = field(default=None)  # successes in the context it was learned in
@@ -159,7 +173,11 @@ class Policy:
             return self.frozen_budget
         if not self.baseline:
             return math.inf
-        return self.rc.failure_factor * float(np.mean(self.baseline)) + self.rc.failure_margin
+        # Activations that fire elsewhere than the chosen trigger (the monitor's re-fire right
+        # at the button, say) are short; they must not shrink the budget below what the
+        # activation it was designed for costs.
+        mean = max(float(np.mean(self.baseline)), self.designed)
+        return self.rc.failure_factor * mean + self.rc.failure_margin
 
     def failing(self) -> bool:
         """Step 3's "repeated failure": enough failures among the recent activations (P11), or
@@ -248,8 +266,11 @@ class _Frame:
     greedy_failure: bool = False  # it ran over its budget while pi' ran greedily (a check)
     candidate: Candidate | None = None
     explored: bool = False  # (pi_g in a repair) it acted epsilon-greedily in this activation
+    phase: int = 0  # pi_g: 0 on its way to restore its percept, 1 on its way back
+    route: list[int] = field(default_factory=list)  # phase 1: the cells still to retrace
     monitor: tuple[Contingency, Watch] | None = None  # pi: the last restored child, kept in view
     path: list[tuple[int, int]] = field(default_factory=list)
+    cells: list[int] = field(default_factory=list)  # pi_g: the cells of its way there
     transitions: list[tuple[int, int, float, int]] = field(default_factory=list)
     first_step: dict[int, int] = field(default_factory=dict)
     first_bits: dict[int, int] = field(default_factory=dict)
@@ -271,7 +292,6 @@ class ProspectiveLearner:
         self.n_cells = width * height
         self.root = Policy(init_q(self.n_cells, self.qc, rng), self.rc)  # pi
         self.pi_frozen: np.ndarray | None = None
-        self.pi_path: frozenset[int] = frozenset()  # where pi went in the first context
         self.contingencies: list[Contingency] = []
         self.repairs: list[RepairRecord] = []
         self.events: list[dict] = []
@@ -305,8 +325,8 @@ class ProspectiveLearner:
             for t in snap:
                 for c in t.first_step:
                     counts[c] = counts.get(c, 0) + 1
-            # pi's path: the cells most of its last successes in the first context passed.
-            self.pi_path = frozenset(c for c, n in counts.items() if 2 * n >= len(snap))
+            self.root.path = frozenset(c for c, n in counts.items() if 2 * n >= len(snap))
+
             base = self.root.baseline
             mean = float(np.mean(base)) if base else None
             # pi's budget stays what it cost in the context it was learned in: episodes made
@@ -359,19 +379,26 @@ class ProspectiveLearner:
             # way back from a button, P3). On its own path it then only learns what raises its
             # values: a door it knows nothing of may be shut, and must not lower them (P10).
             if self.learning and not ep.probe:
-                if self.mode == ACQUIRE or ep.s not in self.pi_path:
-                    q_update(self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal, self.qc)
-                else:
-                    q_raise(self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal, self.qc)
-        else:
+                self._backup(self.root, self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal)
+        elif acting.phase == 0:
             restored = p.watched >= 0 and p.watched != c.reject_value
             r = p.reward + (self.rc.subgoal_reward if restored else 0.0)
             if self.learning:
-                q_update(c.q, ep.s, ep.a, r, cell, restored or p.reached_goal, self.qc)
+                self._backup(c.policy, c.q, ep.s, ep.a, r, cell, restored or p.reached_goal)
                 acting.transitions.append((ep.s, ep.a, r, cell))
             acting.path.append((p.x, p.y))
+            acting.cells.append(cell)
             if restored:
                 self._restored(p, cell)
+        else:
+            if p.watched == c.reject_value:
+                acting.phase, acting.route = 0, []  # its button was pressed again (P9)
+            elif cell != acting.route[0]:
+                self._returned(p)  # blocked on the way back: hand over here
+            else:
+                acting.route.pop(0)
+                if not acting.route or self._policy(ep.stack[-2]).knows(cell):
+                    self._returned(p)  # back where its parent knows its way
         self._record(p, cell)
         if p.episode_end:
             self._end_episode(p)
@@ -383,6 +410,19 @@ class ProspectiveLearner:
                 top.greedy_failure = True
                 ep.check_over = True  # the check failed: explore again from here
         return self._decide(p)
+
+    def _backup(self, policy: Policy, q: np.ndarray, s: int, a: int, r: float, s2: int,
+                terminal: bool, qc=None) -> None:
+        """A Q-learning backup of one of the schema's policies. While a policy is being
+        learned (pi in the first context, pi_g during its repair) it learns freely; once it is
+        part of the schema it learns freely only off its path: on it, a door it knows nothing of
+        may be shut and must not lower what it knows, so it keeps only what raises its values
+        (SPEC P10; elsewhere, say on the way back from a button, it learns as usual, P3)."""
+        qc = self.qc if qc is None else qc
+        if policy.path and s in policy.path:
+            q_raise(q, s, a, r, s2, terminal, qc)
+        else:
+            q_update(q, s, a, r, s2, terminal, qc)
 
     def _budget(self, frame: _Frame) -> float:
         """Own steps the current segment of an activation may take: its policy's budget, or,
@@ -435,8 +475,11 @@ class ProspectiveLearner:
         self._maybe_fire(p, cell)
         top = ep.stack[-1]
         c = top.contingency
-        q = self.pi if c is None else c.q
-        a = epsilon_greedy(q[cell], self._epsilon(top), self.rng)
+        if top.phase == 1:
+            a = _move_towards(cell, top.route[0], self.width)
+        else:
+            q = self.pi if c is None else c.q
+            a = epsilon_greedy(q[cell], self._epsilon(top), self.rng)
         ep.s, ep.a = cell, a
         if c is not None:
             ep.held_rejecting = False  # the held-back percept is out of view: no verdict
@@ -455,7 +498,7 @@ class ProspectiveLearner:
             return 0.0
         rs = self._repair
         if rs is not None:
-            if frame.key == rs.parent and not ep.fired_repair:
+            if frame.key == rs.parent and not ep.fired_repair and not rs.explore_parent:
                 return 0.0
             if frame.contingency is rs.contingency:
                 if rs.measuring and not frame.explored and frame.own <= rs.limit:
@@ -535,6 +578,7 @@ class ProspectiveLearner:
         ep = self._ep
         parent = ep.stack[-1]
         frame = _Frame(c, watch, p.step)
+        frame.cells.append(cell)
         frame.first_step[cell] = 0
         frame.first_bits[cell] = parent.first_bits.get(cell, 0)
         rs = self._repair
@@ -590,30 +634,42 @@ class ProspectiveLearner:
         return self.root if frame.contingency is None else frame.contingency.policy
 
     def _restored(self, p: Percept, cell: int) -> None:
-        """The watched percept of the acting contingency is restored: R' was paid; replay the
-        sub-episode backwards so the value of restoring reaches its start, judge the activation
-        and hand control back to the policy it interrupted."""
+        """The watched percept of the acting contingency is restored: R' was paid. Replay the
+        way there backwards so the value of restoring reaches its start; then pi_g heads back
+        to where its parent knows its way (its second half), unless it is there already."""
         ep = self._ep
-        frame = ep.stack.pop()
+        frame = ep.stack[-1]
         c = frame.contingency
-        parent = ep.stack[-1]
-        if self.learning and self.rc.replay_sweeps:
-            replay = dataclasses.replace(self.qc, alpha=self.rc.replay_alpha)
-            for _ in range(self.rc.replay_sweeps):
-                for i, (s, a, r, s2) in enumerate(reversed(frame.transitions)):
-                    q_update(c.q, s, a, r, s2, i == 0, replay)
+        self._replay(c, c.q, frame.transitions)
+        frame.transitions = []
         rs = self._repair
         if frame.candidate is not None and not ep.measured and self.learning:
             cand = frame.candidate
-            cand.lengths.append(frame.own)
             cand.last_path = frame.path
             if rs.restored_at(p.x, p.y, cand):
                 if rs.measuring and not frame.explored:
-                    cand.restore_steps.append(p.step - parent.start)
+                    cand.restore_steps.append(p.step - ep.stack[-2].start)
                     cand.fire_steps.append(ep.fire_step)
             else:
                 c.features.pop(cand.y * self.width + cand.x, None)
             ep.measured = True
+        parent = self._policy(ep.stack[-2])
+        route = _retrace(frame.cells, parent.knows)
+        if parent.knows(cell) or not route:
+            self._returned(p)
+        else:
+            frame.phase, frame.route = 1, route
+
+    def _returned(self, p: Percept) -> None:
+        """pi_g is done (its percept restored, and where its parent knows its way): judge the
+        activation and hand control back to the policy it interrupted."""
+        ep = self._ep
+        frame = ep.stack.pop()
+        c = frame.contingency
+        parent = ep.stack[-1]
+        rs = self._repair
+        if frame.candidate is not None and self.learning:
+            frame.candidate.lengths.append(frame.own)  # there and back
         if rs is not None and c is rs.contingency and self.learning:
             rs.activations.append(self._trace(frame, True))
         self._judge(frame, success=True)
@@ -622,6 +678,16 @@ class ProspectiveLearner:
         parent.after = c
         if parent.contingency is None:
             parent.monitor = (c, frame.watch)  # keep the restored indicator in view
+
+    def _replay(self, c: Contingency, q: np.ndarray,
+                transitions: list[tuple[int, int, float, int]]) -> None:
+        """Replay a successful sub-episode backwards ``replay_sweeps`` times at
+        ``replay_alpha``, so the value of reaching its end reaches its start."""
+        if self.learning and self.rc.replay_sweeps and transitions:
+            replay = dataclasses.replace(self.qc, alpha=self.rc.replay_alpha)
+            for _ in range(self.rc.replay_sweeps):
+                for i, (s, a, r, s2) in enumerate(reversed(transitions)):
+                    self._backup(c.policy, q, s, a, r, s2, i == 0, replay)
 
     def _record(self, p: Percept, cell: int) -> None:
         """Note the cell's indicator bits on the first visit of every running activation."""
@@ -672,6 +738,8 @@ class ProspectiveLearner:
         policy.outcomes.append(trace.failed)
         if trace.greedy:
             policy.checks.append(trace.failed)
+        if trace.success:
+            policy.passed(trace)
         if not trace.failed:
             policy.recent.append(trace)
             if baseline and policy.frozen_budget is None:
@@ -763,6 +831,7 @@ class ProspectiveLearner:
             self._streak += 1
             self.root.snapshot.append(trace)
             self.root.baseline.append(trace.steps)
+            self.root.passed(trace)
         else:
             self._streak = 0
 
@@ -839,12 +908,20 @@ class ProspectiveLearner:
         c.trigger = (chosen.x, chosen.y, chosen.bit)
         c.measured_steps = chosen.measured(last)
         c.measured_length = float(np.mean(chosen.lengths[-last:]))
-        # pi_g's own context: its restores during the repair are its reference successes, and
-        # its length from the chosen trigger seeds its budget.
-        for trace in rs.activations:
-            if trace.success:
-                c.policy.snapshot.append(trace)
+        # pi_g's own context: its restores during the repair are its reference successes, its
+        # length from the chosen trigger seeds its budget, and the cells most of those runs
+        # passed are its path.
+        runs = [t for t in rs.activations if t.success]
+        counts: dict[int, int] = {}
+        for trace in runs:
+            c.policy.snapshot.append(trace)
+            for cell in trace.first_step:
+                counts[cell] = counts.get(cell, 0) + 1
+        c.policy.path = frozenset(cell for cell, n in counts.items() if 2 * n >= len(runs))
+        for trace in runs:
+            c.policy.passed(trace)
         c.policy.baseline.extend(chosen.lengths[-last:])
+        c.policy.designed = c.measured_length
         self.contingencies.append(c)
         self._event('contingency_added', repair=record.index, contingency=c.index,
                     parent=c.parent, trigger=list(c.trigger), measured_steps=c.measured_steps,
@@ -873,6 +950,34 @@ class ProspectiveLearner:
              'held_back': {'needed': c.needed, 'not_needed': c.not_needed},
              'retired': c.retired}
             for c in self.contingencies], 'repairs': [r.to_dict() for r in self.repairs]}
+
+
+def _retrace(cells: list[int], known) -> list[int]:
+    """The way back along ``cells`` (a walk, last cell = here), loops cut out, as far as the
+    first cell for which ``known(cell)``: pi_g's second half retraces its way there."""
+    if not cells:
+        return []
+    here = cells[-1]
+    back: list[int] = []
+    seen: dict[int, int] = {here: -1}
+    for cell in reversed(cells[:-1]):
+        if cell == (back[-1] if back else here):
+            continue  # a bump: the robot stayed
+        if cell in seen:  # a loop: cut it
+            del back[seen[cell] + 1:]
+            seen = {here: -1, **{c: i for i, c in enumerate(back)}}
+            continue
+        seen[cell] = len(back)
+        back.append(cell)
+        if known(cell):
+            return back
+    return []
+
+
+def _move_towards(cell: int, nxt: int, width: int) -> int:
+    """The action from ``cell`` to the adjacent cell ``nxt``."""
+    d = nxt - cell
+    return 1 if d == width else 0 if d == -width else 3 if d == 1 else 2
 
 
 @dataclass
@@ -939,6 +1044,7 @@ class _RepairState:
         self._restore: tuple[int, int] | None = None
         self.episodes = 0  # episodes in which pi_g ran
         self.idle = 0  # episodes in which its percept never rejected (the context was absent)
+        self.explore_parent = False  # the failing policy explores up to the trigger
         self.unfired = 0  # episodes in which it rejected but pi_g did not take over
         self._done = not self.candidates
 
@@ -985,6 +1091,11 @@ class _RepairState:
         if not armed:
             self.idle += 1
             self._done = self.idle >= self.rc.max_repair_episodes
+            if self.idle >= self.rc.rounds and self.episodes == 0:
+                # Run greedily, the failing policy never meets the failure's percept: the
+                # failures came of exploration (a button pressed by chance, P11/P12). Explore as
+                # they did, so pi_g learns to undo it.
+                self.explore_parent = True
             return
         cand = self.candidates[self._current]
         cand.attempts += 1

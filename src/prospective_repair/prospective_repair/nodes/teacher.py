@@ -38,7 +38,8 @@ DESCRIPTION = ('The teacher: sends each episode its curriculum command and advan
 
 PARAMS = [
     Param('map_file', '', "map text file (for its doors); '' = the shipped paper map"),
-    Param('curriculum_file', '', "curriculum YAML; '' = the shipped config/curriculum/paper.yaml"),
+    Param('curriculum_file', '', "curriculum YAML; '' = derived from the map "
+          '(config/curriculum/derived.yaml)'),
     Param('seed', 0, 'root seed; random stages draw doors from its trial stream DOORS', 0, None),
     Param('trial', 0, 'trial index of the seed streams', 0, None),
     Param('episodes', 0, "episode budget; 0 = the curriculum's 'episodes'", 0, None),
