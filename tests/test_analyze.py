@@ -193,3 +193,128 @@ def test_the_command_runs_without_rclpy(tmp_path):
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / 'c.png').is_file() and 'final performance' in r.stdout
+
+
+# -- completeness ---------------------------------------------------------------------------------
+def copy_bag(src: Path, dst: Path, keep=lambda m: True, run_id: str | None = None,
+             part: int | None = None, start: int = 0, stop: int | None = None) -> Path:
+    """``src``'s messages ``start:stop`` that ``keep`` accepts, written to ``dst`` as the
+    recorder writes them (with its recording metadata when ``run_id`` is given)."""
+    from prospective_repair.bag import RECORDING_METADATA
+    from prospective_repair.bag.reader import open_bag
+    bag = open_bag(src)
+    w = BagWriter(dst, chunk_size=16384)
+    if run_id is not None:
+        w.add_metadata(RECORDING_METADATA, {'run_id': run_id, 'part': str(part or 0),
+                                            'finished': 'false'})
+    for i, m in enumerate(bag.messages()):
+        if i < start or (stop is not None and i >= stop) or not keep(m):
+            continue
+        if m.topic not in w.topics:
+            t = bag.topics[m.topic]
+            w.add_topic(m.topic, t.type_name, t.offered_qos)
+        w.write(m.topic, m.data, m.log_time, m.publish_time)
+    w.close()
+    return dst
+
+
+def obs_seq(m) -> int:
+    from prospective_repair.bag.completeness import _OBS
+    return int(_OBS(m.data)[0])
+
+
+def test_cut_messages_are_named_by_topic_and_range(tmp_path, capsys):
+    """50 observations (seq 1000..1049) and one episode's statistics cut out of the sample:
+    the summary names both, with counts and ranges, and --strict exits 1 naming them."""
+    cut = copy_bag(SAMPLE_BAG, tmp_path / 'cut.mcap', keep=lambda m: not (
+        (m.topic == '/observation' and 1000 <= obs_seq(m) < 1050)
+        or (m.topic == '/episode_stats' and b'"episode":150,' in m.data)))
+    code, out, err = run_cli(capsys, str(cut), '--no-plot', '--json', str(tmp_path / 'c.json'))
+    assert code == 0 and err == ''  # without --strict a report, not a failure
+    assert 'INCOMPLETE: 51 messages missing' in out
+    assert '/observation: 50 of 7796 missing, seq 1000..1049' in out
+    assert '/episode_stats: 1 of 200 missing, episode 150' in out
+    rep = json.loads((tmp_path / 'c.json').read_text())['completeness']
+    assert rep['topics']['observation']['missing_ranges'] == [[1000, 1049]]
+    assert rep['topics']['action']['missing'] == 0  # the actions were all kept
+    code, out, err = run_cli(capsys, str(cut), '--no-plot', '--strict')
+    assert code == 1
+    assert err.strip() == (f'prospective-analyze: {cut}: incomplete: /observation seq '
+                           '1000..1049; /episode_stats episode 150')
+    # the untouched sample is complete: --strict exits 0
+    code, out, _ = run_cli(capsys, str(SAMPLE_BAG), '--no-plot', '--strict')
+    assert code == 0 and 'complete: every observation (seq 0..7795)' in out
+
+
+def test_a_lost_action_and_a_lost_report_are_found(tmp_path, capsys):
+    cut = copy_bag(SAMPLE_BAG, tmp_path / 'cut2.mcap', keep=lambda m: not (
+        (m.topic == '/action' and m.data[-28:-24] == (77).to_bytes(4, 'little'))
+        or (m.topic == '/learner_events' and b'"episode":3,' in m.data)
+        or (m.topic == '/command' and m.data[-12:-8] == (7).to_bytes(4, 'little'))))
+    code, out, err = run_cli(capsys, str(cut), '--no-plot', '--strict')
+    assert code == 1
+    assert '/action: 1 of 7596 missing, seq 77' in out
+    assert '/learner_events: 1 of 200 missing, episode 3' in out
+    assert '/command: 1 of 200 missing, episode 7' in out
+
+
+def split_run(tmp_path: Path, gap: tuple[int, int] = (6000, 6400)) -> list[Path]:
+    """The sample as a run in two files, as run_stack.sh leaves it after a recorder restart:
+    part 0 ends at message ``gap[0]``, part 1 starts at ``gap[1]`` (what was between is lost)."""
+    first = copy_bag(SAMPLE_BAG, tmp_path / 'run.mcap', run_id='run', part=0, stop=gap[0])
+    second = copy_bag(SAMPLE_BAG, tmp_path / 'run.part1.mcap', run_id='run', part=1,
+                      start=gap[1])
+    return [first, second]
+
+
+def test_a_run_in_two_files_is_one_run_and_its_window_is_reported(tmp_path, capsys):
+    first, second = split_run(tmp_path)
+    for given in (first, second):  # either file opens the whole run
+        code, out, err = run_cli(capsys, str(given), '--no-plot', '--json',
+                                 str(tmp_path / 's.json'))
+        assert code == 0, err
+        s = json.loads((tmp_path / 's.json').read_text())
+        assert s['parts'] == [str(first), str(second)] and s['episodes'] >= 190
+        assert '(2 files)' in out
+    rep = s['completeness']
+    obs = rep['topics']['observation']
+    assert obs['missing'] > 0 and obs['unexplained'] == 0  # between the parts: a restart
+    assert obs['explained'][0]['fault'] == 'recorder restart between run.mcap and run.part1.mcap'
+    assert 'all in reported fault windows' in out
+    code, _, err = run_cli(capsys, str(first), '--no-plot', '--strict')
+    assert code == 1 and '/observation seq' in err  # missing is missing, explained or not
+
+
+@pytest.mark.parametrize('damage', ['part_missing', 'other_run', 'cut_header', 'cut_short',
+                                    'bad_faults'])
+def test_a_damaged_run_in_files(tmp_path, capsys, damage):
+    """A file of the run missing, of another run, cut inside its header or in the middle, or a
+    bad fault log: one line naming the file and what is wrong (exit 2), except a file cut in
+    the middle, which is read up to its last complete chunk with a note, and whose loss the
+    completeness check reports (--strict: exit 1)."""
+    first, second = split_run(tmp_path, gap=(6000, 6000))
+    if damage == 'part_missing':
+        second.rename(tmp_path / 'run.part2.mcap')
+        want = 'run.part2.mcap: a part of run run after a missing one (run.part1.mcap'
+    elif damage == 'other_run':
+        copy_bag(SAMPLE_BAG, second.with_name('x.mcap'), run_id='other', part=1, start=6000)
+        second.with_name('x.mcap').replace(second)
+        want = 'run.part1.mcap: expected part 1 of run run, but it holds part 1 of run other'
+    elif damage == 'cut_header':
+        second.write_bytes(second.read_bytes()[:12])
+        want = 'run.part1.mcap: truncated inside the MCAP header'
+    elif damage == 'bad_faults':
+        (tmp_path / 'run.faults.json').write_text('{"faults": 3}')
+        want = 'run.faults.json: not a fault log of run_stack.sh'
+    else:
+        blob = first.read_bytes()
+        first.write_bytes(blob[:len(blob) // 2])
+        want = None
+    code, out, err = run_cli(capsys, str(first), '--no-plot', '--strict')
+    if want is not None:
+        assert code == 2 and out == '' and err.count('\n') == 1, err
+        assert err.startswith('prospective-analyze: ') and want in err, err
+        return
+    assert code == 1
+    assert 'note:' in err and 'run.mcap: unfinished bag' in err
+    assert 'INCOMPLETE' in out and '/observation:' in out

@@ -28,5 +28,11 @@ PROJECT_TOPICS: dict[str, str] = {
 }
 
 
+# The MCAP metadata record the recorder writes at the start of each file (run_id, part,
+# started_ns, finished 'false') and again when it finishes it (finished 'true', finished_ns,
+# lost, incompatible_qos: 'topic=count,...'); rosbag2 readers ignore it.
+RECORDING_METADATA = 'prospective_repair_recording'
+
+
 class BagError(Exception):
     """A bag cannot be written or read as asked; the text says what is wrong and where."""

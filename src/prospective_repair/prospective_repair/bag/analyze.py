@@ -10,14 +10,24 @@ section 5). It then draws the learning curve (``core.plots.learning_curve``), th
 overlaid when there are several, and writes it through a temporary file, so a failure leaves
 no partial PNG.
 
+Each bag is checked for completeness (``bag.completeness``): every observation ``seq``, an
+action for each observation that does not end an episode, one command, one ``episode_stats``
+and one ``learner_events`` per episode; what is missing is printed per topic as counts and
+ranges, with the reported fault (``NAME.faults.json``, written by ``run_stack.sh``) that
+explains it, if one does. ``--strict`` exits with 1 when anything is missing.
+
+A run recorded in several files (its recorder was restarted: ``NAME.mcap``,
+``NAME.part1.mcap``, ...) is read as one run from any of its files (``reader.open_run``).
+
 A bag that is not a readable recording of this project (missing, empty, not MCAP, cut before
 its first complete chunk, without ``episode_stats``, a topic of the wrong type, a message that
-is not the JSON the nodes send) gets one line on stderr and exit code 2, and nothing is
-written. An unfinished bag (its recorder was killed) is read up to its last complete chunk,
-with a note saying so.
+is not the JSON the nodes send, a part of a run missing or of another run) gets one line on
+stderr and exit code 2, and nothing is written. An unfinished bag (its recorder was killed) is
+read up to its last complete chunk, with a note saying so.
 
     prospective-analyze bags/sample_small.mcap
     prospective-analyze run_a.mcap run_b.mcap --out both.png --json both.json
+    prospective-analyze --strict bags/run_x.mcap     # exit 1 if the bag misses anything
 """
 
 from __future__ import annotations
@@ -34,7 +44,8 @@ import sys
 import numpy as np
 
 from . import BagError, PROJECT_TOPICS
-from .reader import Bag, open_bag
+from .completeness import check_run, format_report
+from .reader import Bag, open_run, RunBags
 
 PROG = 'prospective-analyze'
 READ_TOPICS = ('episode_stats', 'learner_events', 'curriculum_status')
@@ -57,6 +68,9 @@ class Run:
     events: list[dict]
     status: dict | None  # the last curriculum_status
     other_topics: list[str] = field(default_factory=list)
+    parts: list[Path] = field(default_factory=list)
+    completeness: dict | None = None  # bag.completeness.check_run
+    faults: list[dict] = field(default_factory=list)
 
     @property
     def label(self) -> str:
@@ -73,28 +87,62 @@ def _json(bag: Bag, topic: str, n: int, text: str) -> dict:
     return doc
 
 
-def read_run(path: str | os.PathLike) -> Run:
-    """Read one bag's episodes, events and stages; BagError when it is not usable."""
-    bag = open_bag(path)
+def _check_topics(bag: Bag) -> list[str]:
+    """BagError for a project topic of another type; the topics this project does not
+    publish."""
     for name in READ_TOPICS:
         bag.topic(name, PROJECT_TOPICS[name])  # wrong type: BagError
-    if bag.topic('episode_stats') is None and not bag.complete:
-        raise BagError(f'{bag.path}: no complete episode in the readable part of the bag '
-                       f'({bag.notes[0].split(": ", 1)[1]})')
-    if bag.topic('episode_stats') is None:
-        have = ', '.join(f'{t.name} ({t.type_name})' for t in bag.topics.values()) or 'none'
-        raise BagError(f'{bag.path}: no /episode_stats topic, so not a recording of this '
-                       f"project's nodes (its topics: {have})")
-    known = {'/' + t for t in PROJECT_TOPICS}
-    other = [f'{t.name} ({t.type_name})' for t in bag.topics.values() if t.name not in known]
     for name, t in bag.topics.items():
         rel = name.lstrip('/')
         if rel in PROJECT_TOPICS and t.type_name != PROJECT_TOPICS[rel]:
             raise BagError(f'{bag.path}: topic {name} has type {t.type_name}, but this project '
                            f'publishes {PROJECT_TOPICS[rel]} there')
+    known = {'/' + t for t in PROJECT_TOPICS}
+    return [f'{t.name} ({t.type_name})' for t in bag.topics.values() if t.name not in known]
+
+
+def read_run(path: str | os.PathLike, check: bool = True) -> Run:
+    """Read one run's episodes, events and stages (every file of it, ``reader.open_run``) and,
+    with ``check``, what its bags miss; BagError when it is not usable."""
+    rb: RunBags = open_run(path)
+    other: list[str] = []
+    for bag in rb.parts:
+        other += [t for t in _check_topics(bag) if t not in other]
+    if all(b.topic('episode_stats') is None for b in rb.parts):
+        bag = rb.parts[0]
+        if not bag.complete:
+            raise BagError(f'{bag.path}: no complete episode in the readable part of the bag '
+                           f'({bag.notes[0].split(": ", 1)[1]})')
+        have = ', '.join(f'{t.name} ({t.type_name})' for t in bag.topics.values()) or 'none'
+        raise BagError(f'{bag.path}: no /episode_stats topic, so not a recording of this '
+                       f"project's nodes (its topics: {have})")
     by_episode: dict[int, dict] = {}
     events: list[dict] = []
     seen_reports: set[int] = set()
+    status = None
+    for bag in rb.parts:
+        status = _read_json_topics(bag, by_episode, events, seen_reports) or status
+    bag = rb.parts[0]
+    if not by_episode:
+        raise BagError(f'{bag.path}: no complete episode in the readable part of the bag'
+                       + (f' ({rb.notes[0].split(": ", 1)[1]})' if rb.notes else ''))
+    rows = [by_episode[e] for e in sorted(by_episode)]
+    names = {int(r['stage']): str(r['stage_name']) for r in rows if r.get('stage_name')}
+    if status and isinstance(status.get('stage'), int) and status.get('stage_name'):
+        names.setdefault(status['stage'], str(status['stage_name']))
+    return Run(path=bag.path, complete=rb.complete, notes=list(rb.notes),
+               episode=np.array([int(r['episode']) for r in rows]),
+               stage=np.array([int(r['stage']) for r in rows]),
+               steps=np.array([int(r['steps']) for r in rows]),
+               reward=np.array([float(r['reward']) for r in rows]),
+               success=np.array([bool(r['success']) for r in rows]),
+               stage_names=names, events=events, status=status, other_topics=other,
+               parts=[b.path for b in rb.parts], completeness=check_run(rb) if check else None,
+               faults=rb.faults)
+
+
+def _read_json_topics(bag: Bag, by_episode: dict, events: list, seen_reports: set):
+    """Add one file's episode_stats and learner_events; the last curriculum_status in it."""
     status = None
     counts = dict.fromkeys(READ_TOPICS, 0)
     for m, obj in bag.decoded(READ_TOPICS):
@@ -115,20 +163,7 @@ def read_run(path: str | os.PathLike) -> Run:
                 events += [e for e in doc.get('events', []) if isinstance(e, dict)]
         else:
             status = doc
-    if not by_episode:
-        raise BagError(f'{bag.path}: no complete episode in the readable part of the bag'
-                       + (f' ({bag.notes[0].split(": ", 1)[1]})' if bag.notes else ''))
-    rows = [by_episode[e] for e in sorted(by_episode)]
-    names = {int(r['stage']): str(r['stage_name']) for r in rows if r.get('stage_name')}
-    if status and isinstance(status.get('stage'), int) and status.get('stage_name'):
-        names.setdefault(status['stage'], str(status['stage_name']))
-    return Run(path=bag.path, complete=bag.complete, notes=list(bag.notes),
-               episode=np.array([int(r['episode']) for r in rows]),
-               stage=np.array([int(r['stage']) for r in rows]),
-               steps=np.array([int(r['steps']) for r in rows]),
-               reward=np.array([float(r['reward']) for r in rows]),
-               success=np.array([bool(r['success']) for r in rows]),
-               stage_names=names, events=events, status=status, other_topics=other)
+    return status
 
 
 def _number(v) -> bool:
@@ -188,15 +223,19 @@ def summarize(run: Run) -> dict:
         'final': {'episodes': n_final, 'mean_reward': final_value(run.reward),
                   'success_rate': final_value(run.success.astype(float)),
                   'mean_steps': final_value(run.steps.astype(float))},
-        'other_topics': run.other_topics,
+        'other_topics': run.other_topics, 'parts': [str(p) for p in run.parts],
+        'completeness': run.completeness, 'faults': run.faults,
     }
 
 
 def format_summary(s: dict) -> str:
-    lines = [f'{s["bag"]}: {"finished" if s["complete"] else "unfinished"} bag, '
+    files = f' ({len(s["parts"])} files)' if len(s.get('parts', ())) > 1 else ''
+    lines = [f'{s["bag"]}: {"finished" if s["complete"] else "unfinished"} bag{files}, '
              f'{s["episodes"]} episodes ({s["first_episode"]}..{s["last_episode"]}'
              + (f', {s["missing_episodes"]} gaps' if s['missing_episodes'] else '')
              + f'), {s["agent_steps"]} agent steps']
+    if s.get('completeness') is not None:
+        lines += format_report(s['completeness'])
     lines.append(f'  {"stage":<16}{"first":>7}{"episodes":>9}{"reward":>9}{"steps":>9}'
                  f'{"success":>9}')
     for st in s['stages']:
@@ -254,13 +293,20 @@ def build_parser() -> argparse.ArgumentParser:
                         'it)')
     p.add_argument('--json', default=None, metavar='FILE', help='also write the summary as JSON')
     p.add_argument('--no-plot', action='store_true', help='print the summary only')
+    p.add_argument('--strict', action='store_true',
+                   help='exit with 1 when a bag misses anything of a complete run (per topic: '
+                        'counts and ranges are printed either way)')
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        runs = [read_run(b) for b in args.bags]
+        runs = []
+        for b in args.bags:
+            run = read_run(b)
+            if all(r.path != run.path for r in runs):  # two files of one run: read once
+                runs.append(run)
     except BagError as exc:
         print(f'{PROG}: {exc}', file=sys.stderr)
         return 2
@@ -284,7 +330,19 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f'{PROG}: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
         return 2
+    if args.strict:
+        bad = [s for s in summaries if not s['completeness']['complete']]
+        for s in bad:
+            worst = [f'/{t} {v["unit"]} {_short(v["missing_ranges"])}'
+                     for t, v in s['completeness']['topics'].items() if v['missing']]
+            print(f'{PROG}: {s["bag"]}: incomplete: ' + '; '.join(worst), file=sys.stderr)
+        return 1 if bad else 0
     return 0
+
+
+def _short(rs: list[list[int]]) -> str:
+    from .completeness import format_ranges
+    return format_ranges(rs, limit=3)
 
 
 if __name__ == '__main__':

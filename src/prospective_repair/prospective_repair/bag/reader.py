@@ -7,6 +7,11 @@ record by record up to the last complete chunk; ``Bag.complete`` is False and ``
 says what was lost. Anything that is not a readable ROS 2 bag raises ``BagError`` with one
 clear line: a missing, empty or non-MCAP file, a header cut short, a profile other than
 ``ros2``, a channel that is not CDR with a ``ros2msg`` schema, a message that does not decode.
+``open_run(path)`` reads the files of one run as one: a run whose recorder was restarted is
+recorded in parts (``NAME.mcap``, ``NAME.part1.mcap``, ...), each naming its run and part in
+its ``prospective_repair_recording`` metadata. A part that is missing, that belongs to another
+run or that cannot be read is a ``BagError`` naming the file; an unfinished part (its recorder
+was killed) is read up to its last complete chunk, with a note.
 This module does not import rclpy.
 """
 
@@ -29,7 +34,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 import yaml
 
-from . import BagError
+from . import BagError, RECORDING_METADATA
 from .writer import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, split_type
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
@@ -77,6 +82,7 @@ class Bag:
     chunks: int = 0
     readable_bytes: int = 0  # where the last complete record ends
     notes: list[str] = field(default_factory=list)
+    recording: dict = field(default_factory=dict)  # the last prospective_repair_recording record
     _schemas: dict[int, Schema] = field(default_factory=dict, repr=False)
     _channels: dict[int, Channel] = field(default_factory=dict, repr=False)
 
@@ -330,6 +336,9 @@ def _add_topic(bag: Bag, channel: Channel, count: int) -> None:
 
 
 def _take_metadata(bag: Bag, rec: Metadata) -> None:
+    if rec.name == RECORDING_METADATA:
+        bag.recording = dict(rec.metadata)  # the last one counts (the one written at the end)
+        return
     if rec.name != 'rosbag2':
         return
     text = rec.metadata.get('serialized_metadata', '')
@@ -358,3 +367,101 @@ def _check_channels(bag: Bag) -> None:
         except BagError:
             raise BagError(f'{bag.path}: topic {channel.topic} has the type {schema.name!r}, '
                            'not pkg/msg/Type') from None
+
+
+# -- runs in several files -----------------------------------------------------------------------
+PART_SUFFIX = '.part'
+
+
+@dataclass
+class RunBags:
+    """The files of one run, in part order."""
+
+    run_id: str
+    parts: list[Bag]
+    faults: list[dict] = field(default_factory=list)  # the supervisor's fault log, if any
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return all(b.complete for b in self.parts)
+
+    @property
+    def path(self) -> Path:
+        return self.parts[0].path
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[int, BagMessage]]:
+        """``(part index, message)`` of every part in turn."""
+        for i, bag in enumerate(self.parts):
+            for m in bag.messages(topics):
+                yield i, m
+
+
+def part_path(first: Path, part: int) -> Path:
+    """``NAME.mcap`` for part 0, ``NAME.partN.mcap`` for part N."""
+    return first if part == 0 else first.with_name(f'{first.stem}{PART_SUFFIX}{part}{first.suffix}')
+
+
+def faults_path(first: Path) -> Path:
+    """Where ``run_stack.sh`` writes the fault log of the run recorded in ``first``."""
+    return first.with_name(f'{first.stem}.faults.json')
+
+
+def _part_of(bag: Bag) -> tuple[str | None, int]:
+    rec = bag.recording
+    try:
+        part = int(rec.get('part', 0))
+    except ValueError:
+        raise BagError(f'{bag.path}: its recording metadata has a bad part number '
+                       f'{rec.get("part")!r}') from None
+    return rec.get('run_id'), part
+
+
+def open_run(path: str | os.PathLike) -> RunBags:
+    """The run recorded in ``path`` (its first file, ``NAME.mcap``) and the parts beside it
+    (``NAME.part1.mcap``, ...). A later part given as ``path`` opens the whole run too."""
+    import json
+    p = Path(path)
+    if p.is_dir():
+        p = Path(open_bag(p).path)
+    stem = p.stem
+    if PART_SUFFIX in stem and stem.rsplit(PART_SUFFIX, 1)[1].isdigit():
+        p = p.with_name(stem.rsplit(PART_SUFFIX, 1)[0] + p.suffix)  # a later part: the first
+    first = open_bag(p)
+    run_id, part = _part_of(first)
+    if part != 0:
+        raise BagError(f'{first.path}: holds part {part} of run {run_id}, not its first part')
+    parts = [first]
+    n = 1
+    while True:
+        q = part_path(first.path, n)
+        if not q.exists():
+            break
+        bag = open_bag(q)
+        rid, k = _part_of(bag)
+        if rid != run_id or k != n:
+            raise BagError(f'{q}: expected part {n} of run {run_id}, but it holds part {k} of '
+                           f'run {rid}')
+        parts.append(bag)
+        n += 1
+    later = sorted(x.name for x in first.path.parent.glob(f'{first.path.stem}{PART_SUFFIX}*'
+                                                             f'{first.path.suffix}')
+                   if x.name not in {b.path.name for b in parts})
+    if later:
+        raise BagError(f'{first.path.parent / later[0]}: a part of run {run_id} after a missing '
+                       f'one ({part_path(first.path, n).name} is not there)')
+    run = RunBags(run_id or first.path.stem, parts)
+    fp = faults_path(first.path)
+    if fp.exists():
+        try:
+            doc = json.loads(fp.read_text(encoding='utf-8'))
+            faults = doc['faults']
+            if not isinstance(faults, list) or not all(isinstance(f, dict) for f in faults):
+                raise TypeError
+        except (OSError, ValueError, KeyError, TypeError):
+            raise BagError(f'{fp}: not a fault log of run_stack.sh (expected JSON with a list '
+                           '"faults")') from None
+        run.faults = faults
+    for b in parts:
+        run.notes += b.notes
+    return run

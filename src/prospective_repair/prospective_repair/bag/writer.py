@@ -344,6 +344,10 @@ class BagWriter:
         else:
             self.pending += 1
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """An MCAP metadata record (written to the file at once, outside the chunks)."""
+        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     def _chunk_written(self) -> None:
         self.chunks += 1
         self.pending = 0
