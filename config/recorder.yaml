@@ -16,7 +16,9 @@ recorder:
     compression: zstd         # zstd, lz4 or none (rosbag2's zstd_fast preset compresses too)
     flush_period: 1.0         # s: a chunk that is not full is written after this long anyway,
                               #   so a SIGKILL also loses at most this much time of messages
-    queue_depth: 10000        # messages each subscription queues (reliable, KEEP_LAST)
+    queue_depth: 0            # 0 = KEEP_ALL subscriptions (nothing dropped on this side);
+                              #   N = KEEP_LAST N
+    max_queue_mb: 256.0       # MiB taken but not yet written (disk behind) before it pauses taking
     overwrite: false          # false: refuse to start if the bag file exists
     drain_time: 0.3           # s of quiet on SIGINT/SIGTERM before the bag is finished (max 1 s)
     log_period: 10.0          # s between progress lines (0 = none)

@@ -6,6 +6,7 @@
 #   launch_scripts/run_stack.sh [--map F] [--curriculum F] [--seed N] [--trial N] [--learning F]
 #                               [--episodes N] [--out DIR] [--domain-id N]
 #                               [--bag FILE | --no-record] [--cpu N | --no-pin]
+#                               [--max-restarts N] [--checkpoint-every N]
 # The recorder (issue 5) records every topic to bags/run_YYYY_MM_DD-HH_MM_SS.mcap (or --bag
 # FILE, which must not exist yet); --no-record runs without it. Sim, learner and recorder start
 # first, the teacher once the recorder logs that it matched their publishers; at the end the
@@ -20,12 +21,21 @@
 # Defaults: the paper map, config/curriculum/paper.yaml, seed 0, trial 0, config/learning.yaml,
 # the curriculum's episode budget, --out results/ros_stack. The per-episode rewards equal
 # `prospective-experiment --method prospective --trials 1` with the same seed and inputs.
+# Supervision: a node that dies before the curriculum is done (SIGKILL, a crash) is restarted,
+# at most --max-restarts times each (default 3), with the reason in the log and in
+# --out/faults.json (also beside the bag as NAME.faults.json): the learner from its checkpoint
+# (--out/learner.ckpt, every --checkpoint-every episodes, default 10), the teacher from its
+# journal (--out/teacher.ckpt), the simulator from its state file (--out/sim.state; the cut
+# episode starts again), the recorder into the next file of the run (NAME.part1.mcap, ...).
+# The summary says what each fault cost and whether the bag is complete. Two runs at once:
+# each takes its own domain id, its own --out (results/ros_stack-2, ... while the default one
+# is in use) and, unless --cpu is given, a core for its pair that no other run's pair holds.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 HERE="$ROOT/launch_scripts"
-OUT="$ROOT/results/ros_stack"
+OUT=""
 MAP=""; CURRICULUM=""; LEARNING=""; SEED=0; TRIAL=0; EPISODES=""; DOMAIN=""
-RECORD=1; BAG=""; PIN=1; CPU=""
+RECORD=1; BAG=""; PIN=1; CPU=""; MAX_RESTARTS=3; CK_EVERY=10
 while [ $# -gt 0 ]; do
   case "$1" in
     --map) MAP="$2"; shift 2 ;;
@@ -40,42 +50,81 @@ while [ $# -gt 0 ]; do
     --no-record) RECORD=0; shift ;;
     --cpu) CPU="$2"; shift 2 ;;
     --no-pin) PIN=0; shift ;;
-    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --max-restarts) MAX_RESTARTS="$2"; shift 2 ;;
+    --checkpoint-every) CK_EVERY="$2"; shift 2 ;;
+    -h|--help) sed -n '2,32p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 for f in "$MAP" "$CURRICULUM" "$LEARNING"; do
   if [ -n "$f" ] && [ ! -f "$f" ]; then echo "run_stack.sh: no such file: $f" >&2; exit 2; fi
 done
-if [ "$RECORD" = 1 ]; then
-  if [ -z "$BAG" ]; then  # the recorder's default run id; -2, -3, ... if that one is taken
-    BAG="$ROOT/bags/run_$(date +%Y_%m_%d-%H_%M_%S)"; n=1; b="$BAG"
-    while [ -e "$b.mcap" ]; do n=$((n + 1)); b="$BAG-$n"; done
-    BAG="$b.mcap"
-  fi
-  BAG="$(realpath -m "$BAG")"
-  if [ -e "$BAG" ]; then
-    echo "run_stack.sh: the bag $BAG exists already (give another --bag, or remove it)" >&2
-    exit 2
-  fi
-  mkdir -p "$(dirname "$BAG")"
-elif [ -n "$BAG" ]; then
+for v in "$MAX_RESTARTS" "$CK_EVERY"; do
+  [[ "$v" =~ ^[0-9]+$ ]] || { echo "run_stack.sh: --max-restarts and --checkpoint-every take" \
+    "a whole number (got '$v')" >&2; exit 2; }
+done
+if [ "$RECORD" = 0 ] && [ -n "$BAG" ]; then
   echo "run_stack.sh: --bag and --no-record exclude each other" >&2; exit 2
 fi
 [ -n "${PROSPECTIVE_REPAIR_SETUP_DONE:-}" ] || "$HERE/setup.sh" >&2
 export PROSPECTIVE_REPAIR_SETUP_DONE=1
+PY="$ROOT/.venv/bin/python"
 MAP="$(realpath "${MAP:-$ROOT/config/maps/paper_30x30.txt}")"
 CURRICULUM="$(realpath "${CURRICULUM:-$ROOT/config/curriculum/paper.yaml}")"
 LEARNING="$(realpath "${LEARNING:-$ROOT/config/learning.yaml}")"
-mkdir -p "$OUT"
+
+# The output folder is held with a lock for the whole run (fd 8): a second run at once takes
+# the next free default folder, or refuses an --out that another run holds.
+take_out() {  # take_out DIR: 0 if this run now holds DIR
+  if mkdir -p "$1" && exec 8>"$1/.run_stack.lock" && flock -n 8; then return 0; fi
+  exec 8>&-; return 1
+}
+if [ -z "$OUT" ]; then
+  base="$ROOT/results/ros_stack"; OUT="$base"; n=1
+  until take_out "$OUT"; do
+    n=$((n + 1)); OUT="$base-$n"
+    [ "$n" -le 50 ] || { echo "run_stack.sh: 50 runs hold $base-*" >&2; exit 1; }
+  done
+  [ "$n" = 1 ] || echo "run_stack.sh: $base is in use by another run; results in $OUT" >&2
+elif ! take_out "$OUT"; then
+  echo "run_stack.sh: another run_stack.sh is using --out $OUT (give another --out)" >&2; exit 2
+fi
 OUT="$(realpath "$OUT")"
+RUN_ID=""; FAULTS_BAG=""
+if [ "$RECORD" = 1 ]; then
+  # The bag's name is taken by creating the file (O_EXCL), so two runs never pick one name.
+  if [ -z "$BAG" ]; then  # the recorder's default run id; -2, -3, ... if that one is taken
+    mkdir -p "$ROOT/bags"
+    stem="$ROOT/bags/run_$(date +%Y_%m_%d-%H_%M_%S)"; n=1; BAG="$stem.mcap"
+    until ( set -C; : > "$BAG" ) 2>/dev/null; do n=$((n + 1)); BAG="$stem-$n.mcap"; done
+  else
+    BAG="$(realpath -m "$BAG")"
+    mkdir -p "$(dirname "$BAG")"
+    if ! ( set -C; : > "$BAG" ) 2>/dev/null; then
+      echo "run_stack.sh: the bag $BAG exists already (give another --bag, or remove it)" >&2
+      exit 2
+    fi
+  fi
+  RUN_ID="$(basename "$BAG" .mcap)"
+  FAULTS_BAG="$(dirname "$BAG")/$RUN_ID.faults.json"
+  rm -f "$FAULTS_BAG"
+fi
 
 # Placement (see the top): the lock-step pair on one core, the teacher and recorder elsewhere.
+# Without --cpu, the pair takes the first allowed core that no other run's pair holds (a lock
+# in /tmp/prospective_repair_cpus, fd 7), else the first allowed core.
 LOCKSTEP_CPUS=""; OTHER_CPUS=""
 if [ "$PIN" = 1 ]; then
-  allowed=$("$ROOT/.venv/bin/python" -c \
-    'import os; print(" ".join(map(str, sorted(os.sched_getaffinity(0)))))')
-  CPU="${CPU:-${allowed%% *}}"
+  allowed=$("$PY" -c 'import os; print(" ".join(map(str, sorted(os.sched_getaffinity(0)))))')
+  if [ -z "$CPU" ]; then
+    mkdir -p /tmp/prospective_repair_cpus
+    for c in $allowed; do
+      exec 7>"/tmp/prospective_repair_cpus/$c.lock"
+      if flock -n 7; then CPU=$c; break; fi
+      exec 7>&-
+    done
+    CPU="${CPU:-${allowed%% *}}"
+  fi
   if ! [[ "$CPU" =~ ^[0-9]+$ ]]; then
     echo "run_stack.sh: --cpu takes one CPU number (got '$CPU'); the pair shares that core" >&2
     exit 2
@@ -89,7 +138,9 @@ elif [ -n "$CPU" ]; then
   echo "run_stack.sh: --cpu and --no-pin exclude each other" >&2; exit 2
 fi
 export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$ROOT/config/fastdds_profile.xml}"
-rm -f "$OUT/teacher.json" "$OUT/learner.json" "$OUT/sim.json" "$OUT/pids"
+rm -f "$OUT"/teacher.json "$OUT"/learner.json "$OUT"/sim.json "$OUT"/pids "$OUT"/faults.json \
+  "$OUT"/sim.state "$OUT"/learner.ckpt "$OUT"/learner.ckpt.prev "$OUT"/teacher.ckpt \
+  "$OUT"/*.log
 
 # A domain id no other run holds: the same lock files as prospective_repair.nodes.common.
 LOCKS=/tmp/prospective_repair_domains
@@ -104,7 +155,71 @@ if [ -z "$DOMAIN" ]; then
 fi
 export ROS_DOMAIN_ID="$DOMAIN" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-PIDS=(); REC=""; REC_RC=""
+# -- the nodes ----------------------------------------------------------------------------------
+declare -A PID=() RESTARTS=() LOG=()
+NODES=(gridworld_sim learner teacher)
+SUPERVISED=(gridworld_sim learner teacher)
+[ "$RECORD" = 0 ] || SUPERVISED+=(recorder)
+PART=0; REC_RC=""
+common=(--seed "$SEED" --trial "$TRIAL" --out "$OUT" --domain-id "$DOMAIN")
+lockstep_pin=(); other_pin=(); rec_pin=()
+if [ -n "$LOCKSTEP_CPUS" ]; then
+  lockstep_pin=(--cpus "$LOCKSTEP_CPUS"); other_pin=(--cpus "$OTHER_CPUS")
+  rec_pin=(-p "cpus:=$OTHER_CPUS")
+fi
+log_of() {  # the log of a node's n-th restart: sim.log, then sim.1.log, ...
+  if [ "$2" = 0 ]; then echo "$OUT/$1.log"; else echo "$OUT/$1.$2.log"; fi
+}
+start_node() {  # start_node NAME RESUME(0/1): start (or restart) one node, note its pid
+  local name=$1 resume=$2 n=${RESTARTS[$1]:-0} log extra args
+  case "$name" in
+    gridworld_sim)
+      log=$(log_of sim "$n")
+      extra=(-p "state_file:=$OUT/sim.state")
+      [ "$resume" = 0 ] || extra+=(-p resume:=true)
+      # (the recorder's subscriptions first, so that it misses none of a new one's messages)
+      [ "$RECORD" = 0 ] || extra+=(-p wait_for_subscriber:=recorder_tap)
+      "$HERE/run_sim.sh" --map "$MAP" --curriculum "$CURRICULUM" --learning "$LEARNING" \
+        "${common[@]}" "${lockstep_pin[@]}" -- "${extra[@]}" >"$log" 2>&1 & ;;
+    learner)
+      log=$(log_of learner "$n")
+      extra=(--checkpoint "$OUT/learner.ckpt" --checkpoint-every "$CK_EVERY")
+      # Resume only from a checkpoint there is: a learner killed before its first one starts
+      # afresh (the simulator's observations tell it where the run is).
+      if [ "$resume" = 1 ] && { [ -s "$OUT/learner.ckpt" ] || [ -s "$OUT/learner.ckpt.prev" ]; }
+      then extra+=(--resume); fi
+      [ "$RECORD" = 0 ] || extra+=(-- -p wait_for_subscriber:=recorder_tap)
+      "$HERE/run_learner.sh" --learning "$LEARNING" "${common[@]}" "${lockstep_pin[@]}" \
+        "${extra[@]}" >"$log" 2>&1 & ;;
+    teacher)
+      log=$(log_of teacher "$n")
+      args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}" "${other_pin[@]}")
+      [ -z "$EPISODES" ] || args+=(--episodes "$EPISODES")
+      extra=(-p "checkpoint_path:=$OUT/teacher.ckpt")
+      [ "$resume" = 0 ] || extra+=(-p resume:=true)
+      [ "$RECORD" = 0 ] || extra+=(-p wait_for_subscriber:=recorder_tap)
+      "$HERE/run_teacher.sh" "${args[@]}" -- "${extra[@]}" \
+        > >(tee -a "$OUT/summary.txt") 2> >(tee "$log" >&2) & ;;
+    recorder)
+      local out="$BAG"
+      log="$OUT/recorder.log"
+      if [ "$PART" -gt 0 ]; then
+        out="$(dirname "$BAG")/$RUN_ID.part$PART.mcap"; log="$OUT/recorder.part$PART.log"
+      fi
+      local cmd=("$ROOT/.venv/bin/recorder")
+      [ -x "${cmd[0]}" ] || cmd=("$PY" -m prospective_repair.nodes.recorder)
+      extra=(-p "output:=$out" -p "run_id:=$RUN_ID" -p "part:=$PART")
+      # (part 0's file was created empty above, to take its name)
+      [ "$PART" -gt 0 ] || extra+=(-p overwrite:=true)
+      "${cmd[@]}" --ros-args --params-file "$ROOT/config/recorder.yaml" "${extra[@]}" \
+        -p "ready_topics:=observation,action,episode_stats,learner_events" "${rec_pin[@]}" \
+        >"$log" 2>&1 & ;;
+  esac
+  PID[$name]=$!; LOG[$name]=$log
+  local line="" k
+  for k in "${SUPERVISED[@]}"; do [ -z "${PID[$k]:-}" ] || line+="$k ${PID[$k]} "; done
+  echo "${line% }" > "$OUT/pids"
+}
 stop_pid() {  # SIGTERM one pid, give it $2 tenths of a second, then SIGKILL; reap it
   local pid=$1 t
   for t in $(seq "$2"); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
@@ -114,61 +229,79 @@ stop_pid() {  # SIGTERM one pid, give it $2 tenths of a second, then SIGKILL; re
   fi
 }
 stop_all() {  # SIGTERM each node by pid, give it 10 s to write its results, then SIGKILL;
-  local pid   # then the recorder (SIGTERM, so it writes the MCAP summary; 15 s)
-  for pid in "${PIDS[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
-  for pid in "${PIDS[@]}"; do stop_pid "$pid" 100; wait "$pid" 2>/dev/null || true; done
-  PIDS=()
-  if [ -n "$REC" ]; then
-    kill -TERM "$REC" 2>/dev/null || true
-    stop_pid "$REC" 150
-    REC_RC=0; wait "$REC" 2>/dev/null || REC_RC=$?
-    REC=""
+  local name pid  # then the recorder (SIGTERM, so it writes the MCAP summary; 15 s)
+  for name in "${NODES[@]}"; do
+    pid=${PID[$name]:-}; [ -z "$pid" ] || kill -TERM "$pid" 2>/dev/null || true
+  done
+  for name in "${NODES[@]}"; do
+    pid=${PID[$name]:-}; [ -n "$pid" ] || continue
+    stop_pid "$pid" 100; wait "$pid" 2>/dev/null || true; PID[$name]=""
+  done
+  pid=${PID[recorder]:-}
+  if [ -n "$pid" ]; then
+    kill -TERM "$pid" 2>/dev/null || true
+    stop_pid "$pid" 150
+    REC_RC=0; wait "$pid" 2>/dev/null || REC_RC=$?
+    PID[recorder]=""
   fi
 }
 trap 'stop_all' EXIT
 trap 'echo "run_stack.sh: interrupted" >&2; exit 130' INT TERM
 
+# -- faults ---------------------------------------------------------------------------------------
+restart_after() {  # restart_after NAME PID WAIT_STATUS: log why it died, restart it (bounded)
+  local name=$1 pid=$2 rc=$3 noticed reason n part_file=""
+  noticed=$(date +%s%N)
+  if [ "$rc" -gt 128 ]; then
+    reason="killed by signal $((rc - 128)) (SIG$(kill -l $((rc - 128)) 2>/dev/null || echo '?'))"
+  else
+    reason="exited with code $rc"
+  fi
+  n=${RESTARTS[$name]:-0}
+  echo "run_stack.sh: $name (pid $pid) $reason; its log: ${LOG[$name]}" >&2
+  tail -n 3 "${LOG[$name]}" >&2 2>/dev/null || true
+  if [ "$n" -ge "$MAX_RESTARTS" ]; then
+    echo "run_stack.sh: $name died $((n + 1)) times (--max-restarts $MAX_RESTARTS); giving up" >&2
+    PID[$name]=""
+    "$PY" -m prospective_repair.cli.run_summary fault "$OUT/faults.json" "$FAULTS_BAG" \
+      "$name" "$pid" "$reason; not restarted" "$noticed" "" "" ""
+    exit 1
+  fi
+  RESTARTS[$name]=$((n + 1))
+  if [ "$name" = recorder ]; then PART=$((PART + 1)); part_file="$RUN_ID.part$PART.mcap"; fi
+  start_node "$name" 1
+  echo "run_stack.sh: restarted $name (restart $((n + 1)) of at most $MAX_RESTARTS) as pid" \
+    "${PID[$name]}${part_file:+, recording into $part_file}" >&2
+  "$PY" -m prospective_repair.cli.run_summary fault "$OUT/faults.json" "$FAULTS_BAG" "$name" \
+    "$pid" "$reason" "$noticed" "$(date +%s%N)" "${PID[$name]}" "$part_file"
+}
+
 echo "run_stack.sh: ROS_DOMAIN_ID=$DOMAIN; map $MAP; curriculum $CURRICULUM; seed $SEED;" \
   "logs and results in $OUT" >&2
+[ -z "$LOCKSTEP_CPUS" ] || echo "run_stack.sh: gridworld_sim and learner on CPU" \
+  "$LOCKSTEP_CPUS, teacher and recorder on $OTHER_CPUS" >&2
+: > "$OUT/summary.txt"
 start=$(date +%s.%N)
-common=(--seed "$SEED" --trial "$TRIAL" --out "$OUT" --domain-id "$DOMAIN")
-lockstep_pin=(); other_pin=(); rec_pin=()
-if [ -n "$LOCKSTEP_CPUS" ]; then
-  lockstep_pin=(--cpus "$LOCKSTEP_CPUS"); other_pin=(--cpus "$OTHER_CPUS")
-  rec_pin=(-p "cpus:=$OTHER_CPUS")
-  echo "run_stack.sh: gridworld_sim and learner on CPU $LOCKSTEP_CPUS, teacher and recorder" \
-    "on $OTHER_CPUS" >&2
-fi
-if [ "$RECORD" = 1 ]; then  # not in PIDS: stopped after the nodes
-  rec_cmd=("$ROOT/.venv/bin/recorder")
-  [ -x "${rec_cmd[0]}" ] || rec_cmd=("$ROOT/.venv/bin/python" -m prospective_repair.nodes.recorder)
-  "${rec_cmd[@]}" --ros-args --params-file "$ROOT/config/recorder.yaml" -p "output:=$BAG" \
-    -p "ready_topics:=observation,action,episode_stats,learner_events" "${rec_pin[@]}" \
-    >"$OUT/recorder.log" 2>&1 &
-  REC=$!
+if [ "$RECORD" = 1 ]; then  # stopped after the nodes
+  start_node recorder 0
   echo "run_stack.sh: recording to $BAG" >&2
 fi
-"$HERE/run_sim.sh" --map "$MAP" --curriculum "$CURRICULUM" --learning "$LEARNING" \
-  "${common[@]}" "${lockstep_pin[@]}" >"$OUT/sim.log" 2>&1 &
-SIM=$!; PIDS+=("$SIM")
-"$HERE/run_learner.sh" --learning "$LEARNING" "${common[@]}" "${lockstep_pin[@]}" \
-  >"$OUT/learner.log" 2>&1 &
-LEARNER=$!; PIDS+=("$LEARNER")
-echo "gridworld_sim $SIM learner $LEARNER${REC:+ recorder $REC}" > "$OUT/pids"
+start_node gridworld_sim 0
+start_node learner 0
 # The run starts with the teacher's first command: start it once the recorder has matched the
 # simulator's and the learner's publishers (it logs 'ready:'; a message published before that
 # would not reach the bag), then 0.5 s more for the publishers' side of the match. Without a
 # recorder: 2 s, for the simulator and the learner to find each other.
-if [ -n "$REC" ]; then
+if [ "$RECORD" = 1 ]; then
   for _ in $(seq 600); do  # at most 60 s
     grep -q '\] \[recorder\]: ready:' "$OUT/recorder.log" 2>/dev/null && break
-    kill -0 "$REC" 2>/dev/null || break
+    kill -0 "${PID[recorder]}" 2>/dev/null || break
     sleep 0.1
   done
-  if ! kill -0 "$REC" 2>/dev/null; then
+  if ! kill -0 "${PID[recorder]}" 2>/dev/null; then
     echo "run_stack.sh: the recorder exited early; its log: $OUT/recorder.log" >&2
     tail -n 5 "$OUT/recorder.log" >&2 || true
-    REC=""; exit 1
+    PID[recorder]=""; exit 1
   fi
   grep -q '\] \[recorder\]: ready:' "$OUT/recorder.log" \
     || echo "run_stack.sh: the recorder has not matched every publisher after 60 s; going on" >&2
@@ -176,66 +309,42 @@ if [ -n "$REC" ]; then
 else
   sleep 2
 fi
-teacher_args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}" "${other_pin[@]}")
-[ -z "$EPISODES" ] || teacher_args+=(--episodes "$EPISODES")
-"$HERE/run_teacher.sh" "${teacher_args[@]}" \
-  > >(tee "$OUT/summary.txt") 2> >(tee "$OUT/teacher.log" >&2) &
-TEACHER=$!; PIDS+=("$TEACHER")
-echo "gridworld_sim $SIM learner $LEARNER teacher $TEACHER${REC:+ recorder $REC}" > "$OUT/pids"
+start_node teacher 0
 
-# Wait for the teacher to finish the curriculum; fail if a node dies first.
-while kill -0 "$TEACHER" 2>/dev/null; do
-  for pid in "$SIM" "$LEARNER"; do
-    if ! kill -0 "$pid" 2>/dev/null; then
-      name=$([ "$pid" = "$SIM" ] && echo gridworld_sim || echo learner)
-      echo "run_stack.sh: $name (pid $pid) exited early; its log: $OUT/$name.log" >&2
-      tail -n 20 "$OUT/$name.log" >&2 || true
-      exit 1
+# Supervise until the teacher has spent the budget (it exits 0 after writing teacher.json).
+while :; do
+  for name in "${SUPERVISED[@]}"; do
+    pid=${PID[$name]}
+    kill -0 "$pid" 2>/dev/null && continue
+    rc=0; wait "$pid" 2>/dev/null || rc=$?
+    if [ "$name" = teacher ] && [ "$rc" = 0 ] && [ -f "$OUT/teacher.json" ]; then
+      PID[teacher]=""; break 2
     fi
+    restart_after "$name" "$pid" "$rc"
   done
-  if [ -n "$REC" ] && ! kill -0 "$REC" 2>/dev/null; then
-    echo "run_stack.sh: the recorder (pid $REC) exited early; its log: $OUT/recorder.log" >&2
-    tail -n 5 "$OUT/recorder.log" >&2 || true
-    exit 1
-  fi
   sleep 0.5
 done
-rc=0; wait "$TEACHER" || rc=$?
-if [ "$rc" -ne 0 ]; then
-  echo "run_stack.sh: the teacher exited with $rc; its log: $OUT/teacher.log" >&2
-  exit "$rc"
-fi
 stop_all
 end=$(date +%s.%N)
 WALL="$(awk -v a="$start" -v b="$end" 'BEGIN {printf "%.1f", b - a}')"
-status=0
-"$ROOT/.venv/bin/python" - "$OUT" "$WALL" <<'EOF' || status=$?
-import json, sys
-from pathlib import Path
-out, wall = Path(sys.argv[1]), float(sys.argv[2])
-t = json.loads((out / 'teacher.json').read_text())
-sim = json.loads((out / 'sim.json').read_text()) if (out / 'sim.json').exists() else {}
-lr = json.loads((out / 'learner.json').read_text()) if (out / 'learner.json').exists() else {}
-conts = (lr.get('summary') or {}).get('contingencies', [])
-print(f"contingencies: {len(conts)}" + ''.join(
-    f"\n  #{c['index']}: trigger {c['trigger']} rejects {c['reject_value']}, measured "
-    f"{c['measured_steps']} steps to restore" for c in conts))
-print(f"transport: {sim.get('steps', '?')} steps, {lr.get('observations', '?')} observations, "
-      f"sequence gaps {lr.get('gaps', '?')} ({lr.get('missing_observations', '?')} missing), "
-      f"repeats {lr.get('duplicates', '?')}, re-sent {sim.get('resent_observations', '?')}")
-print(f"wall time {wall:.1f} s for {t['agent_steps']} agent steps "
-      f"({t['agent_steps'] / max(wall, 1e-9):.0f} steps/s overall); results in {out}")
-ok = t['episodes'] == t['budget'] and lr.get('gaps', 1) == 0
-sys.exit(0 if ok else 1)
-EOF
+rec_ok=1
 if [ "$RECORD" = 1 ]; then
-  tail -n 1 "$OUT/recorder.log" >&2 || true
+  last_log="$OUT/recorder.log"; [ "$PART" = 0 ] || last_log="$OUT/recorder.part$PART.log"
+  tail -n 1 "$last_log" >&2 || true
   if [ "$REC_RC" != 0 ]; then
-    echo "run_stack.sh: the recorder exited with $REC_RC; its log: $OUT/recorder.log" >&2
-    exit 1
+    echo "run_stack.sh: the recorder exited with $REC_RC; its log: $last_log" >&2
+    rec_ok=0
   fi
+fi
+set +e
+"$PY" -m prospective_repair.cli.run_summary summary "$OUT" "$WALL" "${BAG:-}" "$rec_ok" \
+  | tee -a "$OUT/summary.txt"
+status=${PIPESTATUS[0]}
+set -e
+if [ "$RECORD" = 1 ]; then
+  [ "$rec_ok" = 1 ] || exit 1
   an=("$ROOT/.venv/bin/prospective-analyze")
-  [ -x "${an[0]}" ] || an=("$ROOT/.venv/bin/python" -m prospective_repair.bag.analyze)
+  [ -x "${an[0]}" ] || an=("$PY" -m prospective_repair.bag.analyze)
   arc=0
   "${an[@]}" "$BAG" --out "$OUT/learning_curve_bag.png" | tee "$OUT/bag_summary.txt" \
     || arc=$?

@@ -24,6 +24,7 @@ import yaml
 
 from prospective_repair.bag import BagError, PROJECT_TOPICS
 from prospective_repair.bag import analyze
+from prospective_repair.bag.completeness import CHECKED
 from prospective_repair.bag.reader import open_bag
 from prospective_repair.core.config import ConfigError
 from prospective_repair.nodes import common
@@ -329,7 +330,122 @@ def test_recorder_with_the_real_nodes_drops_nothing(small_inputs, procs, tmp_pat
     summary = analyze.summarize(run)
     assert [s['first_episode'] for s in summary['stages']] == t_j['stage_starts']
     log = (tmp_path / 'rec.log').read_text()
-    assert 'stopping on SIGINT' in log and 'lost' not in log
+    assert 'stopping on SIGINT' in log and 'the middleware reported 0 lost' in log
+    assert 'message(s) lost' not in log
+    assert analyze.read_run(bag_path).completeness['complete']
+
+
+def stalled_run(inp: dict, procs, tmp_path: Path, domain: int, name: str, *node_params: str):
+    """The real nodes on the two-door map (60 episodes), their whole run made while the
+    recorder is stopped (SIGSTOP: a recorder that gets no CPU, or whose disk stalls, takes
+    nothing); it is let go (SIGCONT) once the teacher is done. Returns the bag, the recorder's
+    log and the simulator's report."""
+    env = ros_env(domain)
+    out = tmp_path / name
+    args = ['--seed', '0', '--domain-id', str(domain), '--out', str(out)]
+    extra = ['--', *sum((['-p', p] for p in node_params), [])] if node_params else []
+    bag_path = tmp_path / f'{name}.mcap'
+    rec = procs.start(recorder_cmd(bag_path, 'log_period:=0.0',
+                                   'ready_topics:=observation,action,episode_stats,'
+                                   'learner_events'), tmp_path / f'{name}_rec.log', env)
+    sim = procs.start([str(SCRIPTS / 'run_sim.sh'), '--map', str(inp['map']), '--curriculum',
+                       str(inp['curriculum']), '--learning', str(inp['learning']), *args,
+                       *extra], tmp_path / f'{name}_sim.log', env)
+    learner = procs.start([str(SCRIPTS / 'run_learner.sh'), '--learning', str(inp['learning']),
+                           *args, *extra], tmp_path / f'{name}_learner.log', env)
+    wait_for(lambda: '[recorder]: ready:' in (tmp_path / f'{name}_rec.log').read_text(), 60,
+             'the recorder to match the publishers')
+    time.sleep(0.5)
+    rec.send_signal(signal.SIGSTOP)
+    try:
+        teacher = procs.start([str(SCRIPTS / 'run_teacher.sh'), '--map', str(inp['map']),
+                               '--curriculum', str(inp['curriculum']), '--episodes', '60',
+                               *args, '--', '-p', 'exit_when_done:=false'],
+                              tmp_path / f'{name}_teacher.log', env)
+        wait_for(lambda: (out / 'teacher.json').exists() or teacher.poll() is not None, 90,
+                 'the teacher to finish the 60 episodes')
+    finally:
+        rec.send_signal(signal.SIGCONT)
+    time.sleep(2.0)  # the recorder discovers the teacher it has not seen yet
+    # Stopped with SIGINT, each node waits until every subscriber acknowledged what it sent
+    # (the recorder is repaired from the publishers' history at their next heartbeat).
+    for p in (teacher, sim, learner):
+        assert procs.stop(p, signal.SIGINT) == 0
+    assert procs.stop(rec, signal.SIGINT) == 0
+    return bag_path, (tmp_path / f'{name}_rec.log').read_text(), \
+        json.loads((out / 'sim.json').read_text())
+
+
+@pytest.mark.flaky(reruns=1)
+def test_a_stalled_recorder_loses_nothing_and_a_loss_is_reported(small_inputs, procs, tmp_path):
+    """The publishers keep what the recorder has not acknowledged (the lock-step ones a deep
+    history, LOCKSTEP_DEPTH), so a recorder stopped for a whole run still records all of it.
+    With the old depth of 100 the same stall loses observations and actions: the recorder logs
+    what the middleware reports lost, and the completeness check names the missing ranges."""
+    with reserved_domain(6) as domain:
+        bag, log, sim = stalled_run(small_inputs, procs, tmp_path, domain, 'deep')
+        rep = analyze.read_run(bag).completeness
+        assert rep['complete'], rep
+        assert rep['topics']['observation']['present'] == sim['last_seq'] + 1 > 1000
+        # (world_markers keep only their latest message, a snapshot: what the stall skipped
+        # of them is reported lost, and is not part of a complete run)
+        assert not [t for t in CHECKED if f'message(s) lost on /{t} ' in log], log[-3000:]
+
+        bag, log, sim = stalled_run(small_inputs, procs, tmp_path, domain, 'shallow',
+                                    'lockstep_depth:=100')
+    rep = analyze.read_run(bag).completeness
+    obs = rep['topics']['observation']
+    assert not rep['complete'] and obs['missing'] > 0 and obs['unexplained'] == obs['missing']
+    assert obs['present'] + obs['missing'] == sim['last_seq'] + 1
+    assert 'message(s) lost on /observation' in log
+    reported = int(log.split('the middleware reported ')[1].split(' lost')[0])
+    assert reported >= obs['missing']  # every lost observation was reported (and actions)
+    meta = open_bag(bag).recording
+    assert meta['finished'] == 'true' and '/observation=' in meta['lost']
+
+
+def test_a_stalled_disk_does_not_stop_the_taking(tmp_path, monkeypatch):
+    """While the disk is slow (every write of the bag file takes 0.2 s), the recorder's
+    executor thread goes on taking messages from the middleware into its queue; once the disk
+    catches up, all of them are in the bag, in order."""
+    from prospective_repair.bag import writer as bw
+    run = fake_run(episodes=20)
+    out = tmp_path / 'slow.mcap'
+    stalled = {'on': False}
+    real_write = bw._FileSink.write
+
+    def slow_write(self, data):
+        if stalled['on']:
+            time.sleep(0.2)
+        return real_write(self, data)
+
+    monkeypatch.setattr(bw._FileSink, 'write', slow_write)
+    with reserved_domain(7) as domain:
+        ros = Ros(domain)
+        try:
+            stack = FakeStack(ros)
+            rec = ros.add(Recorder(context=ros.context, parameter_overrides=[
+                Parameter('output', value=str(out)), Parameter('chunk_size', value=1024),
+                Parameter('flush_period', value=0.0), Parameter('log_period', value=0.0)]))
+            ros.spin_until(stack.matched, 10, 'the recorder to match every publisher')
+            ros.spin_for(0.3)
+            stalled['on'] = True
+            for topic, _, data in run:
+                stack.pubs[topic].publish(data)
+                ros.executor.spin_once(timeout_sec=0.0005)
+            # Every message is taken from the middleware while the disk has written few.
+            ros.spin_until(lambda: rec.taken == len(run), 20, 'the recorder to take everything')
+            assert rec.writer.message_count < len(run) and rec.out.queued_bytes > 0
+            stalled['on'] = False
+            ros.spin_until(lambda: rec.writer.message_count == len(run), 30,
+                           'the writer to catch up')
+            rec.request_stop('the test')
+            ros.spin_until(rec.done.done, 5, 'the recorder to drain')
+            rec.close()
+        finally:
+            ros.close()
+    bag = open_bag(out)
+    assert [(m.topic, m.data) for m in bag.messages()] == [('/' + t, d) for t, _, d in run]
 
 
 def test_sigkill_loses_at_most_the_open_chunk(tmp_path, procs):

@@ -75,6 +75,8 @@ def test_run_stack_records_a_bag_that_prospective_analyze_reads(small_inputs, pr
     assert summary['missing_episodes'] == 0
     assert summary['agent_steps'] == teacher['agent_steps']
     assert summary['curriculum_finished'] is True
+    assert summary['completeness']['complete'], summary['completeness']
+    assert 'bag complete: yes, every observation' in text and 'faults: 0' in text
     # The teacher started once the recorder had matched the lock-step publishers: the bag has
     # every action and observation from the first one on (no start-up race).
     rec_log = (out / 'recorder.log').read_text()

@@ -30,6 +30,7 @@ import math
 import os
 import random
 import re
+import signal
 import struct
 import sys
 from typing import Any
@@ -39,9 +40,11 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import ColorRGBA, Float64MultiArray, Int32MultiArray, MultiArrayDimension
 from std_msgs.msg import MultiArrayLayout, String
 
@@ -55,6 +58,24 @@ from ..core.world import Percept, Watch
 LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+# What the lock-step publishers keep (gridworld_sim's observations, the learner's actions): a
+# deep history, so that a reader that falls behind (the recorder, starved by other load or
+# stopped for a moment) is repaired from it by the middleware instead of losing messages. The
+# lock step itself never needs more than one; the memory is freed as the readers acknowledge.
+# At the fastest measured rate (~17,000 steps/s) 100,000 messages are about 6 s of traffic; a
+# reader that falls further behind loses the oldest, and its middleware reports them lost
+# (the recorder logs that and the bag shows the gap). ``lockstep_depth`` overrides it.
+LOCKSTEP_DEPTH = 100_000
+
+
+def lockstep_pub_qos(depth: int = LOCKSTEP_DEPTH) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+LOCKSTEP_DEPTH_PARAM_DOC = ('history depth of this lock-step publisher: how far a reader (the '
+                            'recorder) may fall behind before it loses messages')
 # The last value is kept for late joiners: the map, markers, the teacher's latest command.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -69,9 +90,10 @@ HISTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 REPORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-# The learner's per-episode event reports: as REPORT_QOS, and the last ones are kept for a
-# teacher that joins late (it needs the report of every episode it decides on).
-EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+# The learner's per-episode event reports: as REPORT_QOS, and the last 1,000 are kept for a
+# teacher that joins late or restarts (it needs the report of every episode it decides on) and
+# for a recorder that restarts.
+EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -759,12 +781,35 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin_until(executor, done, context=None) -> None:
-    """Spin until ``done`` (an rclpy Future) completes or the context shuts down, always with a
-    timeout: in this build ``EventsExecutor.spin()`` without one busy-loops and ignores SIGTERM."""
+def spin_until(executor, done, context=None, stopped=None) -> None:
+    """Spin until ``done`` (an rclpy Future) completes, ``stopped()`` is true or the context shuts
+    down, always with a timeout: in this build ``EventsExecutor.spin()`` without one busy-loops
+    and ignores SIGTERM."""
     ctx = context or rclpy.get_default_context()
-    while ctx.ok() and not done.done():
+    while ctx.ok() and not done.done() and not (stopped and stopped()):
         executor.spin_until_future_complete(done, timeout_sec=SPIN_TIMEOUT_S)
+
+
+def subscribed(node, name: str, publishers) -> bool:
+    """Whether the node called ``name`` subscribes to every one of ``publishers``' topics
+    (True when ``name`` is empty)."""
+    return not name or all(
+        any(i.node_name == name for i in node.get_subscriptions_info_by_topic(p.topic_name))
+        for p in publishers)
+
+
+def wait_acked(node, publishers, seconds: float = 3.0) -> None:
+    """Before a node ends: wait (``seconds`` at most each) until every reliable subscriber
+    acknowledged what ``publishers`` sent, so that a reader that fell behind (the recorder)
+    still gets the last messages from the publishers' history. Nothing to wait for once the
+    context is shut down."""
+    if not node.context.ok():
+        return
+    for pub in publishers:
+        try:
+            pub.wait_for_all_acked(Duration(seconds=seconds))
+        except Exception:  # noqa: BLE001 - a publisher already gone: nothing to wait for
+            pass
 
 
 def run_node(args: list[str] | None, name: str, description: str, params_fn, make_node,
@@ -775,13 +820,25 @@ def run_node(args: list[str] | None, name: str, description: str, params_fn, mak
     code = handle_cli(args, name, description, params_fn)
     if code is not None:
         return code
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM end the spinning and leave the context up, so that ``close`` can still
+    # wait for the subscribers' acknowledgements (``wait_acked``); a second signal shuts the
+    # context down at once.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = []
+
+    def on_signal(signum, _frame) -> None:
+        signals.append(signum)
+        if len(signals) > 1:
+            rclpy.try_shutdown()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     node = None
     try:
         node = make_node()
         executor = make_executor()
         executor.add_node(node)
-        spin_until(executor, node.done)
+        spin_until(executor, node.done, stopped=lambda: bool(signals))
     except refuse as exc:
         rclpy.logging.get_logger(name).fatal(f'refusing to start: {exc}')
         return 2

@@ -16,11 +16,21 @@ come, the last ``episode_stats`` is re-sent. Both waits are logged.
 With ``compiled_steps`` (the default), the steps that do not end an episode are made by
 ``sim_lane.WorldStepLane``, one compiled call from the action's bytes to the observation's, with
 the same checks and results as the Python path, which takes the world back for everything else.
+
+With ``state_file`` set, the simulator keeps its place in that small file (``SimState``: the
+``seq`` and episode of the observation it is about to publish, and whether that episode's
+statistics are out), written through a shared memory map before each observation goes out, so
+it survives a SIGKILL at any moment. Started again with ``resume:=true``, it goes on from there:
+the next observation is ``seq + 1`` (the run's sequence has no gap and no repeat) and the
+episode that was cut restarts from step 0 with its command, which the teacher's latched history
+still holds. The cut episode's steps are repeated; ``sim.json: resumed`` says which.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
+import struct
 import time
 
 from nav_msgs.msg import OccupancyGrid
@@ -74,9 +84,71 @@ PARAMS = [
     Param('compiled_steps', True, 'make the world steps that do not end an episode in one '
           'compiled call (sim_lane): the same results, a fraction of the CPU; false = the '
           'Python path for every step'),
+    Param('lockstep_depth', common.LOCKSTEP_DEPTH, common.LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
+    Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
+          'subscribe to observation and episode_stats before the first observation goes out, '
+          "so that it misses none (run_stack.sh sets it when it records); '' = no wait"),
+    Param('state_file', '', "file where the simulator keeps its place (seq, episode) for a "
+          "restart with resume; '' = none"),
+    Param('resume', False, 'go on from state_file: the next seq, the cut episode restarted '
+          'from step 0 with its command (refuse to start if the file is unusable)'),
     common.CPUS_PARAM,
 ]
 WORLD_SECTIONS = ('world',)
+
+class SimState:
+    """The simulator's place in a run, in a 32-byte file mapped into memory: a magic, then as
+    float64 the ``seq`` and ``episode`` of the latest observation (copied from its bytes before
+    it is published) and 1.0 once that episode's statistics are published. Each write is a
+    store into the shared mapping, which the kernel keeps when the process is killed."""
+
+    MAGIC = b'PRSIMST1'
+    SIZE = 32
+
+    def __init__(self, path: str):
+        self.path = path
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            if os.fstat(fd).st_size != self.SIZE:
+                os.ftruncate(fd, self.SIZE)
+            self.mm = mmap.mmap(fd, self.SIZE)
+        finally:
+            os.close(fd)
+
+    @classmethod
+    def read(cls, path: str) -> tuple[int, int, bool]:
+        """``(seq, episode, stats_out)`` of a state file; ConfigError naming what is wrong."""
+        try:
+            with open(path, 'rb') as fh:
+                blob = fh.read(cls.SIZE + 1)
+        except FileNotFoundError:
+            raise ConfigError(f'state_file {path}: no such file, nothing to resume') from None
+        except OSError as exc:
+            raise ConfigError(f'state_file {path}: cannot read it ({exc.strerror})') from None
+        if len(blob) != cls.SIZE or not blob.startswith(cls.MAGIC):
+            raise ConfigError(f'state_file {path}: not a simulator state file ({len(blob)} '
+                              f'bytes, expected {cls.SIZE} starting with {cls.MAGIC!r})')
+        seq, episode, out = struct.unpack_from('<3d', blob, 8)
+        if not (seq >= 0 and episode >= 0 and seq == int(seq) and episode == int(episode)
+                and out in (0.0, 1.0)):
+            raise ConfigError(f'state_file {path}: damaged (seq {seq}, episode {episode}, '
+                              f'stats flag {out})')
+        return int(seq), int(episode), out == 1.0
+
+    def start(self) -> None:
+        self.mm[0:8] = self.MAGIC
+
+    def note(self, obs: bytes, at: int) -> None:
+        """The observation about to go out: its seq and episode, as its own bytes."""
+        self.mm[8:24] = obs[at:at + 16]
+        self.mm[24:32] = b'\0' * 8
+
+    def stats_out(self) -> None:
+        self.mm[24:32] = struct.pack('<d', 1.0)
+
+    def close(self) -> None:
+        self.mm.close()
+
 
 WAITING_PEERS, WAITING_COMMAND, RUNNING, STOPPED = 'waiting_peers', 'waiting_command', \
     'running', 'stopped'
@@ -125,7 +197,7 @@ class GridworldSim(Node):
         self.step_reward = self.cfg.world.step_reward
         self.stop_at = prm['stop_after_steps'] or float('inf')
         self.obs_pub = self.create_publisher(Float64MultiArray, prm['observation_topic'],
-                                             common.LOCKSTEP_QOS)
+                                             common.lockstep_pub_qos(prm['lockstep_depth']))
         self.stats_pub = self.create_publisher(common.String, prm['stats_topic'],
                                                common.REPORT_QOS)
         self.map_pub = self.create_publisher(OccupancyGrid, prm['map_topic'], common.LATCHED_QOS)
@@ -141,6 +213,24 @@ class GridworldSim(Node):
         self.state = WAITING_PEERS
         self.seq = -1  # sequence number of the last observation published
         self.next_episode = 0
+        self.resumed: dict | None = None
+        if prm['resume']:
+            if not prm['state_file']:
+                raise ConfigError('resume is true but state_file is empty')
+            seq, episode, out = SimState.read(prm['state_file'])
+            self.seq = seq
+            self.next_episode = episode + 1 if out else episode
+            self.world.hidden_state().episode = self.next_episode - 1  # reset() counts on
+            self.resumed = {'state_file': prm['state_file'], 'last_seq': seq,
+                            'episode': self.next_episode, 'cut_episode': not out}
+        self.obs_at = len(self.obs_wire.prefix)  # where an observation's values start
+        self.sim_state: SimState | None = None
+        if prm['state_file']:
+            try:
+                self.sim_state = SimState(prm['state_file'])
+            except OSError as exc:
+                raise ConfigError(f'state_file {prm["state_file"]}: {exc.strerror}') from None
+            self.sim_state.start()
         self.pending: dict[int, Command] = {}  # teacher commands by episode
         self.hand: Command | None = None  # the latest episode -1 command not yet applied
         self.current = Command(-1, 0, prm['buttons_live'], 0, ())  # applied at the last start
@@ -159,6 +249,13 @@ class GridworldSim(Node):
         self.t_warm: tuple[int, float, float, float] | None = None
         self.t_log, self.log_steps = time.monotonic(), 0
         self.t_markers = 0.0
+        if self.resumed is not None:
+            r = self.resumed
+            self.get_logger().warning(
+                f'resumed from {r["state_file"]}: the last observation was seq {r["last_seq"]}; '
+                f'episode {r["episode"]} starts '
+                + ('again from step 0 (it was cut)' if r['cut_episode'] else 'next')
+                + f', at seq {r["last_seq"] + 1}')
         self.map_pub.publish(self._occupancy_grid())
         self.timer = self.create_timer(0.05, self._tick)
         self.get_logger().info(
@@ -208,6 +305,8 @@ class GridworldSim(Node):
         self.obs_bytes = self.obs_wire.encode(common.observation_values(
             self.seq, self.current.stage, self.gmap.width, self.gmap.height, p))
         self.t_sent = time.monotonic()
+        if self.sim_state is not None:
+            self.sim_state.note(self.obs_bytes, self.obs_at)
         self.obs_pub.publish(self.obs_bytes)
 
     def _on_action(self, msg: bytes) -> None:
@@ -226,6 +325,8 @@ class GridworldSim(Node):
                 if n == 1000:
                     self.t_warm = (n, now, time.process_time(), time.thread_time())
                 self.obs_bytes = out
+                if self.sim_state is not None:
+                    self.sim_state.note(out, self.obs_at)
                 self.obs_pub.publish(out)
                 if self.marker_period is not None and now - self.t_markers >= self.marker_period:
                     self._publish_markers()  # reads the world: takes it back from the lane
@@ -295,6 +396,8 @@ class GridworldSim(Node):
             stats['stage_name'] = self.stage_names[cmd.stage]
         self.last_stats_msg = common.json_msg(stats)
         self.stats_pub.publish(self.last_stats_msg)
+        if self.sim_state is not None:
+            self.sim_state.stats_out()
         self.state = WAITING_COMMAND
         self.t_sent = time.monotonic()
         self._try_start_episode()
@@ -330,7 +433,9 @@ class GridworldSim(Node):
         now = time.monotonic()
         if self.state == WAITING_PEERS:
             if self.obs_pub.get_subscription_count() > 0 \
-                    and self.action_sub.get_publisher_count() > 0:
+                    and self.action_sub.get_publisher_count() > 0 \
+                    and common.subscribed(self, self.prm['wait_for_subscriber'],
+                                          (self.obs_pub, self.stats_pub)):
                 self.get_logger().info('learner connected; starting')
                 self.state = WAITING_COMMAND
                 self.t_sent = now
@@ -339,7 +444,9 @@ class GridworldSim(Node):
                 self.t_waiting_log = now
                 self.get_logger().info(f'waiting for a learner (subscriber on '
                                        f'{self.obs_pub.topic_name!r}, publisher on '
-                                       f'{self.action_sub.topic_name!r})')
+                                       f'{self.action_sub.topic_name!r})'
+                                       + (f' and {self.prm["wait_for_subscriber"]}'
+                                          if self.prm['wait_for_subscriber'] else ''))
         elif self.state == RUNNING and now - self.t_sent > self.resend_timeout:
             self.settle()
             self.counts['resent_observations'] += 1
@@ -460,9 +567,12 @@ class GridworldSim(Node):
                 'last_seq': self.seq, 'stepping_wall_s': span,
                 'steps_per_s': n / span if span > 0 else None,
                 'steps_per_s_after_warmup': warm, 'cpu_us_per_step_after_warmup': cpu,
-                'main_thread_cpu_us_per_step_after_warmup': main_cpu}
+                'main_thread_cpu_us_per_step_after_warmup': main_cpu, 'resumed': self.resumed}
 
     def close(self) -> None:
+        common.wait_acked(self, (self.obs_pub, self.stats_pub))
+        if self.sim_state is not None:
+            self.sim_state.close()
         out = self.prm['out_dir']
         if out:
             os.makedirs(out, exist_ok=True)

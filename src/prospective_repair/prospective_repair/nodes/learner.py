@@ -75,6 +75,10 @@ PARAMS = [
     Param('compiled_steps', True, "answer pi's plain steps (the first context) with one "
           'compiled call (learner_lane): the same results, a fraction of the CPU; false = the '
           'Python path for every step'),
+    Param('lockstep_depth', common.LOCKSTEP_DEPTH, common.LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
+    Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
+          'subscribe to action and learner_events before the first action goes out (until '
+          "then observations are left unanswered; the simulator re-sends them); '' = no wait"),
     common.CPUS_PARAM,
 ]
 LEARNING_SECTIONS = ('world', 'q_learning', 'repair')
@@ -106,7 +110,7 @@ class LearnerNode(Node):
                                                 self._on_observation, common.LOCKSTEP_QOS,
                                                 raw=True)
         self.action_pub = self.create_publisher(Int32MultiArray, prm['action_topic'],
-                                                common.LOCKSTEP_QOS)
+                                                common.lockstep_pub_qos(prm['lockstep_depth']))
         self.events_pub = self.create_publisher(String, prm['events_topic'], common.EVENTS_QOS)
         self.policy_pub = self.create_publisher(MarkerArray, prm['policy_topic'],
                                                 common.LATCHED_QOS)
@@ -125,6 +129,7 @@ class LearnerNode(Node):
         self.resumed: dict | None = None
         self.checkpoints = 0
         self.lane: PlainStepLane | None = None  # made with the learner, if compiled_steps
+        self.waiting_for: str | None = prm['wait_for_subscriber'] or None
         if prm['compiled_steps']:
             warm_up()
         if prm['resume']:
@@ -191,6 +196,8 @@ class LearnerNode(Node):
 
     # -- the lock step --------------------------------------------------------------------------
     def _on_observation(self, msg: bytes) -> None:
+        if self.waiting_for is not None and not self._may_answer():
+            return
         n = self.counts['observations'] = self.counts['observations'] + 1
         if n % 1000 == 0:  # CPU marks for the report (process, this thread)
             self.cpu_marks[n > 1000] = (n, time.process_time(), time.thread_time())
@@ -280,6 +287,14 @@ class LearnerNode(Node):
         self.action_pub.publish(self.action_bytes)
         if self.lane is not None:  # (made at the first episode start, after `lane` was read)
             self.lane.arm(self.learner, self.last_seq, self.expect)
+
+    def _may_answer(self) -> bool:
+        """Whether ``wait_for_subscriber`` subscribes to the actions and reports yet."""
+        if common.subscribed(self, self.waiting_for, (self.action_pub, self.events_pub)):
+            self.get_logger().info(f'{self.waiting_for} subscribes: answering from now on')
+            self.waiting_for = None
+            return True
+        return False
 
     def _take_back(self) -> None:
         """The Python path is next: take the state back from the compiled lane."""
@@ -407,6 +422,7 @@ class LearnerNode(Node):
                 'main_thread_cpu_us_per_observation_after_warmup': (last[2] - first[2]) / n * 1e6}
 
     def close(self) -> None:
+        common.wait_acked(self, (self.action_pub, self.events_pub))
         self.save_checkpoint()
         out = self.prm['out_dir']
         if not out:

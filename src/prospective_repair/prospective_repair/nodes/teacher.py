@@ -10,16 +10,28 @@ draw their doors from the trial's door stream (``seeding.DOORS``).
 
 When the episode budget is spent it writes ``teacher.json`` (per-episode reward, steps,
 success and stage; stage starts; events) to ``out_dir``, prints a per-stage summary and exits.
+
+Checkpoint (``checkpoint_path``): a journal, one JSON line per decided episode (its steps,
+success, reward, stage, the doors its command closed and the learner's events) after a header
+line naming the run (seed, trial, curriculum, map, budget). Each line is appended with one
+``write`` before the next command goes out, so a teacher killed at any moment leaves every
+decision it published. With ``resume:=true`` a new teacher replays the journal through
+``Teacher.record`` and the door draws in the order the live teacher made them, which rebuilds
+its stage, episode and history exactly (each line's stage and doors are checked against the
+replay), then sends the command of the next episode again. A last line cut short by the kill
+is dropped with a warning (that episode is decided again: the simulator re-sends its
+statistics and the learner's report is latched); anything else wrong with the file is refused
+with one line naming the file, line and what is wrong (exit code 2).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
 
 import numpy as np
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray, String
@@ -55,8 +67,19 @@ PARAMS = [
     Param('events_topic', 'learner_events', 'learner event reports in (String, JSON, one per '
           'episode)'),
     Param('status_topic', 'curriculum_status', 'current stage out (String, JSON, latched)'),
+    Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
+          'subscribe to command and curriculum_status before the first command goes out, so '
+          "that it gets all of them even from a short run (a late match after the teacher's "
+          "exit gets nothing); '' = no wait"),
+    Param('checkpoint_path', '', "journal of the decided episodes (one line each, appended "
+          "before the next command goes out) to resume from; '' = none"),
+    Param('resume', False, 'rebuild stage, episode and history from checkpoint_path and go on '
+          'from there (refuse to start if it is unusable); false: start a new journal'),
     common.CPUS_PARAM,
 ]
+
+
+JOURNAL_FORMAT = 'prospective_repair teacher checkpoint 1'
 
 
 def all_params() -> list[Param]:
@@ -105,13 +128,149 @@ class TeacherNode(Node):
         self.t_log = self.t_stats = self.t0
         self.t_pending = self.t0  # when the statistics of episode ``expected`` came in
         self.t_wait_log = 0.0
+        self.masks = np.zeros(self.budget, dtype=np.int64)  # doors closed by each command
+        self.resumed: dict | None = None
+        self.journal: int | None = None  # the checkpoint's file descriptor
+        if prm['checkpoint_path']:
+            self._open_journal(prm['checkpoint_path'], prm['resume'])
+        elif prm['resume']:
+            raise ConfigError('resume is true but checkpoint_path is empty')
         self.timer = self.create_timer(0.5, self._tick)
         self.get_logger().info(
             f'curriculum {self.curriculum.name} ({len(self.stage_names)} stages: '
             f'{", ".join(self.stage_names)}), {self.budget} episodes, seed {prm["seed"]} trial '
             f'{prm["trial"]}')
+        self.t_start_wait = time.monotonic()
+        self.start_timer = None
+        if prm['wait_for_subscriber']:
+            self.start_timer = self.create_timer(0.02, self._start_when_subscribed)
+        else:
+            self._start()
+
+    def _start(self) -> None:
         self._publish_status()
-        self._send_command(0)
+        if self.expected >= self.budget:
+            self._finish()
+        else:
+            self._send_command(self.expected)
+
+    def _start_when_subscribed(self) -> None:
+        name = self.prm['wait_for_subscriber']
+        if common.subscribed(self, name, (self.cmd_pub, self.status_pub)):
+            self.destroy_timer(self.start_timer)
+            self.start_timer = None
+            self._start()
+        elif time.monotonic() - self.t_start_wait > 5.0:
+            self.t_start_wait = time.monotonic()
+            self.get_logger().info(f'waiting for {name} to subscribe to '
+                                   f'{self.cmd_pub.topic_name} and {self.status_pub.topic_name}')
+
+    # -- the checkpoint (a journal of decisions) ------------------------------------------------
+    def _journal_header(self) -> dict:
+        return {'format': JOURNAL_FORMAT, 'seed': self.prm['seed'], 'trial': self.prm['trial'],
+                'curriculum': self.curriculum.name, 'stages': self.stage_names,
+                'map': self.gmap.name, 'budget': self.budget}
+
+    def _open_journal(self, path: str, resume: bool) -> None:
+        folder = os.path.dirname(os.path.abspath(path))
+        if resume:
+            keep = self._replay(path)
+            try:
+                self.journal = os.open(path, os.O_WRONLY | os.O_APPEND)
+                os.truncate(path, keep)  # without a last line cut short
+            except OSError as exc:
+                raise ConfigError(f'teacher checkpoint {path}: {exc.strerror}') from None
+            return
+        try:
+            os.makedirs(folder, exist_ok=True)
+            tmp = f'{path}.tmp-{os.getpid()}'
+            with open(tmp, 'w', encoding='utf-8') as fh:
+                fh.write(json.dumps(self._journal_header()) + '\n')
+            os.replace(tmp, path)
+            self.journal = os.open(path, os.O_WRONLY | os.O_APPEND)
+        except OSError as exc:
+            raise ConfigError(f'teacher checkpoint {path}: {exc.strerror}') from None
+
+    def _replay(self, path: str) -> int:
+        """Rebuild the teacher from its journal; the number of bytes to keep of the file."""
+        where = f'teacher checkpoint {path}'
+        try:
+            with open(path, 'rb') as fh:
+                blob = fh.read()
+        except FileNotFoundError:
+            raise ConfigError(f'{where}: no such file, nothing to resume') from None
+        except OSError as exc:
+            raise ConfigError(f'{where}: cannot read it ({exc.strerror})') from None
+        lines = blob.split(b'\n')
+        cut = lines.pop()  # after the last newline: empty, or a line the kill cut short
+        if not lines:
+            raise ConfigError(f'{where}: {"empty" if not blob else "cut inside its header"}')
+        try:
+            header = json.loads(lines[0])
+        except ValueError:
+            header = None
+        if not isinstance(header, dict) or header.get('format') != JOURNAL_FORMAT:
+            raise ConfigError(f'{where} line 1: not a teacher checkpoint header')
+        want = self._journal_header()
+        for key, value in want.items():
+            if header.get(key) != value:
+                raise ConfigError(f'{where} line 1: {key} is {header.get(key)!r}, this teacher '
+                                  f'has {value!r} (a checkpoint of another run)')
+        for i, line in enumerate(lines[1:], start=2):
+            try:
+                rec = json.loads(line)
+                e, steps, success = rec['e'], rec['steps'], rec['success']
+                reward, stage, mask, events = rec['reward'], rec['stage'], rec['mask'], \
+                    rec['events']
+                if not (isinstance(events, list) and all(isinstance(x, dict) and
+                                                         'event' in x for x in events)):
+                    raise TypeError('events')
+            except (ValueError, KeyError, TypeError) as exc:
+                raise ConfigError(f'{where} line {i}: not an episode record ({exc})') from None
+            if e != self.expected:
+                raise ConfigError(f'{where} line {i}: episode {e}, expected {self.expected}')
+            if e >= self.budget:
+                raise ConfigError(f'{where} line {i}: episode {e} is past the budget '
+                                  f'{self.budget}')
+            draw, _ = self.teacher.episode_config()  # as _send_command drew it
+            if draw != mask or self.teacher.stage_index != stage:
+                raise ConfigError(
+                    f'{where} line {i}: episode {e} was stage {stage} with door mask {mask}, '
+                    f'the replay gives stage {self.teacher.stage_index} with mask {draw} (a '
+                    'checkpoint of another curriculum or seed?)')
+            self.masks[e], self.stage[e] = mask, stage
+            self.reward[e], self.steps[e], self.success[e] = reward, steps, success
+            self.events += events
+            self.counts['events'] += len(events)
+            self.teacher.record(steps, success, [ev['event'] for ev in events])
+            self.expected = e + 1
+        if cut:
+            self.get_logger().warning(f'{where}: its last line was cut short ({len(cut)} '
+                                      f'bytes, the teacher was killed while writing it); '
+                                      f'episode {self.expected} is decided again')
+        self.resumed = {'checkpoint': path, 'episodes': self.expected, 'cut_line': bool(cut),
+                        'stage': self.teacher.stage_index}
+        self.get_logger().warning(
+            f'resumed from {path}: {self.expected} episodes replayed, stage '
+            f'{self.stage_names[self.teacher.stage_index]}; sending the command of episode '
+            f'{self.expected} again')
+        return len(blob) - len(cut)
+
+    def _journal_line(self, e: int, st, events: list[dict]) -> None:
+        if self.journal is None:
+            return
+        line = json.dumps(common.jsonable({
+            'e': e, 'steps': st.steps, 'success': st.success, 'reward': st.reward,
+            'stage': int(self.stage[e]), 'mask': int(self.masks[e]), 'events': events}),
+            separators=(',', ':')) + '\n'
+        try:
+            os.write(self.journal, line.encode())
+        except OSError as exc:
+            self.get_logger().error(f'cannot append to the checkpoint '
+                                    f'{self.prm["checkpoint_path"]}: {exc.strerror}; it stops '
+                                    'here')
+            os.close(self.journal)
+            self.journal = None
 
     def _apply_params(self, changed) -> None:
         for p in changed:
@@ -127,6 +286,7 @@ class TeacherNode(Node):
                  if (mask >> k) & 1]
         stage = self.teacher.stage_index
         self.stage[episode] = stage
+        self.masks[episode] = mask
         msg = Int32MultiArray(layout=common.labelled_layout(common.command_fields(len(doors))),
                               data=common.encode_command(episode, stage, live, doors))
         self.last_command = (episode, msg)
@@ -195,6 +355,7 @@ class TeacherNode(Node):
         before = self.teacher.stage_index
         advanced = self.teacher.record(st.steps, st.success, [ev['event'] for ev in events])
         self.expected = e + 1
+        self._journal_line(e, st, events)  # before the next command goes out
         if advanced:
             self.get_logger().info(
                 f'episode {e}: stage {self.stage_names[before]} settled after '
@@ -278,7 +439,7 @@ class TeacherNode(Node):
             'stage_starts': list(self.teacher.stage_starts),
             'curriculum_finished': self.teacher.finished,
             'wall_s': time.monotonic() - self.t0, 'agent_steps': int(self.steps[:n].sum()),
-            'per_stage': self.per_stage(), 'counts': self.counts,
+            'per_stage': self.per_stage(), 'counts': self.counts, 'resumed': self.resumed,
             'bad_messages': dict(self.bad.counts),
             'reward': self.reward[:n], 'steps': self.steps[:n], 'success': self.success[:n],
             'stage': self.stage[:n], 'events': self.events,
@@ -287,12 +448,11 @@ class TeacherNode(Node):
     def close(self) -> None:
         """Before the process ends: wait (up to 2 s each) until every subscriber has the last
         status and command, so that a recorder does not lose the final 'finished' status to the
-        exit (it did, now and then, on a loaded machine). After a SIGINT or SIGTERM the context
-        is already shut down and nothing more can be delivered: no wait."""
-        if not self.context.ok():
-            return
-        for pub in (self.status_pub, self.cmd_pub):
-            pub.wait_for_all_acked(Duration(seconds=2.0))
+        exit (it did, now and then, on a loaded machine)."""
+        if self.journal is not None:
+            os.close(self.journal)
+            self.journal = None
+        common.wait_acked(self, (self.status_pub, self.cmd_pub), 2.0)
 
     def _finish(self) -> None:
         self.finished = True

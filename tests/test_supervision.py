@@ -1,0 +1,236 @@
+"""run_stack.sh supervises its nodes, with the real processes: each of the four nodes SIGKILLed
+once at a random moment of one run (two-door map, short curriculum) is restarted, the run
+finishes the curriculum, every fault is in the summary and the fault log with what it cost,
+and the run's bags (two files: the recorder was restarted) are complete except the reported
+windows; bad restart state (a corrupt teacher checkpoint or simulator state file) is refused
+with one line; two runs at once both finish, each bag holding only its own run.
+Every process a test starts is stopped by its pid, also when the test fails."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+import random
+import signal
+import subprocess
+import time
+
+import pytest
+
+from test_ros_multiprocess import (alive, domain, procs, script_env,  # noqa: F401
+                                   small_inputs, wait_for)
+from test_run_recording import analyze, finish, node_pids, stack_args
+
+from conftest import PYTHON
+
+
+def journal_lines(out: Path) -> int:
+    try:
+        return (out / 'teacher.ckpt').read_bytes().count(b'\n') - 1
+    except OSError:
+        return 0
+
+
+def test_each_node_killed_once_the_run_finishes_and_reports_it(small_inputs, procs, domain,
+                                                              tmp_path):
+    out, bag = small_inputs['out'], tmp_path / 'bags' / 'run.mcap'
+    log = tmp_path / 'run_stack.log'
+    budget = 3000
+    stack = procs.start(stack_args(small_inputs, domain, '--bag', str(bag), '--episodes',
+                                   str(budget), '--checkpoint-every', '20'), log, script_env())
+    wait_for(lambda: 'teacher' in node_pids(out) or stack.poll() is not None, 60,
+             'the teacher to start')
+    rng = random.Random()
+    killed = {}
+    # The recorder first (the run goes on without it at full speed), then the others, each at
+    # a random moment once its predecessor's successor is running and the run has gone on.
+    for name in ('recorder', 'gridworld_sim', 'learner', 'teacher'):
+        before = journal_lines(out)
+        wait_for(lambda: journal_lines(out) > before + 5 or stack.poll() is not None, 60,
+                 f'the run to go on before {name} is killed')
+        time.sleep(rng.uniform(0.0, 0.5))
+        pids = node_pids(out)
+        procs.extra_pids = list(set(procs.extra_pids) | set(pids.values()))
+        assert stack.poll() is None, log.read_text()[-3000:]
+        assert journal_lines(out) < budget - 200, 'the run ended before every node was killed'
+        killed[name] = pids[name]
+        subprocess.run(['kill', '-KILL', str(pids[name])], check=True)
+        wait_for(lambda: node_pids(out).get(name) not in (None, killed[name])
+                 or stack.poll() is not None, 60, f'{name} to be restarted')
+    pids = finish(stack, procs, out, 240)
+    procs.extra_pids = list(set(procs.extra_pids) | set(killed.values()))
+    text = log.read_text()
+    assert stack.returncode == 0, text[-4000:]
+    for name, pid in pids.items():
+        assert not alive(pid), f'{name} (pid {pid}) still running after run_stack.sh ended'
+    teacher = json.loads((out / 'teacher.json').read_text())
+    assert teacher['episodes'] == budget and teacher['curriculum_finished']
+    assert teacher['resumed']['episodes'] > 0  # the last teacher replayed its journal
+    # Every fault is in the fault log and in the summary, with its reason and what it cost.
+    faults = json.loads((out / 'faults.json').read_text())['faults']
+    assert [f['node'] for f in faults] == list(killed)
+    assert [f['pid'] for f in faults] == list(killed.values())
+    assert all(f['reason'] == 'killed by signal 9 (SIGKILL)' and f['new_pid'] for f in faults)
+    assert json.loads((bag.parent / 'run.faults.json').read_text())['faults'] == faults
+    summary = (out / 'summary.txt').read_text()
+    assert 'faults: 4' in summary
+    for f in faults:
+        assert f"#{f['index']} {f['node']} (pid {f['pid']}) killed by signal 9 (SIGKILL)" \
+            in summary
+    assert 'the recording goes on in run.part1.mcap' in summary
+    assert 'episodes replayed from its checkpoint, none repeated' in summary
+    assert 'lost in its window:' in summary
+    # The bags: two files read as one run, complete except the reported windows.
+    assert (bag.parent / 'run.part1.mcap').is_file()
+    s = analyze(bag, tmp_path)
+    assert s['parts'] == [str(bag), str(bag.parent / 'run.part1.mcap')]
+    rep = s['completeness']
+    assert rep['unexplained'] == 0, rep
+    assert 'bag complete: ' in summary
+    assert s['episodes'] + rep['topics']['episode_stats']['missing'] == budget
+    assert s['curriculum_finished'] is True
+
+
+def test_bad_restart_state_is_refused_with_one_line(small_inputs, domain, tmp_path):
+    """A corrupt teacher checkpoint, one of another run, and a damaged simulator state file:
+    the node refuses to start with one line naming the file and what is wrong (exit 2), and
+    the file is left as it was."""
+    env = script_env()
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    ck = tmp_path / 'teacher.ckpt'
+    teacher = [PYTHON, '-m', 'prospective_repair.nodes.teacher', '--ros-args',
+               '-p', f'map_file:={small_inputs["map"]}',
+               '-p', f'curriculum_file:={small_inputs["curriculum"]}',
+               '-p', f'checkpoint_path:={ck}', '-p', 'resume:=true']
+    header = {'format': 'prospective_repair teacher checkpoint 1', 'seed': 0, 'trial': 0,
+              'curriculum': 'short', 'stages': ['all_open', 'close_door_1', 'close_door_2',
+                                                'random'],
+              'map': str(small_inputs['map']), 'budget': 200}
+    good = {'e': 0, 'steps': 40, 'success': True, 'reward': 0.6, 'stage': 0, 'mask': 0,
+            'events': []}
+    cases = {
+        'not json': (json.dumps(header) + '\n' + json.dumps(good) + '\nnot json\n'
+                     + json.dumps(good) + '\n', 'line 3: not an episode record'),
+        'another seed': (json.dumps({**header, 'seed': 7}) + '\n',
+                         "line 1: seed is 7, this teacher has 0"),
+        'wrong episode': (json.dumps(header) + '\n' + json.dumps({**good, 'e': 3}) + '\n',
+                          'line 2: episode 3, expected 0'),
+        'other doors': (json.dumps(header) + '\n' + json.dumps({**good, 'mask': 3}) + '\n',
+                        'line 2: episode 0 was stage 0 with door mask 3, the replay gives '
+                        'stage 0 with mask 0'),
+        'empty': ('', 'empty'),
+    }
+    for what, (content, want) in cases.items():
+        ck.write_text(content)
+        r = subprocess.run(teacher, capture_output=True, text=True, timeout=60, env=env,
+                           stdin=subprocess.DEVNULL)
+        lines = (r.stdout + r.stderr).strip().splitlines()
+        lines = [ln for ln in lines if 'refusing to start' in ln or 'Traceback' in ln]
+        assert r.returncode == 2, (what, r.stdout + r.stderr)
+        assert len(lines) == 1 and f'teacher checkpoint {ck}' in lines[0] and want in lines[0], \
+            (what, lines)
+        assert ck.read_text() == content  # left as it was
+    st = tmp_path / 'sim.state'
+    sim = [PYTHON, '-m', 'prospective_repair.nodes.gridworld_sim', '--ros-args',
+           '-p', f'map_file:={small_inputs["map"]}', '-p', f'state_file:={st}',
+           '-p', 'resume:=true']
+    for content, want in ((b'PRSIMST1' + b'\xff' * 24, 'damaged'),
+                          (b'garbage', 'not a simulator state file (7 bytes'),
+                          (None, 'no such file, nothing to resume')):
+        if content is None:
+            st.unlink()
+        else:
+            st.write_bytes(content)
+        r = subprocess.run(sim, capture_output=True, text=True, timeout=60, env=env,
+                           stdin=subprocess.DEVNULL)
+        lines = [ln for ln in (r.stdout + r.stderr).splitlines() if 'refusing' in ln
+                 or 'Traceback' in ln]
+        assert r.returncode == 2 and len(lines) == 1, r.stdout + r.stderr
+        assert f'state_file {st}' in lines[0] and want in lines[0], lines
+        if content is not None:
+            assert st.read_bytes() == content
+
+
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
+def test_two_runs_at_once_both_finish_each_with_its_own_bag(small_inputs, procs, tmp_path):
+    """Two run_stack.sh started together (different seeds; each reserves its own domain id and
+    core): both finish, and each bag holds exactly its own run: the same episodes, rewards and
+    observation count as its own nodes' reports, and complete."""
+    runs = []
+    for seed in (1, 2):
+        out = tmp_path / f'out{seed}'
+        bag = tmp_path / f'run{seed}.mcap'
+        args = [str(Path(stack_args(small_inputs, 0)[0])), '--map', str(small_inputs['map']),
+                '--curriculum', str(small_inputs['curriculum']),
+                '--learning', str(small_inputs['learning']), '--seed', str(seed),
+                '--out', str(out), '--bag', str(bag)]
+        runs.append((out, bag, procs.start(args, tmp_path / f'run{seed}.log', script_env())))
+    for out, _, p in runs:
+        finish(p, procs, out, 240)
+    rewards = []
+    for (out, bag, p), seed in zip(runs, (1, 2)):
+        text = (tmp_path / f'run{seed}.log').read_text()
+        assert p.returncode == 0, text[-3000:]
+        teacher = json.loads((out / 'teacher.json').read_text())
+        sim = json.loads((out / 'sim.json').read_text())
+        s = analyze(bag, tmp_path)
+        assert s['completeness']['complete'], s['completeness']
+        assert s['episodes'] == teacher['episodes'] and s['agent_steps'] == teacher['agent_steps']
+        obs = s['completeness']['topics']['observation']
+        assert obs['present'] == sim['last_seq'] + 1
+        from prospective_repair.bag.analyze import read_run
+        run = read_run(bag, check=False)
+        assert run.reward.tolist() == teacher['reward']
+        rewards.append(teacher['reward'])
+    assert rewards[0] != rewards[1]  # two different runs, each in its own bag
+    domains = [int(t.split('ROS_DOMAIN_ID=')[1].split(';')[0])
+               for t in ((tmp_path / f'run{seed}.log').read_text() for seed in (1, 2))]
+    assert domains[0] != domains[1]
+
+
+def test_a_killed_simulator_restarts_the_cut_episode_at_the_next_seq(small_inputs, procs,
+                                                                    domain, tmp_path):
+    """gridworld_sim with a state file, SIGKILLed in the middle of an episode (no teacher: it
+    steps all the time) and started again with resume: the cut episode starts again from step
+    0, at the seq after the last one published; the learner goes on with it; the recording has
+    no gap, and shows the restart and the steps made again."""
+    from test_recorder import recorder_cmd
+    env = script_env()
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    state, bag = tmp_path / 'sim.state', tmp_path / 'sim.mcap'
+    sim_args = [PYTHON, '-m', 'prospective_repair.nodes.gridworld_sim', '--ros-args',
+                '-p', f'map_file:={small_inputs["map"]}', '-p', 'wait_for_command:=false',
+                '-p', f'learning_config:={small_inputs["learning"]}',
+                '-p', f'state_file:={state}', '-p', 'wait_for_subscriber:=recorder_tap']
+    rec = procs.start(recorder_cmd(bag, 'log_period:=0.0'), tmp_path / 'rec.log', env)
+    learner = procs.start([PYTHON, '-m', 'prospective_repair.nodes.learner', '--ros-args',
+                           '-p', f'learning_config:={small_inputs["learning"]}',
+                           '-p', 'wait_for_subscriber:=recorder_tap'],
+                          tmp_path / 'learner.log', env)
+    sim1 = procs.start(sim_args, tmp_path / 'sim1.log', env)
+    wait_for(lambda: 'learner connected' in (tmp_path / 'sim1.log').read_text(), 60,
+             'the first simulator to start')
+    time.sleep(1.0 + random.uniform(0.0, 0.5))
+    procs.stop(sim1, signal.SIGKILL)
+    sim2 = procs.start([*sim_args, '-p', 'resume:=true', '-p', 'log_period:=0.5'],
+                       tmp_path / 'sim2.log', env)
+    wait_for(lambda: (tmp_path / 'sim2.log').read_text().count('steps/s') >= 3, 60,
+             'the second simulator to step')
+    for p in (sim2, learner, rec):
+        assert procs.stop(p, signal.SIGINT) == 0
+    text = (tmp_path / 'sim2.log').read_text()
+    assert 'resumed from' in text and 'starts again from step 0 (it was cut)' in text, text
+    from prospective_repair.bag.completeness import check_run
+    from prospective_repair.bag.reader import open_run
+    rep = check_run(open_run(bag))
+    [restart] = rep['restarts']
+    last = int(text.split('the last observation was seq ')[1].split(';')[0])
+    episode = int(text.split('; episode ')[1].split(' ')[0])
+    assert restart['seq'] == last + 1 and restart['episode'] == episode
+    assert restart['repeated_steps'] >= 0  # (0 when the kill came right after its start)
+    obs = rep['topics']['observation']
+    assert obs['unexplained'] == 0 and obs['missing'] <= 1, obs  # at most the seq it took
+    assert rep['topics']['action']['unexplained'] == 0, rep['topics']['action']
+    assert f'episode {episode} ended without its last observation' in \
+        (tmp_path / 'learner.log').read_text()  # the learner took the restart as a new start
