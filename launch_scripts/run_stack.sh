@@ -336,6 +336,16 @@ if [ "$RECORD" = 1 ]; then
     rec_ok=0
   fi
 fi
+# The bag's analysis first (its completeness check reads every message once), then the run's
+# summary, which takes the completeness from it, then the analysis.
+arc=0
+if [ "$RECORD" = 1 ] && [ "$rec_ok" = 1 ]; then
+  an=("$ROOT/.venv/bin/prospective-analyze")
+  [ -x "${an[0]}" ] || an=("$PY" -m prospective_repair.bag.analyze)
+  rm -f "$OUT/bag_summary.json"
+  "${an[@]}" "$BAG" --out "$OUT/learning_curve_bag.png" --json "$OUT/bag_summary.json" \
+    > "$OUT/bag_summary.txt" || arc=$?
+fi
 set +e
 "$PY" -m prospective_repair.cli.run_summary summary "$OUT" "$WALL" "${BAG:-}" "$rec_ok" \
   | tee -a "$OUT/summary.txt"
@@ -343,11 +353,7 @@ status=${PIPESTATUS[0]}
 set -e
 if [ "$RECORD" = 1 ]; then
   [ "$rec_ok" = 1 ] || exit 1
-  an=("$ROOT/.venv/bin/prospective-analyze")
-  [ -x "${an[0]}" ] || an=("$PY" -m prospective_repair.bag.analyze)
-  arc=0
-  "${an[@]}" "$BAG" --out "$OUT/learning_curve_bag.png" | tee "$OUT/bag_summary.txt" \
-    || arc=$?
+  cat "$OUT/bag_summary.txt"
   [ "$arc" -eq 0 ] || { echo "run_stack.sh: prospective-analyze failed on $BAG" >&2; exit 1; }
   echo "bag: $BAG (summary in $OUT/bag_summary.txt)"
 fi

@@ -6,7 +6,8 @@
 - ``summary OUT WALL_S BAG REC_OK`` prints the end of the run's summary: the contingencies, the
   transport counters, every fault with what it cost (the episode a simulator restart repeated
   and the steps made again, the learner's checkpoint it resumed from, the episodes a teacher
-  replayed, the messages lost in each fault's window, from the bag's completeness check), and
+  replayed, the messages lost in each fault's window, from the bag's completeness check, read
+  from ``OUT/bag_summary.json`` when ``prospective-analyze`` wrote it, else made here), and
   whether the bag is complete. Exit code 0 when the budget was spent and the bag misses nothing
   outside the reported fault windows.
 """
@@ -129,7 +130,10 @@ def summary(out: Path, wall: float, bag: str, rec_ok: bool) -> int:
           f"({lr.get('missing_observations', '?')} missing), repeats "
           f"{lr.get('duplicates', '?')}, re-sent {sim.get('resent_observations', '?')}")
     rep = None
-    if bag and rec_ok:
+    analysis = out / 'bag_summary.json'  # prospective-analyze's, when run_stack.sh ran it
+    if bag and rec_ok and analysis.exists():
+        rep = json.loads(analysis.read_text()).get('completeness')
+    elif bag and rec_ok:
         from ..bag import BagError
         from ..bag.completeness import check_run
         from ..bag.reader import open_run
