@@ -261,7 +261,8 @@ restart_after() {  # restart_after NAME PID WAIT_STATUS: log why it died, restar
   echo "run_stack.sh: $name (pid $pid) $reason; its log: ${LOG[$name]}" >&2
   tail -n 3 "${LOG[$name]}" >&2 2>/dev/null || true
   if [ "$n" -ge "$MAX_RESTARTS" ]; then
-    echo "run_stack.sh: $name died $((n + 1)) times (--max-restarts $MAX_RESTARTS); giving up" >&2
+    echo "run_stack.sh: $name has died $((n + 1)) time(s), more than --max-restarts" \
+      "$MAX_RESTARTS allows; giving up" >&2
     PID[$name]=""
     "$PY" -m prospective_repair.cli.run_summary fault "$OUT/faults.json" "$FAULTS_BAG" \
       "$name" "$pid" "$reason; not restarted" "$noticed" "" "" ""

@@ -491,3 +491,28 @@ def test_sigkill_loses_at_most_the_open_chunk(tmp_path, procs):
     assert 'unfinished bag' in stderr.getvalue() and 'unfinished bag' in stdout.getvalue()
     n_stats = sum(1 for t, _ in got if t == '/episode_stats')
     assert f'{n_stats} episodes (0..{n_stats - 1})' in stdout.getvalue()
+
+
+def test_a_publisher_with_an_incompatible_qos_is_reported(tmp_path):
+    """A best-effort publisher on a topic the recorder subscribes to reliably: the middleware
+    reports the mismatch, the recorder logs it and counts it in the bag's metadata."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    out = tmp_path / 'qos.mcap'
+    with reserved_domain(8) as domain:
+        ros = Ros(domain)
+        try:
+            rec = ros.add(Recorder(context=ros.context, parameter_overrides=[
+                Parameter('output', value=str(out)), Parameter('topics', value='episode_stats'),
+                Parameter('log_period', value=0.0)]))
+            node = ros.add(rclpy.create_node('best_effort', context=ros.context))
+            node.create_publisher(String, 'episode_stats', QoSProfile(
+                depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+            ros.spin_until(lambda: rec.incompatible['/episode_stats'] > 0, 10,
+                           'the incompatible-QoS report')
+            rec.request_stop('the test')
+            ros.spin_until(rec.done.done, 5, 'the recorder to drain')
+            rec.close()
+        finally:
+            ros.close()
+    assert open_bag(out).recording['incompatible_qos'] == '/episode_stats=1'

@@ -92,7 +92,10 @@ def test_a_signal_to_run_stack_stops_everything_and_finishes_the_bag(  # noqa: F
         small_inputs, procs, domain, tmp_path, sig):
     out, bag = small_inputs['out'], tmp_path / 'sigint.mcap'
     log = tmp_path / 'run_stack.log'
-    stack = procs.start(stack_args(small_inputs, domain, '--bag', str(bag)), log, script_env())
+    # (a budget of 3,000 episodes: the short curriculum alone is over in about 2 s, and the
+    # signal must come while the nodes run)
+    stack = procs.start(stack_args(small_inputs, domain, '--bag', str(bag), '--episodes', '3000'),
+                        log, script_env())
     wait_for(lambda: 'teacher' in node_pids(out), 30, 'the teacher to start')
     procs.extra_pids = list(node_pids(out).values())
     time.sleep(3.0)  # some episodes into the run

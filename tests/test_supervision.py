@@ -234,3 +234,28 @@ def test_a_killed_simulator_restarts_the_cut_episode_at_the_next_seq(small_input
     assert rep['topics']['action']['unexplained'] == 0, rep['topics']['action']
     assert f'episode {episode} ended without its last observation' in \
         (tmp_path / 'learner.log').read_text()  # the learner took the restart as a new start
+
+
+def test_a_node_that_dies_too_often_stops_the_run(small_inputs, procs, domain, tmp_path):
+    """--max-restarts 0: the learner's death is the last; run_stack.sh says so, writes the
+    fault, stops every other process and exits 1; the bag is still finished."""
+    out, bag = small_inputs['out'], tmp_path / 'gone.mcap'
+    log = tmp_path / 'run_stack.log'
+    stack = procs.start(stack_args(small_inputs, domain, '--bag', str(bag), '--episodes',
+                                   '3000', '--max-restarts', '0'), log, script_env())
+    wait_for(lambda: journal_lines(out) > 5 or stack.poll() is not None, 60,
+             'the run to start')
+    pids = node_pids(out)
+    procs.extra_pids = list(pids.values())
+    subprocess.run(['kill', '-KILL', str(pids['learner'])], check=True)
+    stack.wait(60)
+    text = log.read_text()
+    assert stack.returncode == 1, text[-3000:]
+    assert 'learner has died 1 time(s), more than --max-restarts 0 allows; giving up' in text
+    [fault] = json.loads((out / 'faults.json').read_text())['faults']
+    assert fault['node'] == 'learner' and fault['new_pid'] is None
+    assert fault['reason'] == 'killed by signal 9 (SIGKILL); not restarted'
+    for name, pid in pids.items():
+        assert not alive(pid), f'{name} (pid {pid}) still running'
+    from prospective_repair.bag.reader import open_bag
+    assert open_bag(bag).complete  # the recorder was stopped cleanly
