@@ -220,6 +220,10 @@ start_node() {  # start_node NAME RESUME(0/1): start (or restart) one node, note
   for k in "${SUPERVISED[@]}"; do [ -z "${PID[$k]:-}" ] || line+="$k ${PID[$k]} "; done
   echo "${line% }" > "$OUT/pids"
 }
+nap() {  # sleep $1 s in a way a trapped signal interrupts at once (bash runs no trap while a
+  # foreground child runs, and ignores a SIGINT sent to it alone if that child exits normally)
+  sleep "$1" & wait $! || true
+}
 stop_pid() {  # SIGTERM one pid, give it $2 tenths of a second, then SIGKILL; reap it
   local pid=$1 t
   for t in $(seq "$2"); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
@@ -297,7 +301,7 @@ if [ "$RECORD" = 1 ]; then
   for _ in $(seq 600); do  # at most 60 s
     grep -q '\] \[recorder\]: ready:' "$OUT/recorder.log" 2>/dev/null && break
     kill -0 "${PID[recorder]}" 2>/dev/null || break
-    sleep 0.1
+    nap 0.1
   done
   if ! kill -0 "${PID[recorder]}" 2>/dev/null; then
     echo "run_stack.sh: the recorder exited early; its log: $OUT/recorder.log" >&2
@@ -306,9 +310,9 @@ if [ "$RECORD" = 1 ]; then
   fi
   grep -q '\] \[recorder\]: ready:' "$OUT/recorder.log" \
     || echo "run_stack.sh: the recorder has not matched every publisher after 60 s; going on" >&2
-  sleep 0.5
+  nap 0.5
 else
-  sleep 2
+  nap 2
 fi
 start_node teacher 0
 
@@ -323,7 +327,7 @@ while :; do
     fi
     restart_after "$name" "$pid" "$rc"
   done
-  sleep 0.5
+  nap 0.5
 done
 stop_all
 end=$(date +%s.%N)
