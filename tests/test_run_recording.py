@@ -10,7 +10,6 @@ import json
 from pathlib import Path
 import signal
 import subprocess
-import time
 
 import pytest
 
@@ -92,13 +91,22 @@ def test_a_signal_to_run_stack_stops_everything_and_finishes_the_bag(  # noqa: F
         small_inputs, procs, domain, tmp_path, sig):
     out, bag = small_inputs['out'], tmp_path / 'sigint.mcap'
     log = tmp_path / 'run_stack.log'
-    # (a budget of 3,000 episodes: the short curriculum alone is over in about 2 s, and the
-    # signal must come while the nodes run)
-    stack = procs.start(stack_args(small_inputs, domain, '--bag', str(bag), '--episodes', '3000'),
-                        log, script_env())
+    # A budget of 3,000 episodes: the short curriculum alone is over in about 2 s, and the
+    # signal must come while the nodes run. SIGINT back to its default first: a shell ignores
+    # it in what it starts in the background (pytest itself may be such), and bash cannot trap
+    # a signal that was ignored when it started.
+    unignore = ('import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); '
+                'os.execv(sys.argv[1], sys.argv[1:])')
+    stack = procs.start([PYTHON, '-c', unignore, *stack_args(
+        small_inputs, domain, '--bag', str(bag), '--episodes', '3000')], log, script_env())
     wait_for(lambda: 'teacher' in node_pids(out), 30, 'the teacher to start')
     procs.extra_pids = list(node_pids(out).values())
-    time.sleep(3.0)  # some episodes into the run
+
+    def decided() -> int:  # episodes the teacher has decided (its journal's lines)
+        path = out / 'teacher.ckpt'
+        return path.read_bytes().count(b'\n') - 1 if path.exists() else 0
+
+    wait_for(lambda: decided() >= 20 or stack.poll() is not None, 60, 'some episodes')
     assert stack.poll() is None, log.read_text()[-3000:]
     stack.send_signal(sig)
     stack.wait(40)

@@ -33,6 +33,7 @@ import re
 import signal
 import struct
 import sys
+import time
 from typing import Any
 
 from geometry_msgs.msg import Point
@@ -790,12 +791,35 @@ def spin_until(executor, done, context=None, stopped=None) -> None:
         executor.spin_until_future_complete(done, timeout_sec=SPIN_TIMEOUT_S)
 
 
-def subscribed(node, name: str, publishers) -> bool:
-    """Whether the node called ``name`` subscribes to every one of ``publishers``' topics
-    (True when ``name`` is empty)."""
-    return not name or all(
-        any(i.node_name == name for i in node.get_subscriptions_info_by_topic(p.topic_name))
-        for p in publishers)
+class SubscriberWait:
+    """``wait_for_subscriber``: whether the node called ``name`` subscribes to every one of
+    ``publishers``' topics yet (always, when ``name`` is empty). A node's name reaches the
+    others separately from its endpoints (rmw's discovery info), and once in a loaded
+    full-suite run it never reached a restarted simulator, which then waited for good: after
+    ``timeout`` seconds (10) the wait ends with a warning (what the subscriber then misses, the
+    bag's completeness check reports)."""
+
+    TIMEOUT_S = 10.0
+
+    def __init__(self, node, name: str, publishers, timeout: float = TIMEOUT_S):
+        self.node, self.name, self.publishers = node, name, tuple(publishers)
+        self.deadline = time.monotonic() + timeout
+        self.done = not name
+
+    def ready(self) -> bool:
+        if self.done:
+            return True
+        if all(any(i.node_name == self.name for i in
+                   self.node.get_subscriptions_info_by_topic(p.topic_name))
+               for p in self.publishers):
+            self.done = True
+        elif time.monotonic() > self.deadline:
+            self.done = True
+            self.node.get_logger().warning(
+                f'{self.name} has not been seen subscribing to '
+                + ', '.join(p.topic_name for p in self.publishers)
+                + f' after {SubscriberWait.TIMEOUT_S:.0f} s; going on without it')
+        return self.done
 
 
 def wait_acked(node, publishers, seconds: float = 3.0) -> None:

@@ -209,6 +209,8 @@ class GridworldSim(Node):
         self.command_sub = self.create_subscription(Int32MultiArray, prm['command_topic'],
                                                     self._on_command, common.LATCHED_QOS)
         self.bad = common.BadInputLog(self.get_logger())
+        self.subscriber_wait = common.SubscriberWait(self, prm['wait_for_subscriber'],
+                                                     (self.obs_pub, self.stats_pub))
 
         self.state = WAITING_PEERS
         self.seq = -1  # sequence number of the last observation published
@@ -434,8 +436,7 @@ class GridworldSim(Node):
         if self.state == WAITING_PEERS:
             if self.obs_pub.get_subscription_count() > 0 \
                     and self.action_sub.get_publisher_count() > 0 \
-                    and common.subscribed(self, self.prm['wait_for_subscriber'],
-                                          (self.obs_pub, self.stats_pub)):
+                    and self.subscriber_wait.ready():
                 self.get_logger().info('learner connected; starting')
                 self.state = WAITING_COMMAND
                 self.t_sent = now

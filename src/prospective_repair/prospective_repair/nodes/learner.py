@@ -129,11 +129,13 @@ class LearnerNode(Node):
         self.resumed: dict | None = None
         self.checkpoints = 0
         self.lane: PlainStepLane | None = None  # made with the learner, if compiled_steps
-        self.waiting_for: str | None = prm['wait_for_subscriber'] or None
         if prm['compiled_steps']:
             warm_up()
         if prm['resume']:
             self._resume()
+        self.subscriber_wait: common.SubscriberWait | None = None if not \
+            prm['wait_for_subscriber'] else common.SubscriberWait(
+                self, prm['wait_for_subscriber'], (self.action_pub, self.events_pub))
         self.counts = {'observations': 0, 'actions': 0, 'episodes': 0, 'gaps': 0,
                        'missing_observations': 0, 'duplicates': 0, 'stale': 0,
                        'restarts': 0, 'cut_episodes': 0, 'late_joins': 0,
@@ -196,7 +198,7 @@ class LearnerNode(Node):
 
     # -- the lock step --------------------------------------------------------------------------
     def _on_observation(self, msg: bytes) -> None:
-        if self.waiting_for is not None and not self._may_answer():
+        if self.subscriber_wait is not None and not self._may_answer():
             return
         n = self.counts['observations'] = self.counts['observations'] + 1
         if n % 1000 == 0:  # CPU marks for the report (process, this thread)
@@ -290,9 +292,10 @@ class LearnerNode(Node):
 
     def _may_answer(self) -> bool:
         """Whether ``wait_for_subscriber`` subscribes to the actions and reports yet."""
-        if common.subscribed(self, self.waiting_for, (self.action_pub, self.events_pub)):
-            self.get_logger().info(f'{self.waiting_for} subscribes: answering from now on')
-            self.waiting_for = None
+        if self.subscriber_wait.ready():
+            self.get_logger().info(f'answering from now on ({self.subscriber_wait.name} '
+                                   'subscribes, or the wait timed out)')
+            self.subscriber_wait = None
             return True
         return False
 

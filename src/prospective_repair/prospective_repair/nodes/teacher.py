@@ -142,6 +142,8 @@ class TeacherNode(Node):
             f'{prm["trial"]}')
         self.t_start_wait = time.monotonic()
         self.start_timer = None
+        self.subscriber_wait = common.SubscriberWait(self, prm['wait_for_subscriber'],
+                                                     (self.cmd_pub, self.status_pub))
         if prm['wait_for_subscriber']:
             self.start_timer = self.create_timer(0.02, self._start_when_subscribed)
         else:
@@ -156,7 +158,7 @@ class TeacherNode(Node):
 
     def _start_when_subscribed(self) -> None:
         name = self.prm['wait_for_subscriber']
-        if common.subscribed(self, name, (self.cmd_pub, self.status_pub)):
+        if self.subscriber_wait.ready():
             self.destroy_timer(self.start_timer)
             self.start_timer = None
             self._start()
