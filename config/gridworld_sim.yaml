@@ -12,6 +12,8 @@ gridworld_sim:
     buttons_live: false       # buttons before any command arrives (wait_for_command false)
     resend_timeout: 1.0       # s without an answer before the last message is re-sent
     marker_rate: 10.0         # world_markers per second at most (0 = never)
+    observation_sample_rate: 10.0  # copies of the observation on observation_sampled per
+                              #   second at most, for viewers (foxglove_view); 0 = never
     log_period: 10.0          # s between progress lines (0 = none)
     stop_after_steps: 0       # exit after this many agent steps (0 = never; for benches)
     out_dir: ''               # folder for sim.json at exit ('' = none)
@@ -26,6 +28,7 @@ gridworld_sim:
     stats_topic: episode_stats
     map_topic: map
     markers_topic: world_markers
+    observation_sample_topic: observation_sampled
     learning_config: ''       # learning parameters file; '' = the shipped learning.yaml
     # Every field of learning_config's `world` section is a parameter too and defaults to the
     # file's value; set one here to override it, e.g.

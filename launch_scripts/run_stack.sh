@@ -6,6 +6,7 @@
 #   launch_scripts/run_stack.sh [--map F] [--curriculum F] [--seed N] [--trial N] [--learning F]
 #                               [--episodes N] [--out DIR] [--domain-id N]
 #                               [--bag FILE | --no-record] [--cpu N | --no-pin]
+#                               [--foxglove PORT]
 # The recorder (issue 5) records every topic to bags/run_YYYY_MM_DD-HH_MM_SS.mcap (or --bag
 # FILE, which must not exist yet); --no-record runs without it. Sim, learner and recorder start
 # first, the teacher once the recorder logs that it matched their publishers; at the end the
@@ -20,12 +21,14 @@
 # Defaults: the paper map, config/curriculum/paper.yaml, seed 0, trial 0, config/learning.yaml,
 # the curriculum's episode budget, --out results/ros_stack. The per-episode rewards equal
 # `prospective-experiment --method prospective --trials 1` with the same seed and inputs.
+# --foxglove PORT also starts foxglove_view, a Foxglove WebSocket server on 127.0.0.1:PORT
+# (map, markers, sampled observations, curriculum status, learning curve; README *Foxglove*).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 HERE="$ROOT/launch_scripts"
 OUT="$ROOT/results/ros_stack"
 MAP=""; CURRICULUM=""; LEARNING=""; SEED=0; TRIAL=0; EPISODES=""; DOMAIN=""
-RECORD=1; BAG=""; PIN=1; CPU=""
+RECORD=1; BAG=""; PIN=1; CPU=""; FOXGLOVE=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --map) MAP="$2"; shift 2 ;;
@@ -40,10 +43,14 @@ while [ $# -gt 0 ]; do
     --no-record) RECORD=0; shift ;;
     --cpu) CPU="$2"; shift 2 ;;
     --no-pin) PIN=0; shift ;;
-    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --foxglove) FOXGLOVE="$2"; shift 2 ;;
+    -h|--help) sed -n '2,25p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
+if [ -n "$FOXGLOVE" ] && ! { [[ "$FOXGLOVE" =~ ^[0-9]{1,5}$ ]] && [ "$FOXGLOVE" -le 65535 ]; }; then
+  echo "run_stack.sh: --foxglove takes a TCP port, 0-65535 (got '$FOXGLOVE')" >&2; exit 2
+fi
 for f in "$MAP" "$CURRICULUM" "$LEARNING"; do
   if [ -n "$f" ] && [ ! -f "$f" ]; then echo "run_stack.sh: no such file: $f" >&2; exit 2; fi
 done
@@ -104,7 +111,7 @@ if [ -z "$DOMAIN" ]; then
 fi
 export ROS_DOMAIN_ID="$DOMAIN" ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-PIDS=(); REC=""; REC_RC=""
+PIDS=(); REC=""; REC_RC=""; FOX=""
 stop_pid() {  # SIGTERM one pid, give it $2 tenths of a second, then SIGKILL; reap it
   local pid=$1 t
   for t in $(seq "$2"); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
@@ -139,6 +146,25 @@ if [ -n "$LOCKSTEP_CPUS" ]; then
   echo "run_stack.sh: gridworld_sim and learner on CPU $LOCKSTEP_CPUS, teacher and recorder" \
     "on $OTHER_CPUS" >&2
 fi
+if [ -n "$FOXGLOVE" ]; then  # the live view first: a port in use stops the run at once
+  fox_cmd=("$ROOT/.venv/bin/foxglove_view")
+  [ -x "${fox_cmd[0]}" ] || fox_cmd=("$ROOT/.venv/bin/python" -m prospective_repair.nodes.foxglove_view)
+  "${fox_cmd[@]}" --ros-args -p "port:=$FOXGLOVE" "${rec_pin[@]}" >"$OUT/foxglove_view.log" 2>&1 &
+  FOX=$!; PIDS+=("$FOX")
+  for _ in $(seq 300); do  # at most 30 s
+    grep -q 'serving the Foxglove WebSocket protocol' "$OUT/foxglove_view.log" && break
+    kill -0 "$FOX" 2>/dev/null || break
+    sleep 0.1
+  done
+  if ! grep -q 'serving the Foxglove WebSocket protocol' "$OUT/foxglove_view.log"; then
+    echo "run_stack.sh: foxglove_view did not start on port $FOXGLOVE; its log:" \
+      "$OUT/foxglove_view.log" >&2
+    grep -m1 'refusing to start' "$OUT/foxglove_view.log" >&2 || tail -n 5 "$OUT/foxglove_view.log" >&2
+    exit 2
+  fi
+  echo "run_stack.sh: Foxglove: $(grep -o 'ws://[^ ]*' "$OUT/foxglove_view.log" | head -n1)" \
+    "(layout: config/foxglove_layout.json)" >&2
+fi
 if [ "$RECORD" = 1 ]; then  # not in PIDS: stopped after the nodes
   rec_cmd=("$ROOT/.venv/bin/recorder")
   [ -x "${rec_cmd[0]}" ] || rec_cmd=("$ROOT/.venv/bin/python" -m prospective_repair.nodes.recorder)
@@ -154,7 +180,7 @@ SIM=$!; PIDS+=("$SIM")
 "$HERE/run_learner.sh" --learning "$LEARNING" "${common[@]}" "${lockstep_pin[@]}" \
   >"$OUT/learner.log" 2>&1 &
 LEARNER=$!; PIDS+=("$LEARNER")
-echo "gridworld_sim $SIM learner $LEARNER${REC:+ recorder $REC}" > "$OUT/pids"
+echo "gridworld_sim $SIM learner $LEARNER${REC:+ recorder $REC}${FOX:+ foxglove_view $FOX}" > "$OUT/pids"
 # The run starts with the teacher's first command: start it once the recorder has matched the
 # simulator's and the learner's publishers (it logs 'ready:'; a message published before that
 # would not reach the bag), then 0.5 s more for the publishers' side of the match. Without a
@@ -181,7 +207,7 @@ teacher_args=(--map "$MAP" --curriculum "$CURRICULUM" "${common[@]}" "${other_pi
 "$HERE/run_teacher.sh" "${teacher_args[@]}" \
   > >(tee "$OUT/summary.txt") 2> >(tee "$OUT/teacher.log" >&2) &
 TEACHER=$!; PIDS+=("$TEACHER")
-echo "gridworld_sim $SIM learner $LEARNER teacher $TEACHER${REC:+ recorder $REC}" > "$OUT/pids"
+echo "gridworld_sim $SIM learner $LEARNER teacher $TEACHER${REC:+ recorder $REC}${FOX:+ foxglove_view $FOX}" > "$OUT/pids"
 
 # Wait for the teacher to finish the curriculum; fail if a node dies first.
 while kill -0 "$TEACHER" 2>/dev/null; do

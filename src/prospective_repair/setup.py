@@ -31,6 +31,7 @@ CONSOLE_SCRIPTS = [
     'send_command = prospective_repair.cli.send_command:main',
     'bench_ros = prospective_repair.cli.bench_ros:main',
     'recorder = prospective_repair.nodes.recorder:main',
+    'foxglove_view = prospective_repair.nodes.foxglove_view:main',
     'bag_player = prospective_repair.bag.player:main',
     'prospective-analyze = prospective_repair.bag.analyze:main',
 ]

@@ -5,7 +5,9 @@ on ``observation``: one for each ``action`` it receives, plus one at each episod
 episode starts with the doors of the curriculum ``command`` addressed to it (the teacher sends
 one per episode; ``send_command`` sends one by hand). After an episode it publishes its
 ``episode_stats``. The map is published once (latched) as ``nav_msgs/OccupancyGrid`` and the
-doors, buttons and robot as ``visualization_msgs/MarkerArray``, for RViz or Foxglove.
+doors, buttons and robot as ``visualization_msgs/MarkerArray``, for RViz or Foxglove; a copy of
+the observation goes to ``observation_sampled`` at most ``observation_sample_rate`` times a
+second, so that a viewer (``foxglove_view``) never adds a reader to the lock step.
 
 The indicator layout comes from the trial's layout stream (``seeding.LAYOUT``), exactly as in
 ``core.prospective.run_prospective_trial``, so a run with the same seed is the same run.
@@ -59,6 +61,9 @@ PARAMS = [
           'episode_stats) is re-sent', 0.01, None, read_only=False),
     Param('marker_rate', 10.0, 'world_markers per second at most (0 = never)', 0.0, None,
           read_only=False),
+    Param('observation_sample_rate', 10.0, 'copies of the observation on '
+          'observation_sample_topic per second at most (0 = never): for viewers such as '
+          'foxglove_view, which then need not read the lock step', 0.0, None, read_only=False),
     Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
           read_only=False),
     Param('stop_after_steps', 0, 'exit after this many agent steps (0 = never; for benches)',
@@ -71,6 +76,8 @@ PARAMS = [
     Param('stats_topic', 'episode_stats', 'per-episode statistics out (String, JSON)'),
     Param('map_topic', 'map', 'the map out (OccupancyGrid, latched)'),
     Param('markers_topic', 'world_markers', 'doors, buttons, robot out (MarkerArray)'),
+    Param('observation_sample_topic', 'observation_sampled',
+          'observations out, at most observation_sample_rate a second (Float64MultiArray)'),
     Param('compiled_steps', True, 'make the world steps that do not end an episode in one '
           'compiled call (sim_lane): the same results, a fraction of the CPU; false = the '
           'Python path for every step'),
@@ -108,6 +115,8 @@ class GridworldSim(Node):
         self.n_indicators = self.world.n_indicators
         self.resend_timeout = prm['resend_timeout']
         self.marker_period = 1.0 / prm['marker_rate'] if prm['marker_rate'] > 0 else None
+        self.sample_period = (1.0 / prm['observation_sample_rate']
+                              if prm['observation_sample_rate'] > 0 else None)
         self.log_period = prm['log_period']
         self.add_post_set_parameters_callback(self._apply_params)
 
@@ -130,6 +139,9 @@ class GridworldSim(Node):
                                                common.REPORT_QOS)
         self.map_pub = self.create_publisher(OccupancyGrid, prm['map_topic'], common.LATCHED_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, prm['markers_topic'],
+                                                common.LATCHED_QOS)
+        self.sample_pub = self.create_publisher(Float64MultiArray,
+                                                prm['observation_sample_topic'],
                                                 common.LATCHED_QOS)
         self.action_sub = self.create_subscription(Int32MultiArray, prm['action_topic'],
                                                    self._on_action, common.LOCKSTEP_QOS,
@@ -158,7 +170,7 @@ class GridworldSim(Node):
         # steps, time, process CPU, this thread's CPU at warm-up (step 1,000)
         self.t_warm: tuple[int, float, float, float] | None = None
         self.t_log, self.log_steps = time.monotonic(), 0
-        self.t_markers = 0.0
+        self.t_markers = self.t_sample = 0.0
         self.map_pub.publish(self._occupancy_grid())
         self.timer = self.create_timer(0.05, self._tick)
         self.get_logger().info(
@@ -174,6 +186,8 @@ class GridworldSim(Node):
                 self.resend_timeout = float(p.value)
             elif p.name == 'marker_rate':
                 self.marker_period = 1.0 / p.value if p.value > 0 else None
+            elif p.name == 'observation_sample_rate':
+                self.sample_period = 1.0 / p.value if p.value > 0 else None
             elif p.name == 'log_period':
                 self.log_period = float(p.value)
 
@@ -207,8 +221,11 @@ class GridworldSim(Node):
         self.seq += 1
         self.obs_bytes = self.obs_wire.encode(common.observation_values(
             self.seq, self.current.stage, self.gmap.width, self.gmap.height, p))
-        self.t_sent = time.monotonic()
+        now = self.t_sent = time.monotonic()
         self.obs_pub.publish(self.obs_bytes)
+        if self.sample_period is not None and now - self.t_sample >= self.sample_period:
+            self.t_sample = now
+            self.sample_pub.publish(self.obs_bytes)
 
     def _on_action(self, msg: bytes) -> None:
         self.counts['actions'] += 1
@@ -227,6 +244,9 @@ class GridworldSim(Node):
                     self.t_warm = (n, now, time.process_time(), time.thread_time())
                 self.obs_bytes = out
                 self.obs_pub.publish(out)
+                if self.sample_period is not None and now - self.t_sample >= self.sample_period:
+                    self.t_sample = now
+                    self.sample_pub.publish(out)
                 if self.marker_period is not None and now - self.t_markers >= self.marker_period:
                     self._publish_markers()  # reads the world: takes it back from the lane
                 if n >= self.stop_at:

@@ -1,0 +1,264 @@
+"""``foxglove_view``: the running stack, live in Foxglove (a ``foxglove_bridge`` for this stack).
+
+It serves the Foxglove WebSocket protocol (the ``foxglove-sdk`` package's server) on
+``host:port`` (default ``127.0.0.1:8765``) and streams, under their ROS names and types, what a
+viewer needs and the recorder also records, so one Foxglove layout (``config/
+foxglove_layout.json``) shows a live run and a recorded bag alike:
+
+- ``map`` (``nav_msgs/msg/OccupancyGrid``), ``world_markers`` and ``policy_markers``
+  (``visualization_msgs/msg/MarkerArray``) and ``curriculum_status`` (``std_msgs/msg/String``):
+  latched topics, each re-sent when a client subscribes, so a viewer that connects late sees
+  them at once;
+- ``observation`` (``std_msgs/msg/Float64MultiArray``): the learner's percepts, at most
+  ``observation_rate`` per second (the lock step makes thousands a second). They come from the
+  simulator's ``observation_sampled`` copy (``observation_sample_rate``, 10 a second), not from
+  ``observation`` itself: a reader of the lock-step topic, even a best-effort one, cost the lock
+  step about a third of its steps per second here;
+- ``learning_curve`` (JSON): one message per episode with its ``episode``, ``reward``,
+  ``steps``, ``success``, ``stage`` and ``stage_name``, from ``episode_stats``; the whole curve
+  so far is re-sent when a client subscribes.
+
+ROS messages are forwarded as the CDR bytes they arrived in, with ``ros2msg`` schemas (the full
+definition text, as the recorder writes it: ``bag.writer.message_definition``), which is what
+Foxglove decodes from ``foxglove_bridge`` and from rosbag2 files. The node only subscribes, and
+only to low-rate topics; ``launch_scripts/bench_foxglove.sh`` measures what it costs the lock
+step.
+
+A port in use or a bad parameter stops the node at start with one line naming it (exit 2).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+
+import foxglove
+from foxglove import Channel, Schema
+from foxglove.websocket import ServerListener
+from nav_msgs.msg import OccupancyGrid
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray, String
+from visualization_msgs.msg import MarkerArray
+
+from . import common
+from .common import BadMessage, Param
+from ..bag.writer import message_definition
+from ..core.config import ConfigError
+
+NODE_NAME = 'foxglove_view'
+DESCRIPTION = ('A Foxglove WebSocket server that streams the map, the world and policy '
+               'markers, the observations (rate-limited), the curriculum status and the '
+               'learning curve of a running stack.')
+
+PARAMS = [
+    Param('host', '127.0.0.1', "address the WebSocket server listens on ('0.0.0.0' = every "
+          'interface; the default keeps it on this machine)'),
+    Param('port', 8765, 'TCP port of the WebSocket server (0 = any free port, logged)', 0,
+          65535),
+    Param('observation_rate', 30.0, 'observations forwarded per second at most (0 = none); '
+          "the simulator's observation_sample_rate (10) bounds them first", 0.0, 1000.0,
+          read_only=False),
+    Param('observation_topic', 'observation_sampled',
+          "percepts in (Float64MultiArray): the simulator's sampled copy, so that the viewer "
+          'is no reader of the lock step; it is streamed as observation_channel'),
+    Param('observation_channel', 'observation',
+          'Foxglove channel of the observations (the name they have in a bag)'),
+    Param('map_topic', 'map', 'the map in (OccupancyGrid, latched)'),
+    Param('markers_topic', 'world_markers', 'doors, buttons, robot in (MarkerArray, latched)'),
+    Param('policy_topic', 'policy_markers', 'pi and contingencies in (MarkerArray, latched)'),
+    Param('status_topic', 'curriculum_status', 'current stage in (String, JSON, latched)'),
+    Param('stats_topic', 'episode_stats', 'per-episode statistics in (String, JSON)'),
+    Param('learning_curve_channel', 'learning_curve',
+          'Foxglove channel of the per-episode learning curve (JSON); relative names are '
+          "resolved like ROS topics (namespace)"),
+    common.CPUS_PARAM,
+]
+
+# What a latched topic's late subscriber needs: the publisher's last sample (the sampled
+# observations are published that way too).
+LATCHED_IN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+LEARNING_CURVE_SCHEMA = {
+    'type': 'object', 'title': 'prospective_repair learning curve point',
+    'properties': {
+        'episode': {'type': 'integer', 'description': 'episode number, from 0'},
+        'reward': {'type': 'number', 'description': "the episode's cumulative reward"},
+        'steps': {'type': 'integer', 'description': 'agent steps in the episode'},
+        'success': {'type': 'boolean', 'description': 'the goal was reached'},
+        'stage': {'type': 'integer', 'description': "the teacher's stage index"},
+        'stage_name': {'type': 'string', 'description': 'the stage, e.g. close_door_2'},
+    },
+    'required': ['episode', 'reward', 'steps', 'success', 'stage', 'stage_name'],
+}
+
+
+def ros_schema(type_name: str) -> Schema:
+    """A ``ros2msg`` schema with the type's full definition (what rosbag2 writes)."""
+    return Schema(name=type_name, encoding='ros2msg',
+                  data=message_definition(type_name).encode('utf-8'))
+
+
+def learning_curve_point(data: dict) -> dict:
+    """The learning-curve message of one decoded ``episode_stats``; BadMessage if it lacks a
+    field."""
+    try:
+        point = {'episode': int(data['episode']), 'reward': float(data['reward']),
+                 'steps': int(data['steps']), 'success': bool(data['success']),
+                 'stage': int(data['stage'])}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BadMessage(f'episode_stats without a usable {exc}') from None
+    point['stage_name'] = str(data.get('stage_name', point['stage']))
+    return point
+
+
+class _Replay(ServerListener):
+    """On a client's subscription: re-send what a late viewer would otherwise miss."""
+
+    def __init__(self, view: FoxgloveView):
+        self.view = view
+
+    def on_subscribe(self, client, channel) -> None:
+        self.view.replay(channel.id)
+
+
+class FoxgloveView(Node):
+    """The bridge node; ``done`` never completes (it serves until stopped)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.done = Future()
+        prm = self.prm = common.declare_params(self, PARAMS)
+        self.cpus = common.pin_threads(prm['cpus'])
+        self._set_rate(prm['observation_rate'])
+        self.add_post_set_parameters_callback(self._apply_params)
+        self.fox = foxglove.Context()
+        self.lock = threading.Lock()  # the executor's callbacks against the server's thread
+        self.latched: dict[int, bytes] = {}  # channel id -> the last message
+        self.curve: list[bytes] = []  # the learning curve so far, encoded
+        self.counts = {'observations_sent': 0, 'episodes': 0, 'replays': 0}
+        self.bad = common.BadInputLog(self.get_logger())
+        self.t_obs = 0.0
+        try:
+            self.server = foxglove.start_server(
+                name='prospective_repair', host=prm['host'], port=prm['port'],
+                server_listener=_Replay(self), context=self.fox)
+        except RuntimeError as exc:  # foxglove's FoxgloveError: bind failed, bad address
+            raise ConfigError(f'parameters host/port: cannot serve on {prm["host"]}:'
+                              f'{prm["port"]}: {exc}') from None
+        self.channels: dict[int, Channel] = {}
+        self.subs = []
+        for param, type_name, msg_type, qos, latched in (
+                ('map_topic', 'nav_msgs/msg/OccupancyGrid', OccupancyGrid, LATCHED_IN_QOS, True),
+                ('markers_topic', 'visualization_msgs/msg/MarkerArray', MarkerArray,
+                 LATCHED_IN_QOS, True),
+                ('policy_topic', 'visualization_msgs/msg/MarkerArray', MarkerArray,
+                 LATCHED_IN_QOS, True),
+                ('status_topic', 'std_msgs/msg/String', String, LATCHED_IN_QOS, True),
+                ('observation_topic', 'std_msgs/msg/Float64MultiArray', Float64MultiArray,
+                 LATCHED_IN_QOS, False)):
+            self._forward(prm[param], type_name, msg_type, qos, latched,
+                          prm['observation_channel'] if param == 'observation_topic' else None)
+        self.curve_channel = Channel(
+            self.resolve_topic_name(prm['learning_curve_channel']),
+            schema=LEARNING_CURVE_SCHEMA, context=self.fox)
+        self.channels[self.curve_channel.id()] = self.curve_channel
+        self.subs.append(self.create_subscription(String, prm['stats_topic'], self._on_stats,
+                                                  common.REPORT_QOS))
+        self.get_logger().info(
+            f'serving the Foxglove WebSocket protocol on ws://{prm["host"]}:{self.server.port}'
+            f' (channels: {", ".join(sorted(c.topic() for c in self.channels.values()))}); '
+            'in Foxglove: Open connection > Foxglove WebSocket, then import '
+            'config/foxglove_layout.json')
+
+    # -- forwarding ---------------------------------------------------------------------------
+    def _forward(self, topic: str, type_name: str, msg_type: type, qos: QoSProfile,
+                 latched: bool, channel_name: str | None = None) -> None:
+        """Subscribe to ``topic`` as raw bytes and log them on a Foxglove channel of the same
+        type, named as the topic (or ``channel_name``)."""
+        name = self.resolve_topic_name(channel_name or topic)
+        channel = Channel(name, schema=ros_schema(type_name), message_encoding='cdr',
+                          context=self.fox)
+        self.channels[channel.id()] = channel
+        cid = channel.id()
+        if latched:
+            def on_message(msg: bytes) -> None:
+                with self.lock:
+                    self.latched[cid] = msg
+                    channel.log(msg)
+        else:
+            def on_message(msg: bytes) -> None:
+                if self.obs_period is None:
+                    return
+                now = time.monotonic()
+                if now - self.t_obs < self.obs_period:
+                    return
+                self.t_obs = now
+                self.counts['observations_sent'] += 1
+                channel.log(msg)
+        self.subs.append(self.create_subscription(msg_type, topic, on_message, qos, raw=True))
+
+    def _on_stats(self, msg: String) -> None:
+        try:
+            point = learning_curve_point(common.decode_json(msg))
+        except BadMessage as exc:
+            self.bad('episode_stats', str(exc))
+            return
+        data = json.dumps(point, allow_nan=False).encode('utf-8')
+        with self.lock:
+            self.counts['episodes'] += 1
+            self.curve.append(data)
+            self.curve_channel.log(data)
+
+    def replay(self, channel_id: int) -> None:
+        """A client subscribed: send it the latched message, or the learning curve so far.
+        (The server has no per-client send, so clients already subscribed get these again;
+        they are the same messages.)"""
+        with self.lock:
+            channel = self.channels.get(channel_id)
+            if channel is None:
+                return
+            if channel is self.curve_channel:
+                backlog = list(self.curve)
+            else:
+                backlog = [self.latched[channel_id]] if channel_id in self.latched else []
+            for data in backlog:
+                channel.log(data)
+            self.counts['replays'] += len(backlog)
+
+    # -- parameters ---------------------------------------------------------------------------
+    def _set_rate(self, rate: float) -> None:
+        self.obs_period = 1.0 / rate if rate > 0 else None
+
+    def _apply_params(self, changed) -> None:
+        for p in changed:
+            if p.name == 'observation_rate':
+                self._set_rate(float(p.value))
+
+    def close(self) -> None:
+        server = getattr(self, 'server', None)
+        if server is not None:
+            server.stop()
+            # stderr, not the ROS log: after a SIGTERM the context is shut down already.
+            print(f'[foxglove_view] stopped: {self.counts["observations_sent"]} observations '
+                  f'and {self.counts["episodes"]} episodes forwarded, '
+                  f'{self.counts["replays"]} messages re-sent to new subscribers',
+                  file=sys.stderr)
+
+
+def all_params() -> list[Param]:
+    return list(PARAMS)
+
+
+def main(args: list[str] | None = None) -> int:
+    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, FoxgloveView,
+                           (ConfigError,))
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

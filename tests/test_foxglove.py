@@ -1,0 +1,223 @@
+"""The live Foxglove view: ``run_stack.sh --foxglove PORT`` starts ``foxglove_view`` beside the
+real nodes (own ROS_DOMAIN_ID, localhost discovery), and a real WebSocket client speaking the
+Foxglove protocol (``cli.foxglove_probe``, the ``websockets`` package) subscribes to every
+advertised channel and decodes the map, the markers, the observations, the curriculum status
+and the learning curve from their schemas. A port in use and a bad port are refused with one
+clear line; the shipped layout is the generator's output and names only topics that a live
+view or a bag has. Every process is stopped by its pid, also when a test fails."""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import subprocess
+import time
+
+import pytest
+
+from prospective_repair.bag import PROJECT_TOPICS
+from prospective_repair.cli import foxglove_layout
+from prospective_repair.cli.foxglove_probe import FoxgloveProbe
+from prospective_repair.core.gridmap import load_map
+from prospective_repair.nodes.common import BadMessage
+from prospective_repair.nodes.foxglove_view import learning_curve_point
+
+from conftest import PYTHON, REPO_ROOT, SHORT_CURRICULUM
+from test_ros_multiprocess import (alive, domain, procs, script_env, SCRIPTS,  # noqa: F401
+                                   small_inputs, wait_for)
+
+VIEW_CHANNELS = {'/map', '/world_markers', '/policy_markers', '/curriculum_status',
+                 '/observation', '/learning_curve'}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def ros_args_env(domain: int) -> dict:
+    env = script_env()
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    return env
+
+
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
+def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, tmp_path):
+    port = free_port()
+    out = small_inputs['out']
+    log = tmp_path / 'run_stack.log'
+    stack = procs.start([str(SCRIPTS / 'run_stack.sh'), '--map', str(small_inputs['map']),
+                         '--curriculum', str(small_inputs['curriculum']),
+                         '--learning', str(small_inputs['learning']), '--seed', '3',
+                         '--out', str(out), '--domain-id', str(domain), '--no-record',
+                         '--foxglove', str(port)], log, env=script_env())
+    probe = None
+    try:
+        wait_for(lambda: f'Foxglove: ws://127.0.0.1:{port}' in log.read_text()
+                 or stack.poll() is not None, 90, 'foxglove_view to serve')
+        assert stack.poll() is None, log.read_text()[-3000:]
+        # Connect once the run has started (the teacher is up), so that the latched topics and
+        # the learning curve so far must come from the view's re-sending.
+        wait_for(lambda: (out / 'teacher.log').exists() and 'curriculum'
+                 in (out / 'teacher.log').read_text() or stack.poll() is not None, 90,
+                 'the teacher')
+        probe = FoxgloveProbe(f'ws://127.0.0.1:{port}', keep=100_000)
+        t0 = time.monotonic()
+        probe.start()
+        assert probe.connected.wait(30) and probe.error is None, probe.error
+        try:
+            stack.wait(150)
+        except subprocess.TimeoutExpired:
+            pass
+        listened = time.monotonic() - t0
+        probe.stop()
+    finally:
+        if probe is not None:
+            probe.stop()
+        pids = out / 'pids'
+        if pids.exists():
+            words = pids.read_text().split()
+            procs.extra_pids = [int(w) for w in words[1::2]]
+    text = log.read_text()
+    assert stack.returncode == 0, text[-3000:]
+    for pid in procs.extra_pids:
+        assert not alive(pid), f'pid {pid} still running after run_stack.sh ended'
+    assert 'foxglove_view' in (out / 'pids').read_text()
+
+    assert probe.subprotocol == 'foxglove.sdk.v1'
+    assert probe.server_info['name'] == 'prospective_repair'
+    got = probe.by_topic()
+    assert set(got) == VIEW_CHANNELS
+    for topic, ch in got.items():
+        assert ch.messages >= 1, f'nothing arrived on {topic}'
+        assert ch.errors == [], f'{topic}: {ch.errors[:3]}'
+
+    gmap = load_map(small_inputs['map'])
+    grid = got['/map'].first  # nav_msgs/OccupancyGrid, decoded from its ros2msg schema
+    assert (grid.info.width, grid.info.height) == (gmap.width, gmap.height)
+    assert grid.header.frame_id == 'map'
+    walls = sum(ch == '#' for row in gmap.rows for ch in row)
+    assert sum(v == 100 for v in grid.data) == walls
+    for topic in ('/world_markers', '/policy_markers'):
+        assert got[topic].schema_name == 'visualization_msgs/msg/MarkerArray'
+    spaces = {m.ns for m in got['/world_markers'].last.markers}
+    assert {'doors', 'buttons', 'robot', 'status', 'goal'} <= spaces
+    assert 'pi' in {m.ns for m in got['/policy_markers'].last.markers}
+
+    obs = got['/observation']
+    assert obs.schema_name == 'std_msgs/msg/Float64MultiArray'
+    label = obs.first.layout.dim[0].label.split(',')
+    assert label[:8] == ['seq', 'episode', 'step', 'stage', 'width', 'height', 'x', 'y']
+    seqs = [m.data[0] for m in obs.decoded]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    for m in obs.decoded:
+        assert len(m.data) == len(label) and (m.data[4], m.data[5]) == (gmap.width, gmap.height)
+    # Bounded: the simulator samples at most 10 a second (a bound, not a speed).
+    assert obs.messages <= 10 * listened + 10, (obs.messages, listened)
+
+    stages = [s['name'] for s in SHORT_CURRICULUM['stages']]
+    status = json.loads(got['/curriculum_status'].last.data)
+    assert status['stage_name'] in stages and status['done']
+    curve = got['/learning_curve'].decoded
+    episodes = sorted({p['episode'] for p in curve})
+    assert episodes == list(range(SHORT_CURRICULUM['episodes']))  # from 0, the backlog resent
+    teacher = json.loads((out / 'teacher.json').read_text())
+    by_episode = {p['episode']: p for p in curve}
+    for e in (0, len(episodes) // 2, len(episodes) - 1):
+        assert by_episode[e]['reward'] == teacher['reward'][e]
+        assert by_episode[e]['steps'] == teacher['steps'][e]
+        assert by_episode[e]['stage_name'] == stages[teacher['stage'][e]]
+
+
+def test_a_port_in_use_is_refused_with_one_line(small_inputs, procs, domain, tmp_path):
+    with socket.socket() as busy:
+        busy.bind(('127.0.0.1', 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([PYTHON, '-m', 'prospective_repair.nodes.foxglove_view', '--ros-args',
+                            '-p', f'port:={port}'], capture_output=True, text=True, timeout=60,
+                           env=ros_args_env(domain), cwd=REPO_ROOT)
+        assert r.returncode == 2, r.stderr
+        assert re.search(rf'refusing to start: parameters host/port: cannot serve on '
+                         rf'127.0.0.1:{port}: .*Address already in use', r.stderr), r.stderr
+        out = tmp_path / 'out'
+        stack = subprocess.run(
+            [str(SCRIPTS / 'run_stack.sh'), '--map', str(small_inputs['map']), '--out', str(out),
+             '--no-record', '--domain-id', str(domain), '--foxglove', str(port)],
+            capture_output=True, text=True, timeout=120, env=script_env())
+        assert stack.returncode == 2, stack.stderr[-2000:]
+        assert f'foxglove_view did not start on port {port}' in stack.stderr
+        assert 'Address already in use' in stack.stderr
+        assert not (out / 'sim.log').exists()  # stopped before any node started
+    bad = subprocess.run([str(SCRIPTS / 'run_stack.sh'), '--foxglove', 'http'],
+                         capture_output=True, text=True, timeout=60, env=script_env())
+    assert bad.returncode == 2 and "--foxglove takes a TCP port, 0-65535 (got 'http')" \
+        in bad.stderr
+    r = subprocess.run([PYTHON, '-m', 'prospective_repair.nodes.foxglove_view', '--ros-args',
+                        '-p', 'port:=70000'], capture_output=True, text=True, timeout=60,
+                       env=ros_args_env(domain), cwd=REPO_ROOT)
+    assert r.returncode == 2 and 'parameter port: 70000 is outside [0, 65535]' in r.stderr
+
+
+def test_learning_curve_points_and_bad_episode_stats():
+    p = learning_curve_point({'episode': 4, 'reward': 0.5, 'steps': 50, 'success': True,
+                              'stage': 1, 'stage_name': 'close_door_1', 'wall_s': 0.1})
+    assert p == {'episode': 4, 'reward': 0.5, 'steps': 50, 'success': True, 'stage': 1,
+                 'stage_name': 'close_door_1'}
+    assert learning_curve_point({'episode': 0, 'reward': -1, 'steps': 9, 'success': False,
+                                 'stage': 2})['stage_name'] == '2'
+    for bad in ({'episode': 1}, {'episode': 'x', 'reward': 0, 'steps': 1, 'success': True,
+                                 'stage': 0}):
+        with pytest.raises(BadMessage, match='episode_stats without a usable'):
+            learning_curve_point(bad)
+
+
+def layout_topics(doc: dict) -> set[str]:
+    """Every topic a layout's panels read (3D topics, plot series and x paths, raw paths)."""
+    found = set()
+    for config in doc['configById'].values():
+        found |= set((config.get('topics') or {}))
+        paths = [s.get('value') for s in config.get('paths') or []]
+        paths += [s.get('xValuePath') for s in config.get('paths') or []]
+        paths += [(config.get('xAxisPath') or {}).get('value'), config.get('topicPath')]
+        for path in filter(None, paths):
+            found.add(re.match(r'(/[\w/]+?)(\.|$)', path).group(1))
+    return found
+
+
+def test_the_shipped_layout_is_generated_and_names_only_known_topics():
+    shipped = (REPO_ROOT / 'config' / 'foxglove_layout.json').read_text(encoding='utf-8')
+    assert shipped == foxglove_layout.layout_json(), \
+        'config/foxglove_layout.json is stale: python -m prospective_repair.cli.foxglove_layout' \
+        ' --out config/foxglove_layout.json'
+    doc = json.loads(shipped)
+    kinds = {pid.split('!')[0] for pid in doc['configById']}
+    assert kinds == {'3D', 'Plot', 'RawMessages'}
+    bag_topics = {f'/{t}' for t in PROJECT_TOPICS}
+    script = doc['userNodes']['learning_curve']['sourceCode']
+    outputs = set(re.findall(r'export const output = "([^"]+)"', script))
+    inputs = set(re.findall(r'export const inputs = \["([^"]+)"\]', script))
+    assert outputs == {foxglove_layout.SCRIPT_CURVE} and inputs <= bag_topics
+    used = layout_topics(doc)
+    assert used <= VIEW_CHANNELS | bag_topics | outputs, used
+    assert {'/map', '/world_markers', '/policy_markers', '/learning_curve',
+            '/curriculum_status', '/observation'} <= used
+    # The 3D panel sees the map from above, centred on it.
+    three_d = next(c for k, c in doc['configById'].items() if k.startswith('3D!'))
+    assert three_d['cameraState']['perspective'] is False
+    assert three_d['cameraState']['targetOffset'] == [15.0, 15.0, 0.0]
+    # Other maps: the camera follows the map given.
+    small = json.loads(foxglove_layout.layout_json(REPO_ROOT / 'config' / 'maps'
+                                                   / 'paper_30x30.txt', 'sdk'))
+    assert small['version'] == 1 and small['userScripts']
+
+
+def test_the_probe_cli_reports_an_unreachable_server():
+    r = subprocess.run([PYTHON, '-m', 'prospective_repair.cli.foxglove_probe',
+                        f'ws://127.0.0.1:{free_port()}', '--seconds', '1'], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1 and 'ConnectionRefusedError' in r.stderr
+
