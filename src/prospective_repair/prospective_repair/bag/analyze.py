@@ -33,6 +33,7 @@ import sys
 
 import numpy as np
 
+from ..cli import quiet_on_closed_stdout
 from . import BagError, PROJECT_TOPICS
 from .reader import Bag, open_bag
 
@@ -257,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_on_closed_stdout
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -281,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f'learning curve: {png}')
         if args.json:
             _atomic_json(Path(args.json), summaries if len(summaries) > 1 else summaries[0])
+    except BrokenPipeError:
+        raise  # stdout's reader has gone (| head): quiet_on_closed_stdout ends the run
     except OSError as exc:
         print(f'{PROG}: cannot write {exc.filename}: {exc.strerror}', file=sys.stderr)
         return 2

@@ -36,6 +36,7 @@ import time
 import numba
 import numpy as np
 
+from . import quiet_on_closed_stdout
 from ..core import textbook
 from ..core.config import LearningConfig, load_learning_config
 from ..core.gridmap import GridMap, load_map, parse_map
@@ -368,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_on_closed_stdout
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.min_seconds <= 0 or args.episodes < 1:

@@ -37,6 +37,8 @@ import sys
 import tempfile
 import time
 
+from . import quiet_on_closed_stdout
+
 TARGETS = {'steps_per_s_min': 5000.0, 'ratio_to_pingpong_min': 0.8}
 WARMUP = 1000
 
@@ -318,6 +320,7 @@ CONFIGS = {  # name: (pinned to one core, with config/fastdds_profile.xml, compi
 HEADLINE = 'pinned'  # what run.sh does
 
 
+@quiet_on_closed_stdout
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog='bench_ros', description='Steps per second of gridworld_sim + learner across '

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from . import quiet_on_closed_stdout
 from ..core import paths
 from ..core.config import ConfigError, load_learning_config
 from ..core.experiment import Experiment, run_experiment, trial_runners, write_results
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@quiet_on_closed_stdout
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import quiet_on_closed_stdout
 from ..core.experiment import atomic_write
 from ..core.plots import learning_curve
 from ..core.prospective_figures import comparison, write_run_figures
@@ -41,6 +42,7 @@ def results_table(runs: dict[str, Path]) -> str:
     return '\n'.join(lines) + '\n'
 
 
+@quiet_on_closed_stdout
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog='prospective-figures', description=__doc__.splitlines()[0])
     p.add_argument('--out', type=Path, required=True,

@@ -21,6 +21,7 @@ import os
 import sys
 import time
 
+from . import quiet_on_closed_stdout
 from ..core.config import ConfigError
 from ..core.gridmap import DOOR_CHARS, load_map, MapError
 
@@ -96,6 +97,7 @@ def resolve(args: argparse.Namespace) -> tuple[int, int, bool, list[int]]:
     return args.episode, stage, live, closed
 
 
+@quiet_on_closed_stdout
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
