@@ -34,7 +34,9 @@ def learning_curve(runs: Sequence[tuple[str, np.ndarray]], png: Path, title: str
                    xlog: bool = False) -> None:
     """The paper's Figures 3 and 4: average cumulative reward per episode, 95% band.
 
-    ``stage_starts`` marks (episode, stage name) with vertical lines (Figure 4).
+    ``stage_starts`` marks (episode, stage name) with vertical lines (Figure 4). A run of one
+    trial (a recorded bag) is drawn as it is: its axis says "of the episode", not "mean over
+    trials".
     """
     fig, ax = plt.subplots(figsize=(8, 4.2))
     for label, reward in runs:
@@ -49,7 +51,9 @@ def learning_curve(runs: Sequence[tuple[str, np.ndarray]], png: Path, title: str
     if xlog:
         ax.set_xscale('log')
     ax.set_xlabel('episode')
-    ax.set_ylabel('cumulative reward (mean over trials)')
+    trials = {np.asarray(r).shape[0] if np.ndim(r) > 1 else 1 for _, r in runs}
+    ax.set_ylabel('cumulative reward of the episode' if trials == {1}
+                  else 'cumulative reward (mean over trials)')
     ax.set_title(title)
     ax.grid(alpha=0.3)
     if len(runs) > 1 or runs[0][0]:

@@ -108,7 +108,9 @@ def figure6(out: Path, map_path: Path, png: Path, repair: int = 0) -> None:
         return
     rec = trial['repairs'][repair]
     paths = repairs['trial_0_candidate_paths'][repair]
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    # The legend gets its own column beside the map, so that it hides no cell.
+    fig, (ax, key) = plt.subplots(1, 2, figsize=(8.6, 6.4),
+                                  gridspec_kw={'width_ratios': [6.4, 2.2]})
     _draw_map(ax, gmap)
     cmap = plt.get_cmap('viridis')
     tried = rec['schedule']
@@ -125,7 +127,10 @@ def figure6(out: Path, map_path: Path, png: Path, repair: int = 0) -> None:
                       + (' (chosen)' if chosen else ''))
     for c in rec['candidates']:
         ax.plot(c['x'], c['y'], 's', mfc='none', mec='black', ms=5, mew=0.6)
-    ax.legend(loc='lower left', fontsize=6, title='trigger: steps to restore', title_fontsize=6)
+    key.axis('off')
+    handles, labels = ax.get_legend_handles_labels()
+    key.legend(handles, labels, loc='upper left', fontsize=7, title='trigger: steps to restore',
+               title_fontsize=7, frameon=False)
     tree = rec['tree']
     ax.set_title(f"Figure 6: paths of pi_g from the candidate triggers (trial 0, "
                  f"repair {repair})\n"
