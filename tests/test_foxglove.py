@@ -19,6 +19,7 @@ import pytest
 from prospective_repair.bag import PROJECT_TOPICS
 from prospective_repair.cli import foxglove_layout
 from prospective_repair.cli.foxglove_probe import FoxgloveProbe
+from prospective_repair.cli.ros_graph import draw, GRAPH
 from prospective_repair.core.gridmap import load_map
 from prospective_repair.nodes.common import BadMessage
 from prospective_repair.nodes.foxglove_view import learning_curve_point
@@ -68,6 +69,7 @@ def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, 
         t0 = time.monotonic()
         probe.start()
         assert probe.connected.wait(30) and probe.error is None, probe.error
+        graph = live_graph(domain, {'gridworld_sim', 'learner', 'teacher', 'foxglove_view'})
         try:
             stack.wait(150)
         except subprocess.TimeoutExpired:
@@ -86,6 +88,11 @@ def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, 
     for pid in procs.extra_pids:
         assert not alive(pid), f'pid {pid} still running after run_stack.sh ended'
     assert 'foxglove_view' in (out / 'pids').read_text()
+
+    # docs/figures/ros_graph.png is drawn from GRAPH: it is the graph of the running stack.
+    for node, (pubs, subs) in GRAPH.items():
+        if node != 'recorder':  # (this run records nothing; its topics are checked below)
+            assert graph[node] == ({f'/{t}' for t in pubs}, {f'/{t}' for t in subs}), node
 
     assert probe.subprotocol == 'foxglove.sdk.v1'
     assert probe.server_info['name'] == 'prospective_repair'
@@ -130,6 +137,36 @@ def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, 
         assert by_episode[e]['reward'] == teacher['reward'][e]
         assert by_episode[e]['steps'] == teacher['steps'][e]
         assert by_episode[e]['stage_name'] == stages[teacher['stage'][e]]
+
+
+def live_graph(domain: int, names: set[str], timeout: float = 30.0
+               ) -> dict[str, tuple[set[str], set[str]]]:
+    """(published, subscribed) topics of each named node of a running stack, as rclpy's graph
+    reports them (without /rosout and /parameter_events), once discovery has settled."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('graph_probe', context=ctx)
+    skip = {'/rosout', '/parameter_events'}
+    try:
+        deadline, last, stable = time.monotonic() + timeout, None, 0
+        while time.monotonic() < deadline:
+            found = {}
+            present = {n for n, _ in node.get_node_names_and_namespaces()}
+            for name in names & present:
+                pubs = node.get_publisher_names_and_types_by_node(name, '/')
+                subs = node.get_subscriber_names_and_types_by_node(name, '/')
+                found[name] = ({t for t, _ in pubs} - skip, {t for t, _ in subs} - skip)
+            stable = stable + 1 if found == last and set(found) == names else 0
+            if stable >= 5:
+                return found
+            last = found
+            time.sleep(0.2)
+        raise AssertionError(f'the ROS graph did not settle: {last}')
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
 
 
 def test_a_port_in_use_is_refused_with_one_line(small_inputs, procs, domain, tmp_path):
@@ -197,6 +234,7 @@ def test_the_shipped_layout_is_generated_and_names_only_known_topics():
     kinds = {pid.split('!')[0] for pid in doc['configById']}
     assert kinds == {'3D', 'Plot', 'RawMessages'}
     bag_topics = {f'/{t}' for t in PROJECT_TOPICS}
+    assert set(GRAPH['recorder'][1]) == set(PROJECT_TOPICS)  # the picture's recorder
     script = doc['userNodes']['learning_curve']['sourceCode']
     outputs = set(re.findall(r'export const output = "([^"]+)"', script))
     inputs = set(re.findall(r'export const inputs = \["([^"]+)"\]', script))
@@ -221,3 +259,8 @@ def test_the_probe_cli_reports_an_unreachable_server():
                        text=True, timeout=60)
     assert r.returncode == 1 and 'ConnectionRefusedError' in r.stderr
 
+
+def test_the_graph_picture_draws(tmp_path):
+    draw(tmp_path / 'graph.png')
+    assert (tmp_path / 'graph.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert (REPO_ROOT / 'docs' / 'figures' / 'ros_graph.png').is_file()

@@ -15,8 +15,9 @@ foxglove_layout.json``) shows a live run and a recorded bag alike:
   ``observation`` itself: a reader of the lock-step topic, even a best-effort one, cost the lock
   step about a third of its steps per second here;
 - ``learning_curve`` (JSON): one message per episode with its ``episode``, ``reward``,
-  ``steps``, ``success``, ``stage`` and ``stage_name``, from ``episode_stats``; the whole curve
-  so far is re-sent when a client subscribes.
+  ``steps``, ``success``, ``stage`` and ``stage_name``, from ``episode_stats`` (a re-sent
+  ``episode_stats`` is not counted twice); the whole curve so far is re-sent when a client
+  subscribes.
 
 ROS messages are forwarded as the CDR bytes they arrived in, with ``ros2msg`` schemas (the full
 definition text, as the recorder writes it: ``bag.writer.message_definition``), which is what
@@ -144,6 +145,7 @@ class FoxgloveView(Node):
         self.counts = {'observations_sent': 0, 'episodes': 0, 'replays': 0}
         self.bad = common.BadInputLog(self.get_logger())
         self.t_obs = 0.0
+        self.last_episode: int | None = None
         try:
             self.server = foxglove.start_server(
                 name='prospective_repair', host=prm['host'], port=prm['port'],
@@ -209,6 +211,9 @@ class FoxgloveView(Node):
         except BadMessage as exc:
             self.bad('episode_stats', str(exc))
             return
+        if point['episode'] == self.last_episode:
+            return  # the simulator re-sent the statistics of an episode (its resend_timeout)
+        self.last_episode = point['episode']
         data = json.dumps(point, allow_nan=False).encode('utf-8')
         with self.lock:
             self.counts['episodes'] += 1
