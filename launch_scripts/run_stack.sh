@@ -6,7 +6,7 @@
 #   launch_scripts/run_stack.sh [--map F] [--curriculum F] [--seed N] [--trial N] [--learning F]
 #                               [--episodes N] [--out DIR] [--domain-id N]
 #                               [--bag FILE | --no-record] [--cpu N | --no-pin]
-#                               [--max-restarts N] [--checkpoint-every N]
+#                               [--max-restarts N] [--checkpoint-every N] [--foxglove PORT]
 # The recorder (issue 5) records every topic to bags/run_YYYY_MM_DD-HH_MM_SS.mcap (or --bag
 # FILE, which must not exist yet); --no-record runs without it. Sim, learner and recorder start
 # first, the teacher once the recorder logs that it matched their publishers; at the end the
@@ -31,12 +31,14 @@
 # The summary says what each fault cost and whether the bag is complete. Two runs at once:
 # each takes its own domain id, its own --out (results/ros_stack-2, ... while the default one
 # is in use) and, unless --cpu is given, a core for its pair that no other run's pair holds.
+# --foxglove PORT also starts foxglove_view, a Foxglove WebSocket server on 127.0.0.1:PORT
+# (map, markers, sampled observations, curriculum status, learning curve; README *Foxglove*).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 HERE="$ROOT/launch_scripts"
 OUT=""
 MAP=""; CURRICULUM=""; LEARNING=""; SEED=0; TRIAL=0; EPISODES=""; DOMAIN=""
-RECORD=1; BAG=""; PIN=1; CPU=""; MAX_RESTARTS=3; CK_EVERY=10
+RECORD=1; BAG=""; PIN=1; CPU=""; MAX_RESTARTS=3; CK_EVERY=10; FOXGLOVE=""; FOX=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --map) MAP="$2"; shift 2 ;;
@@ -53,10 +55,14 @@ while [ $# -gt 0 ]; do
     --no-pin) PIN=0; shift ;;
     --max-restarts) MAX_RESTARTS="$2"; shift 2 ;;
     --checkpoint-every) CK_EVERY="$2"; shift 2 ;;
-    -h|--help) sed -n '2,32p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --foxglove) FOXGLOVE="$2"; shift 2 ;;
+    -h|--help) sed -n '2,34p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
+if [ -n "$FOXGLOVE" ] && ! { [[ "$FOXGLOVE" =~ ^[0-9]{1,5}$ ]] && [ "$FOXGLOVE" -le 65535 ]; }; then
+  echo "run_stack.sh: --foxglove takes a TCP port, 0-65535 (got '$FOXGLOVE')" >&2; exit 2
+fi
 for f in "$MAP" "$CURRICULUM" "$LEARNING"; do
   if [ -n "$f" ] && [ ! -f "$f" ]; then echo "run_stack.sh: no such file: $f" >&2; exit 2; fi
 done
@@ -219,6 +225,7 @@ start_node() {  # start_node NAME RESUME(0/1): start (or restart) one node, note
   PID[$name]=$!; LOG[$name]=$log
   local line="" k
   for k in "${SUPERVISED[@]}"; do [ -z "${PID[$k]:-}" ] || line+="$k ${PID[$k]} "; done
+  [ -z "$FOX" ] || line+="foxglove_view $FOX "
   echo "${line% }" > "$OUT/pids"
 }
 nap() {  # sleep $1 s in a way a trapped signal interrupts at once (bash runs no trap while a
@@ -242,6 +249,10 @@ stop_all() {  # SIGTERM each node by pid, give it 10 s to write its results, the
     pid=${PID[$name]:-}; [ -n "$pid" ] || continue
     stop_pid "$pid" 100; wait "$pid" 2>/dev/null || true; PID[$name]=""
   done
+  if [ -n "$FOX" ]; then  # the live view (not supervised)
+    kill -TERM "$FOX" 2>/dev/null || true
+    stop_pid "$FOX" 100; wait "$FOX" 2>/dev/null || true; FOX=""
+  fi
   pid=${PID[recorder]:-}
   if [ -n "$pid" ]; then
     kill -TERM "$pid" 2>/dev/null || true
@@ -288,6 +299,26 @@ echo "run_stack.sh: ROS_DOMAIN_ID=$DOMAIN; map $MAP; curriculum $CURRICULUM; see
   "$LOCKSTEP_CPUS, teacher and recorder on $OTHER_CPUS" >&2
 : > "$OUT/summary.txt"
 start=$(date +%s.%N)
+if [ -n "$FOXGLOVE" ]; then  # the live view first: a port in use stops the run at once
+  fox_cmd=("$ROOT/.venv/bin/foxglove_view")
+  [ -x "${fox_cmd[0]}" ] || fox_cmd=("$PY" -m prospective_repair.nodes.foxglove_view)
+  "${fox_cmd[@]}" --ros-args -p "port:=$FOXGLOVE" "${rec_pin[@]}" >"$OUT/foxglove_view.log" 2>&1 &
+  FOX=$!
+  for _ in $(seq 300); do  # at most 30 s
+    grep -q 'serving the Foxglove WebSocket protocol' "$OUT/foxglove_view.log" && break
+    kill -0 "$FOX" 2>/dev/null || break
+    nap 0.1
+  done
+  if ! grep -q 'serving the Foxglove WebSocket protocol' "$OUT/foxglove_view.log"; then
+    echo "run_stack.sh: foxglove_view did not start on port $FOXGLOVE; its log:" \
+      "$OUT/foxglove_view.log" >&2
+    grep -m1 'refusing to start' "$OUT/foxglove_view.log" >&2 \
+      || tail -n 5 "$OUT/foxglove_view.log" >&2
+    exit 2
+  fi
+  echo "run_stack.sh: Foxglove: $(grep -o 'ws://[^ ]*' "$OUT/foxglove_view.log" | head -n1)" \
+    "(layout: config/foxglove_layout.json)" >&2
+fi
 if [ "$RECORD" = 1 ]; then  # stopped after the nodes
   start_node recorder 0
   echo "run_stack.sh: recording to $BAG" >&2
