@@ -100,9 +100,9 @@ def test_installed_executables_run(install):
             while time.monotonic() < deadline:
                 line = p.stderr.readline()
                 lines.append(line)
-                if 'curriculum paper' in line or not line:
+                if 'curriculum derived' in line or not line:
                     break
-            assert any('curriculum paper' in ln for ln in lines), ''.join(lines)
+            assert any('curriculum derived' in ln for ln in lines), ''.join(lines)
         finally:
             p.send_signal(signal.SIGTERM)
             try:

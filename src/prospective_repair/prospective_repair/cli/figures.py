@@ -23,18 +23,26 @@ METHODS = ('flat-paper', 'flat-full', 'prospective')
 
 def results_table(runs: dict[str, Path]) -> str:
     """A Markdown table of the headline numbers of each method."""
-    head = ('| method | trials | episodes | episodes to convergence | final mean reward | '
+    head = ('| method | trials | episodes | episodes to convergence (median, IQR) | agent steps '
+            'to convergence (median) | converged trials | first reading | final mean reward | '
             'greedy success | greedy steps / optimum | epsilon-greedy success | '
             'epsilon-greedy steps / optimum | agent steps | wall s |')
     lines = [head, '|' + '---|' * (head.count('|') - 1)]
     for method, out in runs.items():
         s = json.loads((out / 'summary.json').read_text(encoding='utf-8'))
         g, e = s['final_evaluation']['greedy'], s['final_evaluation']['epsilon']
+        cv = s['convergence']
 
         def f(v, fmt):
             return 'n/a' if v is None else format(v, fmt)
+
+        def never(v, fmt=','):
+            return 'never' if v is None else format(v, fmt)
+        ep = cv['episodes']
         lines.append(
-            f"| {method} | {s['trials']} | {s['episodes']} | {s['episodes_to_convergence']} | "
+            f"| {method} | {s['trials']} | {s['episodes']} | {never(ep['median'])} "
+            f"({never(ep['q25'])}-{never(ep['q75'])}) | {never(cv['agent_steps']['median'], '.3g')}"
+            f" | {cv['converged_trials']}/{cv['trials']} | {s['episodes_to_convergence']} | "
             f"{s['final_mean_reward']:.3f} | {f(g['success_rate'], '.3f')} | "
             f"{f(g['mean_steps_over_optimum'], '.3f')} | {f(e['success_rate'], '.3f')} | "
             f"{f(e['mean_steps_over_optimum'], '.3f')} | {s['agent_steps']:.3g} | "

@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stage index reported to the learner (default 0, or --stage-name's)")
     p.add_argument('--stage-name', default=None,
                    help='a stage of --curriculum: its index, closed doors and buttons')
-    p.add_argument('--curriculum', default=None, help='curriculum YAML for --stage-name')
+    p.add_argument('--curriculum', default=None,
+                   help='curriculum YAML for --stage-name (default: derived from --map)')
     p.add_argument('--map', default=None,
                    help='map file: check the doors exist (needed with --stage-name)')
     p.add_argument('--buttons', choices=('live', 'inert'), default=None,
@@ -58,10 +59,12 @@ def resolve(args: argparse.Namespace) -> tuple[int, int, bool, list[int]]:
     stage, live, closed = 0, True, []
     gmap = load_map(args.map) if args.map else None
     if args.stage_name is not None:
-        if not args.curriculum or gmap is None:
-            raise ValueError('--stage-name needs --curriculum and --map')
+        if gmap is None:
+            raise ValueError('--stage-name needs --map (and --curriculum, default: derived '
+                             'from the map)')
+        from ..core import paths
         from ..core.curriculum import load_curriculum
-        cur = load_curriculum(args.curriculum, gmap)
+        cur = load_curriculum(args.curriculum or paths.default_curriculum(), gmap)
         names = [s.name for s in cur.stages]
         if args.stage_name not in names:
             raise ValueError(f'unknown stage {args.stage_name!r} (stages: {", ".join(names)})')

@@ -390,6 +390,8 @@ class LearnerNode(Node):
             lines.points.append(common.cell_point(x + 0.4 * dx, y + 0.4 * dy, height, 0.2))
         out = [lines]
         for c in self.learner.contingencies:
+            if c.retired:  # found not needed: no longer part of the schema
+                continue
             rgb = palette[c.index % len(palette)]
             zone = base('contingency_zone', c.index, Marker.POINTS)
             zone.scale.x = zone.scale.y = 0.25
