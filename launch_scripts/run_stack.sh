@@ -32,7 +32,8 @@
 # each takes its own domain id, its own --out (results/ros_stack-2, ... while the default one
 # is in use) and, unless --cpu is given, a core for its pair that no other run's pair holds.
 # --foxglove PORT also starts foxglove_view, a Foxglove WebSocket server on 127.0.0.1:PORT
-# (map, markers, sampled observations, curriculum status, learning curve; README *Foxglove*).
+# (map, markers, sampled observations, curriculum status, learning curve; README *Foxglove*);
+# it is not supervised: if it dies, the run goes on without the live view.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 HERE="$ROOT/launch_scripts"
@@ -56,7 +57,7 @@ while [ $# -gt 0 ]; do
     --max-restarts) MAX_RESTARTS="$2"; shift 2 ;;
     --checkpoint-every) CK_EVERY="$2"; shift 2 ;;
     --foxglove) FOXGLOVE="$2"; shift 2 ;;
-    -h|--help) sed -n '2,34p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,36p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run_stack.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -314,6 +315,7 @@ if [ -n "$FOXGLOVE" ]; then  # the live view first: a port in use stops the run 
       "$OUT/foxglove_view.log" >&2
     grep -m1 'refusing to start' "$OUT/foxglove_view.log" >&2 \
       || tail -n 5 "$OUT/foxglove_view.log" >&2
+    [ "$RECORD" = 0 ] || [ -s "$BAG" ] || rm -f "$BAG"  # the name reserved for the bag, unused
     exit 2
   fi
   echo "run_stack.sh: Foxglove: $(grep -o 'ws://[^ ]*' "$OUT/foxglove_view.log" | head -n1)" \

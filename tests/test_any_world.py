@@ -114,6 +114,9 @@ def test_efficiency_and_per_trial_convergence():
     assert measures.trial_convergence(np.full(50, 0.5)) is None
     # Unsolvable configurations are left out of the average.
     assert np.isnan(measures.efficiency([5], [False], [np.inf]))[0]
+    # A greedy episode shorter than the exploring optimum scores 1, not more: it cannot make up
+    # for the episodes that missed the level.
+    assert measures.efficiency([8], [True], [10.0])[0] == 1.0
 
 
 def test_convergence_summary_median_and_never():

@@ -348,6 +348,113 @@ def test_newer_contingency_does_not_interrupt_an_older_one(cfg):
     assert policy.step(percept(2, 1, [1, 1], 1, watched=1)) == Decision(D, Watch(1, 1, 0))
 
 
+
+def test_the_way_back_includes_a_nested_childs_steps(cfg):
+    """pi_g of contingency 1 is interrupted by contingency 0 on its way to its button; once it
+    restores its percept it retraces its way to where pi knows its way, the child's steps
+    included, so each move of the way back goes to an adjacent cell."""
+    policy = hand_built(cfg, [
+        {'features': {cell8(1, 2): 0}, 'zone': [cell8(1, 2), cell8(2, 2)], 'action': R},
+        {'features': {cell8(1, 1): 1}, 'zone': [cell8(1, 1)], 'action': D},
+    ], n_indicators=2)
+    policy.root.visited = {cell8(1, 1): 10**6}  # pi knows its way at the start only
+    assert policy.start_episode(percept(1, 1, [0, 1], 0)) == Decision(D, Watch(1, 1, 1))
+    assert policy.step(percept(1, 2, [1, 1], 1, watched=1)) == Decision(R, Watch(1, 2, 0))
+    # Contingency 0 restores: contingency 1 goes on down.
+    assert policy.step(percept(2, 2, [0, 0], 2, watched=0)) == Decision(D, Watch(1, 1, 1))
+    # Contingency 1 restores at (2, 3): the way back is (2, 2), (1, 2), (1, 1).
+    assert policy.step(percept(2, 3, [0, 0], 3, watched=0)) == Decision(U, Watch(1, 1, 1))
+    assert policy._ep.stack[-1].route == [cell8(2, 2), cell8(1, 2), cell8(1, 1)]
+    assert policy.step(percept(2, 2, [0, 0], 4, watched=0)) == Decision(L, Watch(1, 1, 1))
+    assert policy.step(percept(1, 2, [0, 0], 5, watched=0)) == Decision(U, Watch(1, 1, 1))
+    # Back where pi knows its way: pi acts, the restored indicator in view.
+    assert policy.step(percept(1, 1, [0, 0], 6, watched=0)) == Decision(R, Watch(1, 1, 1))
+    assert len(policy._ep.stack) == 1
+
+
+def test_a_way_back_moved_off_by_a_child_hands_over(cfg):
+    """A child that takes pi_g off its way back leaves it where no move along that way is one
+    step: pi_g hands control back there instead of walking into a wall."""
+    policy = hand_built(cfg, [
+        {'features': {cell8(6, 3): 0}, 'zone': [cell8(6, 3)], 'action': R},
+        {'features': {cell8(1, 1): 1}, 'zone': [cell8(1, 1)], 'action': D},
+    ], n_indicators=2)
+    policy.root.visited = {cell8(1, 1): 10**6}
+    policy.start_episode(percept(1, 1, [0, 1], 0))
+    policy.step(percept(1, 2, [0, 1], 1, watched=1))
+    # Contingency 1 restores at (1, 3); its way back is (1, 2), (1, 1).
+    assert policy.step(percept(1, 3, [0, 0], 2, watched=0)) == Decision(U, Watch(1, 1, 1))
+    assert policy._ep.stack[-1].route == [cell8(1, 2), cell8(1, 1)]
+    # Its next cell to retrace is two steps away (as after a child moved it): pi acts.
+    policy._ep.stack[-1].route = [cell8(1, 1)]
+    d = policy._decide(percept(1, 3, [0, 0], 3, watched=0))
+    assert len(policy._ep.stack) == 1 and d.action == R
+
+
+def test_the_monitor_stays_quiet_while_a_held_back_percept_is_in_view(cfg):
+    """After contingency 0 restored its percept pi keeps it in view (the monitor, P9); while a
+    check holds contingency 1 back, the world reports the held-back percept instead, and its
+    reading must not re-fire contingency 0."""
+    policy = hand_built(cfg, [
+        {'features': {cell8(1, 1): 0}, 'zone': [cell8(1, 1)], 'action': D},
+        {'features': {cell8(5, 1): 1}, 'zone': [cell8(6, 1)], 'action': U},
+    ], n_indicators=2)
+    c0, c1 = policy.contingencies
+    assert policy.start_episode(percept(1, 1, [1, 0], 0)) == Decision(D, Watch(1, 1, 0))
+    assert policy.step(percept(1, 2, [0, 0], 1, watched=0)) == Decision(R, Watch(1, 1, 0))
+    ep = policy._ep
+    ep.held_back, ep.held_watch, ep.held_rejecting = c1, Watch(5, 1, 1), True
+    # The held-back percept rejects (1, which is also what contingency 0 rejects).
+    assert policy.step(percept(2, 2, [0, 0], 2, watched=1)) == Decision(R, Watch(5, 1, 1))
+    assert c0.activations == 1 and len(ep.stack) == 1
+
+
+def test_a_repair_starts_when_the_episode_ends(cfg):
+    """A policy found failing in the middle of an episode (a contingency judged on its return)
+    is repaired from the next episode on: the tree is fitted when the episode ends."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    learner.start_episode(percept(1, 1, [0], 0))
+    failed = EpisodeTrace(steps=50, success=False, failed=True, first_step={cell8(1, 1): 0},
+                          first_bits={cell8(1, 1): 0})
+    for _ in range(cfg.repair.repeated_failures):
+        learner._outcome(learner.root, failed, PI)
+    assert learner.root.failing()
+    assert 'no_percept_found' not in event_kinds(learner.events)
+    learner.step(percept(2, 1, [0], 1, end=True))
+    assert 'no_percept_found' in event_kinds(learner.events)
+    assert learner._pending is None
+
+
+
+def test_a_compensatory_policy_failing_greedily_with_no_percept_to_blame_relearns(cfg):
+    """pi_g's values on its path may only rise (P10), so a wrong way learned there (a loop)
+    would stay for good: when its greedy runs fail and no percept tells the failures from its
+    successes, it learns freely again; pi never does (its path is what P10 protects)."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    pi_g = Policy(np.zeros((40, 4)), cfg.repair)
+    pi_g.path = frozenset({cell8(1, 1), cell8(2, 1)})
+    learner.contingencies.append(Contingency(
+        index=0, parent=PI, reject_value=1, features={}, zone=frozenset(), trigger=(1, 1, 0),
+        policy=pi_g))
+    learner.root.path = frozenset({cell8(1, 1), cell8(2, 1)})
+
+    def trace(success, greedy):  # the same readings in every activation: nothing to blame
+        return EpisodeTrace(steps=5 if success else 50, success=success, failed=not success,
+                            first_step={cell8(1, 1): 0, cell8(2, 1): 1},
+                            first_bits={cell8(1, 1): 0, cell8(2, 1): 1}, greedy=greedy)
+
+    for policy, key in ((learner.root, PI), (pi_g, 0)):
+        policy.snapshot.extend(trace(True, False) for _ in range(10))
+        policy.failures = [trace(False, True) for _ in range(5)]
+        learner._start_repair(policy, key)
+    assert learner._repair is None
+    assert learner.root.path  # pi keeps its protected path
+    assert pi_g.path == frozenset()
+    assert [e['policy'] for e in learner.events if e['event'] == 'policy_relearns'] == [0]
+
+
 # --- one door: a compensatory policy reaches its button ----------------------------------------
 
 @pytest.fixture(scope='module')

@@ -4,6 +4,7 @@ regenerate the committed suite.
     prospective-worlds generate --seed S [--width W ...] --out DIR [--name NAME]
     prospective-worlds check MAP [MAP ...] [--json]
     prospective-worlds suite --out config/maps/suite [--recipe config/maps/suite.yaml]
+    prospective-worlds report RESULTS [--out FILE]
 
 Exit codes: 0 done (check: every door configuration solvable); 1 check found a configuration
 with no solution (the map is valid and was described); 2 bad input: a broken map (one line
@@ -54,14 +55,19 @@ def build_parser() -> argparse.ArgumentParser:
     suite.add_argument('--out', type=Path, required=True, help='output folder')
     suite.add_argument('--recipe', type=Path, default=None,
                        help='the recipe (default: config/maps/suite.yaml)')
+    rep = sub.add_parser('report', help='the table of a launch_scripts/any_world.sh run: per '
+                                        'map, prospective against flat-full')
+    rep.add_argument('results', type=Path, help='folder with MAP/prospective/, MAP/flat-full/')
+    rep.add_argument('--out', type=Path, default=None,
+                     help='also write the table (Markdown) here')
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {'generate': cmd_generate, 'check': cmd_check, 'suite': cmd_suite}[args.command](
-            args)
+        return {'generate': cmd_generate, 'check': cmd_check, 'suite': cmd_suite,
+                'report': cmd_report}[args.command](args)
     except (WorldParamsError, GenerationError, ConfigError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2
@@ -140,6 +146,102 @@ def cmd_suite(args: argparse.Namespace) -> int:
         print(f'{PROG}: note: {args.out} also holds files the recipe does not make: '
               f'{", ".join(stale)}', file=sys.stderr)
     print(f'wrote {len(entries)} worlds and README.md to {args.out}')
+    return 0
+
+
+def _load_summary(folder: Path) -> dict | None:
+    path = folder / 'summary.json'
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text(encoding='utf-8'))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f'{path}: cannot read: {exc}') from None
+
+
+def _fmt(v, spec: str = ',') -> str:
+    return 'never' if v is None else format(v, spec)
+
+
+def report_rows(results: Path) -> list[dict]:
+    """One row per map folder of a results folder: what the targets of the generality issue
+    ask, for prospective and flat-full."""
+    rows = []
+    for folder in sorted(p for p in results.iterdir() if p.is_dir()):
+        pr = _load_summary(folder / 'prospective')
+        if pr is None:
+            continue
+        ff = _load_summary(folder / 'flat-full')
+        gmap = load_map(pr['map'])
+        info = describe(gmap)
+        per = pr['final_evaluation']['greedy_per_trial']
+        row = {'map': folder.name, 'size': f'{gmap.width}x{gmap.height}', 'doors': gmap.n_doors,
+               'depth': info.depth, 'trials': pr['trials'],
+               'greedy_success_min': min(t['success_rate'] for t in per),
+               'greedy_success': pr['final_evaluation']['greedy']['success_rate'],
+               'steps_over_optimum': pr['final_evaluation']['greedy']['mean_steps_over_optimum'],
+               'steps_over_optimum_max': max((t['mean_steps_over_optimum'] or float('inf'))
+                                             for t in per),
+               'episodes': pr['convergence']['episodes'],
+               'agent_steps': pr['convergence']['agent_steps'],
+               'converged_trials': pr['convergence']['converged_trials'],
+               'budget': pr['episodes'],
+               'contingencies': pr.get('contingencies_per_trial_mean')}
+        if ff is not None:
+            row['flat_full'] = {
+                'episodes': ff['convergence']['episodes'],
+                'agent_steps': ff['convergence']['agent_steps'],
+                'converged_trials': ff['convergence']['converged_trials'],
+                'greedy_success': ff['final_evaluation']['greedy']['success_rate'],
+                'steps_over_optimum':
+                    ff['final_evaluation']['greedy']['mean_steps_over_optimum'],
+                'budget': ff['episodes']}
+        rows.append(row)
+    return rows
+
+
+def report_table(rows: list[dict]) -> str:
+    head = ('| map | size | doors | depth | trials | greedy success (min trial) | steps / optimum '
+            '(worst trial) | converged trials | episodes to convergence (median, IQR) | agent '
+            'steps to convergence | flat-full episodes | flat-full agent steps | flat-full '
+            'greedy success | ratio episodes | ratio agent steps |')
+    lines = [head, '|' + '---|' * (head.count('|') - 1)]
+    for r in rows:
+        e, a = r['episodes'], r['agent_steps']
+        ff = r.get('flat_full')
+        ratio_e = ratio_s = fe = fs = fg = 'n/a'
+        if ff is not None:
+            fe = _fmt(ff['episodes']['median']) + f" ({ff['converged_trials']}/{r['trials']})"
+            fs = _fmt(ff['agent_steps']['median'], '.3g')
+            fg = f"{ff['greedy_success']:.3f}"
+            if ff['episodes']['median'] and e['median']:
+                ratio_e = f"{ff['episodes']['median'] / e['median']:.1f}"
+            if ff['agent_steps']['median'] and a['median']:
+                ratio_s = f"{ff['agent_steps']['median'] / a['median']:.1f}"
+        sm = r['steps_over_optimum']
+        lines.append(
+            f"| {r['map']} | {r['size']} | {r['doors']} | {r['depth']} | {r['trials']} | "
+            f"{r['greedy_success']:.3f} ({r['greedy_success_min']:.3f}) | "
+            f"{'n/a' if sm is None else format(sm, '.3f')} "
+            f"({r['steps_over_optimum_max']:.3f}) | {r['converged_trials']}/{r['trials']} | "
+            f"{_fmt(e['median'])} ({_fmt(e['q25'])}-{_fmt(e['q75'])}) | "
+            f"{_fmt(a['median'], '.3g')} | {fe} | {fs} | {fg} | {ratio_e} | {ratio_s} |")
+    return '\n'.join(lines) + '\n'
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    if not args.results.is_dir():
+        raise ConfigError(f'{args.results}: not a folder of results')
+    rows = report_rows(args.results)
+    if not rows:
+        raise ConfigError(f'{args.results}: no MAP/prospective/summary.json in it')
+    table = report_table(rows)
+    print(table, end='')
+    if args.out is not None:
+        atomic_write(args.out, lambda f: f.write_text(table, encoding='utf-8'))
+        atomic_write(args.out.with_suffix('.json'),
+                     lambda f: f.write_text(json.dumps(rows, indent=1) + '\n',
+                                            encoding='utf-8'))
     return 0
 
 

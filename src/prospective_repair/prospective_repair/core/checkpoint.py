@@ -45,7 +45,8 @@ SAVED = ('width', 'height', 'n_indicators', 'root', 'pi_frozen', 'contingencies'
          'events', 'mode', 'stage', 'episode', 'learning', 'acquired', 'epsilon', '_streak',
          '_last_probe', '_last_check', '_repair')
 # Given when loading (cfg and its sections, the generator whose state is restored) or derived.
-NOT_SAVED = ('cfg', 'qc', 'rc', 'rng', 'n_cells', '_ep')
+# (``_pending`` is None between episodes, where checkpoints are written.)
+NOT_SAVED = ('cfg', 'qc', 'rc', 'rng', 'n_cells', '_ep', '_pending')
 _MAX_HEADER = 1 << 20
 
 

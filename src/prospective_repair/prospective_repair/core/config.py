@@ -114,6 +114,11 @@ class RepairConfig:
         120, 1, None, 'most episodes one repair may take with pi_g running (and as many more '
         'in which the failing context did not occur)')
 
+    def budget_for(self, mean_steps: float) -> float:
+        """The failure budget of a policy whose successful activations take ``mean_steps`` of
+        its own steps (SPEC P8)."""
+        return self.failure_factor * mean_steps + self.failure_margin
+
 
 @dataclass(frozen=True)
 class LearningConfig:

@@ -79,6 +79,10 @@ class GridMap:
     def cell(self, x: int, y: int) -> int:
         return y * self.width + x
 
+    def door_mask(self, doors) -> int:
+        """See ``door_mask``."""
+        return door_mask(self.door_labels, doors)
+
     def render_ascii(self, robot: int | None = None, closed_mask: int | None = None) -> str:
         """The map as text; ``R`` marks the robot; with a mask, open doors are drawn as ``_``."""
         chars = [list(row) for row in self.rows]
@@ -207,3 +211,19 @@ def _reachable(gmap: GridMap, src: int, dst: int) -> bool:
                 seen[n] = True
                 queue.append(int(n))
     return False
+
+
+def door_mask(door_labels: tuple[str, ...], doors) -> int:
+    """The mask (bit k: door index k) of ``doors``, given by their digits (ints or strings).
+    ValueError names an unknown door or one listed twice."""
+    mask = 0
+    for d in doors:
+        label = str(d)
+        if isinstance(d, bool) or label not in DOOR_CHARS or label not in door_labels:
+            raise ValueError(f'unknown door {d!r} (doors on this map: '
+                             f'{", ".join(door_labels) or "none"})')
+        k = door_labels.index(label)
+        if (mask >> k) & 1:
+            raise ValueError(f'door {label} listed twice')
+        mask |= 1 << k
+    return mask

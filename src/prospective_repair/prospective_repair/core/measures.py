@@ -95,10 +95,13 @@ def performance(steps: np.ndarray, success: np.ndarray, optimum: np.ndarray) -> 
 
 def efficiency(steps: np.ndarray, success: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Per episode: the reference steps (the exploring optimum of its configuration) over the
-    steps taken, 0 for a failed episode, NaN where the configuration has no solution."""
+    steps taken, at most 1; 0 for a failed episode, NaN where the configuration has no solution."""
     steps = np.asarray(steps, dtype=np.float64)
     ref = np.asarray(reference, dtype=np.float64)
-    out = np.where(np.asarray(success, dtype=bool), ref / np.maximum(steps, 1.0), 0.0)
+    # Capped at 1: a greedy episode (a check, a probe) may beat the exploring optimum, and must
+    # not make up for the episodes that missed it.
+    out = np.where(np.asarray(success, dtype=bool),
+                   np.minimum(ref / np.maximum(steps, 1.0), 1.0), 0.0)
     return np.where(np.isfinite(ref), out, np.nan)
 
 

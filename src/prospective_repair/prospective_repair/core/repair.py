@@ -177,7 +177,7 @@ class Policy:
         # at the button, say) are short; they must not shrink the budget below what the
         # activation it was designed for costs.
         mean = max(float(np.mean(self.baseline)), self.designed)
-        return self.rc.failure_factor * mean + self.rc.failure_margin
+        return self.rc.budget_for(mean)
 
     def failing(self) -> bool:
         """Step 3's "repeated failure": enough failures among the recent activations (P11), or
@@ -305,6 +305,7 @@ class ProspectiveLearner:
         self._last_probe = -10**9
         self._last_check = -10**9
         self._repair: _RepairState | None = None
+        self._pending: tuple[Policy, int] | None = None  # a repair to start when the episode ends
         self._ep: _EpisodeState | None = None
 
     @property
@@ -320,19 +321,13 @@ class ProspectiveLearner:
         if index > 0 and self.mode == ACQUIRE:
             self.mode = EXECUTE
             self.pi_frozen = self.pi.copy()  # pi as step 2 left it (the paper's Figure 5)
-            snap = self.root.snapshot
-            counts: dict[int, int] = {}
-            for t in snap:
-                for c in t.first_step:
-                    counts[c] = counts.get(c, 0) + 1
-            self.root.path = frozenset(c for c, n in counts.items() if 2 * n >= len(snap))
+            self.root.path = _common_path(self.root.snapshot)
 
             base = self.root.baseline
             mean = float(np.mean(base)) if base else None
             # pi's budget stays what it cost in the context it was learned in: episodes made
             # longer by doors pi knows nothing of must not raise it (P8, P11).
-            self.root.frozen_budget = (math.inf if mean is None else
-                                       self.rc.failure_factor * mean + self.rc.failure_margin)
+            self.root.frozen_budget = math.inf if mean is None else self.rc.budget_for(mean)
             self._event('general_policy_frozen', baseline_steps=mean)
 
     def begin_episode(self) -> bool:
@@ -372,6 +367,9 @@ class ProspectiveLearner:
         acting.own += 1
         acting.segment += 1
         c = acting.contingency
+        for frame in ep.stack:
+            if frame.contingency is not None and frame.phase == 0:
+                frame.cells.append(cell)  # the way there, a nested child's steps included
         if c is None and ep.held_back is not None and p.watched != ep.held_back.reject_value:
             ep.held_rejecting = False  # its percept was restored without it: no verdict
         if c is None:
@@ -387,7 +385,6 @@ class ProspectiveLearner:
                 self._backup(c.policy, c.q, ep.s, ep.a, r, cell, restored or p.reached_goal)
                 acting.transitions.append((ep.s, ep.a, r, cell))
             acting.path.append((p.x, p.y))
-            acting.cells.append(cell)
             if restored:
                 self._restored(p, cell)
         else:
@@ -404,7 +401,8 @@ class ProspectiveLearner:
             self._end_episode(p)
             return None
         top = ep.stack[-1]
-        if not top.failed and self.judging and top.segment > self._budget(top):
+        held = self.learning and ep.held_back is not None
+        if not top.failed and (self.judging or held) and top.segment > self._budget(top):
             top.failed = True
             if ep.check and not ep.check_over:
                 top.greedy_failure = True
@@ -431,8 +429,7 @@ class ProspectiveLearner:
             return self._policy(frame).budget()
         if not frame.after.returns:
             return math.inf
-        return (self.rc.failure_factor * float(np.mean(frame.after.returns))
-                + self.rc.failure_margin)
+        return self.rc.budget_for(float(np.mean(frame.after.returns)))
 
     @property
     def judging(self) -> bool:
@@ -474,6 +471,9 @@ class ProspectiveLearner:
         self._arm(p, cell)
         self._maybe_fire(p, cell)
         top = ep.stack[-1]
+        while top.phase == 1 and not _adjacent(cell, top.route[0], self.width):
+            self._returned(p)  # a child moved it off its way back: hand over here
+            top = ep.stack[-1]
         c = top.contingency
         if top.phase == 1:
             a = _move_towards(cell, top.route[0], self.width)
@@ -530,7 +530,8 @@ class ProspectiveLearner:
         while True:
             top = ep.stack[-1]
             mon = top.monitor
-            if mon is not None and p.watched == mon[0].reject_value:
+            if (mon is not None and ep.held_back is None
+                    and p.watched == mon[0].reject_value):
                 # The percept it restored was lost again (a step back onto the button, P9).
                 top.monitor = None
                 self._push(mon[0], mon[1], p, cell)
@@ -582,7 +583,9 @@ class ProspectiveLearner:
         frame.first_step[cell] = 0
         frame.first_bits[cell] = parent.first_bits.get(cell, 0)
         rs = self._repair
-        if rs is not None and c is rs.contingency:
+        if rs is not None and c is rs.contingency and not ep.fired_repair:
+            # The first firing measures the designated candidate; a re-fire (the monitor's, at
+            # the button) is part of the same run, not another measure.
             frame.candidate = rs.candidates[ep.designated]
             ep.fired_repair = True
             ep.fire_step = p.step - parent.start
@@ -755,17 +758,27 @@ class ProspectiveLearner:
                     recent_failures=int(sum(policy.outcomes)))
         if key != PI:
             self._event('contingency_failed', contingency=key, steps=trace.steps)
-        if policy.failing() and self._repair is None:
-            self._start_repair(policy, key)  # again after every further failure until g is found
+        if policy.failing() and self._repair is None and self._pending is None:
+            # Again after every further failure until g is found; at the episode's end, so that
+            # a repair never starts in the middle of one.
+            self._pending = (policy, key)
 
     def _end_episode(self, p: Percept) -> None:
+        self._close_episode(p)
+        if self._pending is not None:
+            policy, key = self._pending
+            self._pending = None
+            if self._repair is None:
+                self._start_repair(policy, key)
+
+    def _close_episode(self, p: Percept) -> None:
         ep = self._ep
         if not self.learning:
             return
         if self._repair is not None:
             rs = self._repair
             for frame in ep.stack:  # an activation cut off by the episode's end
-                if frame.candidate is not None and not ep.measured:
+                if frame.candidate is not None and self.learning:
                     frame.candidate.lengths.append(frame.own)
                     ep.measured = True
             rs.episode_done(ep.fired_repair, ep.armed_repair)
@@ -854,6 +867,11 @@ class ProspectiveLearner:
                                    greedy, self.width, self.n_indicators, self.rc, self.rng,
                                    exclude=handled)
         if found is None:
+            if key != PI and greedy and policy.path:
+                # A compensatory policy failing greedily with no percept to blame has learned a
+                # wrong way (values it may only raise on its path): it learns freely again.
+                policy.path = frozenset()
+                self._event('policy_relearns', policy=key)
             # Keep the failures: D grows until some percept separates it (step 3 goes on).
             self._event('no_percept_found', policy=key, failures=len(policy.failures))
             return
@@ -907,17 +925,14 @@ class ProspectiveLearner:
         chosen = record.candidates[best]
         c.trigger = (chosen.x, chosen.y, chosen.bit)
         c.measured_steps = chosen.measured(last)
-        c.measured_length = float(np.mean(chosen.lengths[-last:]))
+        c.measured_length = (float(np.mean(chosen.lengths[-last:])) if chosen.lengths
+                             else c.measured_steps - float(np.mean(chosen.fire_steps[-last:])))
         # pi_g's own context: its restores during the repair are its reference successes, its
         # length from the chosen trigger seeds its budget, and the cells most of those runs
         # passed are its path.
         runs = [t for t in rs.activations if t.success]
-        counts: dict[int, int] = {}
-        for trace in runs:
-            c.policy.snapshot.append(trace)
-            for cell in trace.first_step:
-                counts[cell] = counts.get(cell, 0) + 1
-        c.policy.path = frozenset(cell for cell, n in counts.items() if 2 * n >= len(runs))
+        c.policy.snapshot.extend(runs)
+        c.policy.path = _common_path(runs)
         for trace in runs:
             c.policy.passed(trace)
         c.policy.baseline.extend(chosen.lengths[-last:])
@@ -937,7 +952,7 @@ class ProspectiveLearner:
         twin.rng, twin.epsilon, twin.learning = rng, epsilon, False
         twin.events, twin._ep = [], None
         twin.mode = EXECUTE if self.mode == REPAIR else self.mode
-        twin._repair = None
+        twin._repair = twin._pending = None
         twin.contingencies = [copy.copy(c) for c in self.contingencies]
         return twin
 
@@ -950,6 +965,15 @@ class ProspectiveLearner:
              'held_back': {'needed': c.needed, 'not_needed': c.not_needed},
              'retired': c.retired}
             for c in self.contingencies], 'repairs': [r.to_dict() for r in self.repairs]}
+
+
+def _common_path(traces) -> frozenset[int]:
+    """The cells at least half of ``traces`` passed: a policy's path (P10)."""
+    counts: dict[int, int] = {}
+    for t in traces:
+        for cell in t.first_step:
+            counts[cell] = counts.get(cell, 0) + 1
+    return frozenset(cell for cell, n in counts.items() if 2 * n >= len(traces))
 
 
 def _retrace(cells: list[int], known) -> list[int]:
@@ -972,6 +996,11 @@ def _retrace(cells: list[int], known) -> list[int]:
         if known(cell):
             return back
     return []
+
+
+def _adjacent(cell: int, other: int, width: int) -> bool:
+    d = abs(other - cell)
+    return d == width or (d == 1 and min(cell, other) % width != width - 1)
 
 
 def _move_towards(cell: int, nxt: int, width: int) -> int:
@@ -1179,7 +1208,7 @@ def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], 
 
     cov_s, cov_f = coverage(successes), coverage(failures)
     cells = sorted(c for c in cov_f if cov_f[c] >= rc.coverage
-                   and cov_s.get(c, 0) >= rc.success_coverage)
+                   and cov_s.get(c, 0) >= max(rc.success_coverage, 1e-12))  # seen in a success
     if not cells:
         return None
     X = np.full((len(rows), len(cells) * n_indicators), np.nan)

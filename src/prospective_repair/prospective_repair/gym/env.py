@@ -39,7 +39,7 @@ import numpy as np
 
 from ..core import paths
 from ..core.config import LearningConfig, load_learning_config, WorldConfig
-from ..core.gridmap import DOOR_CHARS, GridMap, load_map, N_ACTIONS
+from ..core.gridmap import door_mask, GridMap, load_map, N_ACTIONS
 from ..core.seeding import random_door_mask, TrialStreams
 from ..core.world import draw_indicators, GridWorld, Percept, Watch
 
@@ -200,17 +200,10 @@ class GridWorldEnv(gymnasium.Env):
         if isinstance(doors, (str, bytes)) or not isinstance(doors, Iterable):
             raise ValueError(f'reset option closed_doors must be a list of door digits, not '
                              f'{doors!r}')
-        mask = 0
-        for d in doors:
-            label = str(d)
-            if isinstance(d, bool) or label not in DOOR_CHARS or label not in labels:
-                raise ValueError(f'reset option closed_doors: unknown door {d!r} (doors on '
-                                 f'this map: {", ".join(labels) or "none"})')
-            k = labels.index(label)
-            if (mask >> k) & 1:
-                raise ValueError(f'reset option closed_doors: door {label} listed twice')
-            mask |= 1 << k
-        return mask
+        try:
+            return door_mask(labels, doors)
+        except ValueError as exc:
+            raise ValueError(f'reset option closed_doors: {exc}') from None
 
     def _observation(self, p: Percept) -> dict:
         return {'position': np.array((p.x, p.y), dtype=np.int64),
