@@ -455,6 +455,70 @@ def test_a_compensatory_policy_failing_greedily_with_no_percept_to_blame_relearn
     assert [e['policy'] for e in learner.events if e['event'] == 'policy_relearns'] == [0]
 
 
+
+def test_a_percept_that_arms_only_failures_is_dropped(cfg):
+    """A feature of a contingency that armed ``feature_strikes`` failed activations and never a
+    restore shows another door: it no longer arms the contingency. Its trigger's percept stays,
+    and so does a feature that restored once."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    c = Contingency(index=0, parent=PI, reject_value=1,
+                    features={cell8(1, 1): 0, cell8(2, 1): 0, cell8(3, 1): 0},
+                    zone=frozenset(), trigger=(1, 1, 0), policy=Policy(np.zeros((40, 4)),
+                                                                      cfg.repair))
+    learner._vote(c, Watch(3, 1, 0), True)
+    for _ in range(cfg.repair.feature_strikes):
+        for x in (1, 2, 3):
+            learner._vote(c, Watch(x, 1, 0), False)
+    assert set(c.features) == {cell8(1, 1), cell8(3, 1)}
+    dropped = [e for e in learner.events if e['event'] == 'feature_dropped']
+    assert [(e['x'], e['y']) for e in dropped] == [(2, 1)]
+
+
+def repair_state(cfg, orders: list[float], **kw) -> repair._RepairState:
+    cands = [repair.Candidate(x, 1, 0, o) for x, o in enumerate(orders)]
+    record = repair.RepairRecord(index=0, policy=PI, failure_episodes=[], tree_episode=0,
+                          candidates=cands)
+    c = Contingency(index=0, parent=PI, reject_value=1, features={}, zone=frozenset(),
+                    trigger=(0, 1, 0), policy=Policy(np.zeros((40, 4)), cfg.repair))
+    order = {1 * 8 + x: o for x, o in enumerate(orders)}
+    return repair._RepairState(record, c, order, 8, cfg.repair, **kw)
+
+
+def test_a_repair_whose_percept_never_rejects_greedily_lets_the_parent_explore(cfg):
+    """Run greedily, the failing policy never meets the percept (its failures came of
+    exploration): after ``rounds`` such episodes it explores up to the trigger."""
+    rs = repair_state(cfg, [1.0, 2.0, 3.0])
+    for _ in range(cfg.repair.rounds - 1):
+        rs.episode_done(fired=False, armed=False)
+    assert not rs.explore_parent
+    rs.episode_done(fired=False, armed=False)
+    assert rs.explore_parent and not rs.done()
+
+
+def test_the_search_widens_backwards_then_stops_when_no_candidate_can_be_cheaper(cfg):
+    """Before a restore the search widens from the candidate nearest the failure backwards,
+    ``rounds`` episodes each; once measured, a candidate whose lower bound is above the best
+    measured cost is never tried."""
+    rs = repair_state(cfg, [1.0, 2.0, 3.0])
+    assert rs.next_designated() == 2  # the nearest the failure
+    for _ in range(cfg.repair.rounds):
+        rs.episode_done(fired=True, armed=True)
+    assert rs.next_designated() == 1  # widened backwards
+    cands = rs.candidates
+    # A restore at (5, 1): the greedy failing policy entered the zones at steps 10, 12, 14.
+    rs.greedy_path({1 * 8 + 0: 10, 1 * 8 + 1: 12, 1 * 8 + 2: 14})
+    assert rs.restored_at(5, 1, cands[1])
+    assert [c.bound for c in cands] == [15.0, 16.0, 17.0]
+    cands[1].restore_steps += [16, 16]  # measured: 16 steps, within the budget
+    rs.episode_done(fired=True, armed=True)
+    assert rs.next_designated() == 0  # its bound (15) may still beat 16
+    cands[0].restore_steps += [20, 20]
+    rs.episode_done(fired=True, armed=True)
+    assert rs.done()  # candidate 2's bound, 17, cannot beat 16
+    assert rs.schedule == [2, 1, 0]
+
+
 # --- one door: a compensatory policy reaches its button ----------------------------------------
 
 @pytest.fixture(scope='module')
