@@ -519,6 +519,35 @@ def test_the_search_widens_backwards_then_stops_when_no_candidate_can_be_cheaper
     assert rs.schedule == [2, 1, 0]
 
 
+
+def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):
+    """A repair in which no candidate ever restored its percept is abandoned; the failing
+    policy's later trees leave that percept out, so the same futile repair does not come back
+    every few hundred episodes."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    sig = cell8(2, 1)
+
+    def trace(success):  # the indicator at (2, 1) reads 1 in every failure, 0 in every success
+        return EpisodeTrace(steps=5 if success else 50, success=success, failed=not success,
+                            first_step={cell8(1, 1): 0, sig: 1},
+                            first_bits={cell8(1, 1): 0, sig: 0 if success else 1})
+
+    def fail_repeatedly():
+        learner.root.snapshot.extend(trace(True) for _ in range(20))
+        learner.root.failures = [trace(False) for _ in range(10)]
+        learner._start_repair(learner.root, PI)
+
+    fail_repeatedly()
+    tree = learner.repairs[0].tree
+    assert learner._repair is not None and (tree.x, tree.y) == (2, 1)
+    learner._merge()  # no candidate was measured: given up
+    assert learner.repairs[0].abandoned and (sig, 0) in learner.root.futile
+    fail_repeatedly()
+    assert learner._repair is None and len(learner.repairs) == 1
+    assert event_kinds(learner.events)[-1] == 'no_percept_found'
+
+
 # --- one door: a compensatory policy reaches its button ----------------------------------------
 
 @pytest.fixture(scope='module')

@@ -157,6 +157,7 @@ class Policy:
     failures: list[EpisodeTrace] = field(default_factory=list)
     failure_episodes: list[int] = field(default_factory=list)
     checks: deque = field(default=None)  # outcomes of its greedy activations: True = failed
+    futile: set = field(default_factory=set)  # (cell, bit) of repairs given up: not tried again
 
     def __post_init__(self):
         rc = self.rc
@@ -857,6 +858,7 @@ class ProspectiveLearner:
         # Percepts a contingency of this policy already watches are handled: a repeated failure
         # there is not theirs (a second contingency on them would never fire).
         handled = {(cell, bit) for c in self._handlers(key) for cell, bit in c.features.items()}
+        handled |= policy.futile
         found = fit_classifier([*policy.snapshot, *policy.recent], policy.failures, self.width,
                                self.n_indicators, self.rc, self.rng, exclude=handled)
         greedy = [t for t in policy.failures if t.greedy]
@@ -908,6 +910,11 @@ class ProspectiveLearner:
                   if c.measured(last) is not None and not c.foreign]
         if not scored:
             record.abandoned = True
+            # No candidate of this percept could be repaired: the failing policy's later trees
+            # leave them out (a door its pi_g could not open from there).
+            failing = (self.root if record.policy == PI
+                       else self.contingencies[record.policy].policy)
+            failing.futile |= {(c.y * self.width + c.x, c.bit) for c in record.candidates}
             self._event('repair_abandoned', repair=record.index, policy=record.policy,
                         episodes=rs.episodes)
             return
