@@ -9,9 +9,11 @@ view or a bag has. Every process is stopped by its pid, also when a test fails."
 from __future__ import annotations
 
 import json
+import os
 import re
 import socket
 import subprocess
+import threading
 import time
 
 import pytest
@@ -50,6 +52,13 @@ def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, 
     port = free_port()
     out = small_inputs['out']
     log = tmp_path / 'run_stack.log'
+    # The graph probe joins the domain before the stack starts: on a loaded machine its
+    # discovery may otherwise take longer than a short run lasts.
+    graphs: list = []
+    watcher = threading.Thread(target=lambda: graphs.append(live_graph(
+        domain, {'gridworld_sim', 'learner', 'teacher', 'foxglove_view'}, timeout=150)),
+        daemon=True)
+    watcher.start()
     stack = procs.start([str(SCRIPTS / 'run_stack.sh'), '--map', str(small_inputs['map']),
                          '--curriculum', str(small_inputs['curriculum']),
                          '--learning', str(small_inputs['learning']), '--seed', '3',
@@ -69,7 +78,7 @@ def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, 
         t0 = time.monotonic()
         probe.start()
         assert probe.connected.wait(30) and probe.error is None, probe.error
-        graph = live_graph(domain, {'gridworld_sim', 'learner', 'teacher', 'foxglove_view'})
+        watcher.join(150)
         try:
             stack.wait(150)
         except subprocess.TimeoutExpired:
@@ -88,6 +97,8 @@ def test_a_websocket_client_sees_the_running_stack(small_inputs, procs, domain, 
     for pid in procs.extra_pids:
         assert not alive(pid), f'pid {pid} still running after run_stack.sh ended'
     assert 'foxglove_view' in (out / 'pids').read_text()
+    assert graphs, 'the ROS graph of the running stack was not seen'
+    graph = graphs[0]
 
     # docs/figures/ros_graph.png is drawn from GRAPH: it is the graph of the running stack.
     for node, (pubs, subs) in GRAPH.items():
@@ -146,8 +157,18 @@ def live_graph(domain: int, names: set[str], timeout: float = 30.0
     import rclpy
     from rclpy.context import Context
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('graph_probe', context=ctx)
+    # Discover the way the stack's nodes do (localhost only): a participant with the default
+    # range finds them only when its port happens to be among those they announce to.
+    before = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    try:
+        rclpy.init(context=ctx, domain_id=domain)
+        node = rclpy.create_node('graph_probe', context=ctx)
+    finally:
+        if before is None:
+            del os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        else:
+            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = before
     skip = {'/rosout', '/parameter_events'}
     try:
         deadline, last, stable = time.monotonic() + timeout, None, 0

@@ -211,6 +211,10 @@ def test_a_killed_simulator_restarts_the_cut_episode_at_the_next_seq(small_input
     sim1 = procs.start(sim_args, tmp_path / 'sim1.log', env)
     wait_for(lambda: 'learner connected' in (tmp_path / 'sim1.log').read_text(), 60,
              'the first simulator to start')
+    # The kill must cut an episode the learner has taken part in: on a loaded machine the
+    # learner may still be waiting for the recorder's tap when the simulator starts.
+    wait_for(lambda: 'answering from now on' in (tmp_path / 'learner.log').read_text(), 60,
+             'the learner to answer')
     time.sleep(1.0 + random.uniform(0.0, 0.5))
     procs.stop(sim1, signal.SIGKILL)
     sim2 = procs.start([*sim_args, '-p', 'resume:=true', '-p', 'log_period:=0.5'],

@@ -124,8 +124,17 @@ class _Replay(ServerListener):
     def __init__(self, view: FoxgloveView):
         self.view = view
 
+    # The server may call on_subscribe before the new subscription receives what is logged (a
+    # client then got none of the backlog, seen about once in five runs on a loaded machine):
+    # the backlog is sent at once and again a moment later. Clients tell messages apart by their
+    # content (episode numbers, the latched samples are the same message).
+    AGAIN_AFTER_S = 0.5
+
     def on_subscribe(self, client, channel) -> None:
         self.view.replay(channel.id)
+        again = threading.Timer(self.AGAIN_AFTER_S, self.view.replay, args=(channel.id,))
+        again.daemon = True
+        again.start()
 
 
 class FoxgloveView(Node):
