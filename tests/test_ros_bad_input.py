@@ -220,6 +220,19 @@ def test_learner_ignores_bad_observations(ros, map_file):
         send(ros, obs_pub, Float64MultiArray(data=data), got)
         ros.spin_until(lambda: len(actions) > n)
         assert actions[-1] == actions[-2] and learner.counts['duplicates'] == 1
+    # A simulator restarted from a state saved just before its last observation starts the cut
+    # episode again at the same seq: that is a new observation (an episode start), answered
+    # for itself, not a repeat of the old one (whose answer the simulator would refuse).
+    if not p.episode_end:
+        n, restarts = len(actions), learner.counts['restarts']
+        again = world.reset(0, True)
+        send(ros, obs_pub, Float64MultiArray(data=common.encode_observation(
+            seq, 0, gmap.width, gmap.height, again)), got)
+        ros.spin_until(lambda: len(actions) > n)
+        assert (actions[-1].seq, actions[-1].episode, actions[-1].step) == \
+            (seq, again.episode, 0)
+        assert learner.counts['restarts'] == restarts + 1
+        assert learner.counts['duplicates'] == 1
     assert rclpy.ok(context=ros.context)
 
 

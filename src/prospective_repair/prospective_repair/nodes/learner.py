@@ -8,8 +8,9 @@ observation of an episode (the fact of a change is all ``set_stage`` uses).
 
 For each observation it publishes one ``action`` (none after the last observation of an
 episode) carrying the observation's sequence number. A repeated observation (the simulator
-re-sends when an answer is late) is answered with the cached action, so nothing is learned or
-drawn twice; gaps and repeats are logged and counted. Learner events go to
+re-sends when an answer is late: the same seq, episode and step) is answered with the cached
+action, so nothing is learned or drawn twice; an episode start at a seq already seen is a
+restarted simulator's, and is answered for itself; gaps and repeats are logged and counted. Learner events go to
 ``learner_events``, one message per episode, and, throttled, the greedy policy pi and the
 contingencies to ``policy_markers``. At exit it writes ``learner.json`` and
 ``learner_policy.npz`` to ``out_dir``.
@@ -123,6 +124,7 @@ class LearnerNode(Node):
         self.shape: tuple[int, int, int] | None = None  # width, height, indicator bits
         self.visited: set[int] = set()
         self.last_seq: int | None = None
+        self.last_key: tuple[int, int] | None = None  # (episode, step) of that observation
         self.in_episode = False
         self.expect = (0, 0)  # (episode, step) of the next observation within an episode
         self.events_sent = 0
@@ -219,11 +221,13 @@ class LearnerNode(Node):
             return
         p = obs.percept
         if self.last_seq is not None and obs.seq <= self.last_seq:
-            if obs.seq == self.last_seq:
+            if obs.seq == self.last_seq and (p.episode, p.step) == self.last_key:
                 self.counts['duplicates'] += 1  # re-sent: answer again, learn nothing
                 if self.answered:
                     self.action_pub.publish(self.action_bytes)
                 return
+            # Not the observation answered last: a simulator restarted from a state saved
+            # before its last observation starts the cut episode again, maybe at the same seq.
             if not p.episode_start:
                 self.counts['stale'] += 1
                 self.bad('observation', f'seq {obs.seq} is older than seq {self.last_seq}')
@@ -240,7 +244,7 @@ class LearnerNode(Node):
         # restarted while the simulator kept its episode).
         starts = p.episode_start or not self.in_episode
         if starts and p.episode_end:  # the last observation of an episode we did not see
-            self.last_seq, self.answered = obs.seq, False
+            self.last_seq, self.last_key, self.answered = obs.seq, (p.episode, p.step), False
             return
         if starts:
             if self.in_episode:
@@ -265,7 +269,7 @@ class LearnerNode(Node):
             self.counts['missing_observations'] += missed
             self.get_logger().warning(f'sequence gap: {missed} observations missing before '
                                       f'seq {obs.seq}')
-        self.last_seq = obs.seq
+        self.last_seq, self.last_key = obs.seq, (p.episode, p.step)
         self.visited.add(p.y * obs.width + p.x)
         d = self.learner.start_episode(p) if starts else self.learner.step(p)
         if d is None:
@@ -305,6 +309,7 @@ class LearnerNode(Node):
         if back.steps:
             self.counts['compiled_steps'] += back.steps
             self.last_seq, self.expect = back.last_seq, back.expect
+            self.last_key = (back.expect[0], back.expect[1] - 1)
             self.action_bytes, self.answered = back.action_bytes, True
             self.visited.update(back.visited)
 
