@@ -223,9 +223,11 @@ def _restore(path: Path, header: dict, data: dict, cfg: LearningConfig, rng: np.
     # gets the loaded one.
     for policy in [learner.root, *(c.policy for c in learner.contingencies)]:
         policy.rc = cfg.repair
+        policy.__dict__.setdefault('futile', set())  # (checkpoints written before it existed)
     if learner._repair is not None:
         learner._repair.rc = cfg.repair
         learner._repair.contingency.policy.rc = cfg.repair
+        learner._repair.contingency.policy.__dict__.setdefault('futile', set())
     learner._ep = None
     rng.bit_generator.state = data['rng']
     learner.rng = rng
