@@ -79,10 +79,6 @@ class GridMap:
     def cell(self, x: int, y: int) -> int:
         return y * self.width + x
 
-    def door_mask(self, doors) -> int:
-        """See ``door_mask``."""
-        return door_mask(self.door_labels, doors)
-
     def render_ascii(self, robot: int | None = None, closed_mask: int | None = None) -> str:
         """The map as text; ``R`` marks the robot; with a mask, open doors are drawn as ``_``."""
         chars = [list(row) for row in self.rows]

@@ -779,7 +779,7 @@ class ProspectiveLearner:
         if self._repair is not None:
             rs = self._repair
             for frame in ep.stack:  # an activation cut off by the episode's end
-                if frame.candidate is not None and self.learning:
+                if frame.candidate is not None:
                     frame.candidate.lengths.append(frame.own)
                     ep.measured = True
             rs.episode_done(ep.fired_repair, ep.armed_repair)
