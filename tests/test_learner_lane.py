@@ -298,7 +298,7 @@ def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
     for name in ('last_seq', 'expect', 'visited', 'action_bytes', 'answered', 'in_episode'):
         assert getattr(fast, name) == getattr(slow, name), name
     assert np.array_equal(fast.learner.pi, slow.learner.pi, equal_nan=True)
-    assert fast.rng.bit_generator.state == slow.rng.bit_generator.state
+    assert fast.learner.rng.bit_generator.state == slow.learner.rng.bit_generator.state
     assert list(fast.learner._ep.first_step.items()) == \
         list(slow.learner._ep.first_step.items())
     assert list(fast.learner._ep.first_bits.items()) == \
@@ -384,7 +384,8 @@ def test_node_answers_equal_with_and_without_the_lane(ros, monkeypatch):
     assert slow_report['duplicates'] > 0 and slow_report['bad_messages']
     assert np.array_equal(fast_node.learner.pi, slow_node.learner.pi)
     assert fast_node.visited == slow_node.visited
-    assert fast_node.rng.bit_generator.state == slow_node.rng.bit_generator.state
+    assert (fast_node.learner.rng.bit_generator.state
+            == slow_node.learner.rng.bit_generator.state)
 
 
 def test_lane_rejects_too_small_a_block():

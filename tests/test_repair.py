@@ -751,7 +751,7 @@ def test_repair_module_imports_only_percepts_from_the_world():
             if node.level:
                 local.setdefault(module, set()).update(a.name for a in node.names)
     assert local['world'] == {'Percept', 'Watch'}
-    assert set(local) <= {'config', 'qlearning', 'world'}
+    assert set(local) <= {'config', 'draws', 'qlearning', 'rules', 'world'}
     used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     assert not used & HIDDEN_NAMES

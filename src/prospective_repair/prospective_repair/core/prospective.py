@@ -14,6 +14,7 @@ import numpy as np
 
 from .config import LearningConfig
 from .curriculum import Curriculum, Teacher
+from .executor import Executor
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
 from .repair import ACQUIRE, EpisodeTrace, ProspectiveLearner
@@ -21,13 +22,17 @@ from .seeding import TrialStreams
 from .world import GridWorld, draw_indicators
 
 
-def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int,
-                buttons_live: bool) -> tuple[float, int, bool]:
-    """One episode through the reference world step; returns (reward, steps, reached goal)."""
+def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int, buttons_live: bool,
+                executor: Executor | None = None) -> tuple[float, int, bool]:
+    """One episode; returns (reward, steps, reached goal). With an ``executor`` the plain steps
+    run compiled, and every other step through ``GridWorld.step`` and the learner's Python step.
+    """
     p = world.reset(mask, buttons_live)
     d = learner.start_episode(p)
     ret = 0.0
     while d is not None:
+        if executor is not None:
+            d, ret = executor.run(learner, d, ret)
         p = world.step(d.action, d.watch)
         ret += p.reward
         d = learner.step(p)
@@ -58,7 +63,8 @@ class FastAcquire:
 
 
 def evaluate_learner(world: GridWorld, learner: ProspectiveLearner, cfg: LearningConfig,
-                     rng: np.random.Generator, n_doors: int) -> dict[str, np.ndarray]:
+                     rng: np.random.Generator, n_doors: int,
+                     executor: Executor | None = None) -> dict[str, np.ndarray]:
     """Final performance of pi' from the start in every door configuration (SPEC section 5)."""
     masks = np.arange(1 << n_doors)
     out = {}
@@ -69,7 +75,8 @@ def evaluate_learner(world: GridWorld, learner: ProspectiveLearner, cfg: Learnin
         ok = np.empty((len(masks), reps), dtype=bool)
         for i, m in enumerate(masks):
             for r in range(reps):
-                _, steps[i, r], ok[i, r] = run_episode(world, policy, int(m), True)
+                _, steps[i, r], ok[i, r] = run_episode(world, policy, int(m), True, executor)
+        rng = policy.rng  # the stream where the twin's draws left it (it draws in blocks)
         out[f'{name}_steps'] = steps[:, 0] if reps == 1 else steps
         out[f'{name}_success'] = ok[:, 0] if reps == 1 else ok
     return out
@@ -88,6 +95,7 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
     learner = ProspectiveLearner(gmap.width, gmap.height, world.n_indicators, cfg, streams.agent)
     teacher = Teacher(curriculum, gmap.n_doors, streams.doors)
     fast_path = FastAcquire(gmap, indicators, cfg) if fast else None
+    executor = Executor(world) if fast else None
     reward = np.empty(episodes)
     steps = np.empty(episodes, dtype=np.int32)
     success = np.empty(episodes, dtype=bool)
@@ -102,7 +110,7 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
         if fast_path is not None and learner.mode == ACQUIRE:
             reward[e], steps[e], success[e] = fast_path.run(learner, mask, live)
         else:
-            reward[e], steps[e], success[e] = run_episode(world, learner, mask, live)
+            reward[e], steps[e], success[e] = run_episode(world, learner, mask, live, executor)
         new_events = [ev['event'] for ev in learner.events[seen_events:]]
         seen_events = len(learner.events)
         if teacher.record(int(steps[e]), bool(success[e]), new_events):
@@ -114,7 +122,8 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
     result = {'reward': reward, 'steps': steps, 'success': success, 'stage': stage,
               'mask': masks, 'buttons_live': lives}
     if evaluate:
-        result.update(evaluate_learner(world, learner, cfg, streams.evaluation, gmap.n_doors))
+        result.update(evaluate_learner(world, learner, cfg, streams.evaluation, gmap.n_doors,
+                                       executor))
     result['details'] = {
         'stage_starts': teacher.stage_starts,
         'curriculum_finished': teacher.finished,

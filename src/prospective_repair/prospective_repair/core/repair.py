@@ -38,13 +38,16 @@ import dataclasses
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
+from itertools import islice
 
 import numpy as np
 from scipy.stats import fisher_exact
 from sklearn.tree import DecisionTreeClassifier
 
 from .config import LearningConfig, RepairConfig
-from .qlearning import epsilon_greedy, init_q, q_raise, q_update
+from .draws import DrawBlock
+from .qlearning import init_q
+from .rules import backup_py, choose_py, NAN_ROW
 from .world import Percept, Watch
 
 ACQUIRE, EXECUTE, REPAIR = 'acquire', 'execute', 'repair'
@@ -70,6 +73,42 @@ class PlainSteps:
     learn: bool
     epsilon: float
     first_step: dict[int, int]
+
+
+@dataclass(eq=False)
+class PlainRun:
+    """``ProspectiveLearner.plain_run``: the state the compiled executor (``executor.py``) needs
+    to make the hybrid policy's plain steps, as arrays it updates in place, and what it logs
+    for ``plain_run_done``. A plain step is one in which the acting policy (pi, or a pi_g on
+    its way to restore its percept) backs up, notes first visits, arms contingencies and
+    chooses, and nothing else happens: no restore, no firing, no budget overrun, no episode
+    end, no change of exploration. The executor declines any other step, changing nothing."""
+
+    q: np.ndarray  # the acting policy's Q table
+    path: np.ndarray  # uint8[cell]: its path, where it learns raise-only (P10)
+    features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
+    reject: np.ndarray  # int64[contingency]: the reading it rejects
+    armed: np.ndarray  # int64[contingency]: cell * 16 + bit of its arming watch, or -1
+    fire: np.ndarray  # int64[k]: the contingencies that may take over, in order (_fireable)
+    zones: np.ndarray  # uint8[k, cell]: their zones
+    seen: np.ndarray  # int64[frame, cell]: the running activations' first visits (-1: none)
+    start: np.ndarray  # int64[frame]: the episode step at which each took control
+    ist: np.ndarray  # int64 slots (I_*)
+    fst: np.ndarray  # float64 slots (F_*)
+    cells: np.ndarray  # log: the cell of each plain step made
+    prev: np.ndarray  # log: int64[step, 2], the (state, action) it backed up
+    rewards: np.ndarray  # log: the reward of each step
+    visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
+    source: tuple  # the learner's random numbers (draws.DrawBlock.source)
+    contingencies: list  # the Contingency of each row of ``features``
+
+
+# PlainRun.ist slots
+(I_S, I_A, I_OWN, I_SEG, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
+ I_MON_REJECT, I_HELD_REJECT, I_HELD_REJECTING, I_REPAIR, I_ARMED_REPAIR, I_N, I_NV) = range(16)
+# PlainRun.fst slots
+F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
+PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
 
 
 @dataclass
@@ -275,6 +314,7 @@ class _Frame:
     transitions: list[tuple[int, int, float, int]] = field(default_factory=list)
     first_step: dict[int, int] = field(default_factory=dict)
     first_bits: dict[int, int] = field(default_factory=dict)
+    mirrored: int = 0  # first visits copied into the episode's ``seen`` row (plain_run)
 
     @property
     def key(self) -> int:
@@ -289,7 +329,7 @@ class ProspectiveLearner:
                  rng: np.random.Generator):
         self.width, self.height, self.n_indicators = width, height, n_indicators
         self.cfg, self.qc, self.rc = cfg, cfg.q_learning, cfg.repair
-        self.rng = rng
+        self.rng = rng  # its per-step choices read self._draws, a block of the same stream
         self.n_cells = width * height
         self.root = Policy(init_q(self.n_cells, self.qc, rng), self.rc)  # pi
         self.pi_frozen: np.ndarray | None = None
@@ -308,6 +348,16 @@ class ProspectiveLearner:
         self._repair: _RepairState | None = None
         self._pending: tuple[Policy, int] | None = None  # a repair to start when the episode ends
         self._ep: _EpisodeState | None = None
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The learner's generator, where its draws so far leave it (``draws.DrawBlock``)."""
+        return self._draws.generator()
+
+    @rng.setter
+    def rng(self, rng: np.random.Generator) -> None:
+        self._draws = DrawBlock(rng)
+        self._masks: dict[int, tuple] = {}  # plain_run's cached arrays
 
     @property
     def pi(self) -> np.ndarray:
@@ -418,10 +468,8 @@ class ProspectiveLearner:
         may be shut and must not lower what it knows, so it keeps only what raises its values
         (SPEC P10; elsewhere, say on the way back from a button, it learns as usual, P3)."""
         qc = self.qc if qc is None else qc
-        if policy.path and s in policy.path:
-            q_raise(q, s, a, r, s2, terminal, qc)
-        else:
-            q_update(q, s, a, r, s2, terminal, qc)
+        backup_py(q, s, a, r, s2, terminal, qc.alpha, qc.gamma,
+                  bool(policy.path) and s in policy.path)
 
     def _budget(self, frame: _Frame) -> float:
         """Own steps the current segment of an activation may take: its policy's budget, or,
@@ -465,6 +513,149 @@ class ProspectiveLearner:
             frame.first_step[cell] = step
             frame.first_bits[cell] = bits
 
+    # -- plain runs, for the compiled executor -----------------------------------------------
+    def plain_run(self) -> PlainRun | None:
+        """The state for the compiled executor's plain steps from here (``PlainRun``), or None
+        when the next step cannot be one (no episode under way, or pi_g on its way back).
+        Hand it back with ``plain_run_done`` before anything else steps the learner."""
+        ep = self._ep
+        if ep is None or ep.s < 0 or ep.stack[-1].phase != 0:
+            return None
+        top = ep.stack[-1]
+        c = top.contingency
+        policy = self._policy(top)
+        ist = np.full(16, -1, dtype=np.int64)
+        fst = np.zeros(5)
+        ist[I_S], ist[I_A], ist[I_OWN], ist[I_SEG] = ep.s, ep.a, top.own, top.segment
+        ist[I_ACTING_G] = c is not None
+        ist[I_TOP_REJECT] = -1 if c is None else c.reject_value
+        ist[I_LEARN] = self.learning and (c is not None or not ep.probe)
+        held = self.learning and ep.held_back is not None
+        ist[I_CHECK_BUDGET] = not top.failed and (self.judging or held)
+        fst[F_BUDGET] = self._budget(top) if ist[I_CHECK_BUDGET] else math.inf
+        fst[F_EPSILON], fst[F_LIMIT] = self._exploration(top)
+        ist[I_LIMITED] = fst[F_LIMIT] < math.inf
+        if c is None and top.monitor is not None and ep.held_back is None:
+            ist[I_MON_REJECT] = top.monitor[0].reject_value
+        if c is None and ep.held_back is not None:
+            ist[I_HELD_REJECT] = ep.held_back.reject_value
+        ist[I_HELD_REJECTING] = ep.held_rejecting
+        ist[I_ARMED_REPAIR] = ep.armed_repair
+        ist[I_N] = ist[I_NV] = 0
+        fst[F_ALPHA], fst[F_GAMMA] = self.qc.alpha, self.qc.gamma
+        conts = self._all_contingencies()
+        rows = {id(k): i for i, k in enumerate(conts)}
+        rs = self._repair
+        if rs is not None:
+            ist[I_REPAIR] = rows[id(rs.contingency)]
+        armed = np.full(len(conts), -1, dtype=np.int64)
+        for i, k in enumerate(conts):
+            w = ep.armed.get(k.index)
+            if w is not None:
+                armed[i] = (w.y * self.width + w.x) * 16 + w.bit
+        fire = [k for k in self._fireable(ep.stack) if k is not ep.held_back]
+        n = self.n_cells
+        return PlainRun(
+            q=policy.q, path=self._mask(policy.path),
+            features=self._features(conts),
+            reject=np.array([k.reject_value for k in conts], dtype=np.int64),
+            armed=armed, fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
+            zones=(np.stack([self._mask(self._zone(k)) for k in fire]) if fire
+                   else np.zeros((0, n), dtype=np.uint8)),
+            seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
+            ist=ist, fst=fst, cells=np.empty(PLAIN_LOG, dtype=np.int64),
+            prev=np.empty((PLAIN_LOG, 2), dtype=np.int64), rewards=np.empty(PLAIN_LOG),
+            visits=np.empty((PLAIN_LOG, 4), dtype=np.int64), source=self._draws.source,
+            contingencies=conts)
+
+    def plain_run_done(self, run: PlainRun) -> None:
+        """Take back what the executor did in ``run``: the steps it made, in order."""
+        ep = self._ep
+        ist = run.ist
+        n, nv = int(ist[I_N]), int(ist[I_NV])
+        top = ep.stack[-1]
+        ep.s, ep.a = int(ist[I_S]), int(ist[I_A])
+        ep.held_rejecting = bool(ist[I_HELD_REJECTING])
+        ep.armed_repair = bool(ist[I_ARMED_REPAIR])
+        for i, k in enumerate(run.contingencies):
+            v = int(run.armed[i])
+            if v < 0:
+                ep.armed.pop(k.index, None)
+            else:
+                cell, bit = divmod(v, 16)
+                w = Watch(cell % self.width, cell // self.width, bit)
+                if ep.armed.get(k.index) != w:
+                    ep.armed[k.index] = w
+        if n == 0:
+            return
+        top.own, top.segment = int(ist[I_OWN]), int(ist[I_SEG])
+        cells = run.cells[:n].tolist()
+        for frame in ep.stack:
+            if frame.contingency is not None and frame.phase == 0:
+                frame.cells.extend(cells)  # the way there, a nested child's steps included
+        if top.contingency is not None:
+            w = self.width
+            top.path.extend((cell % w, cell // w) for cell in cells)
+            if self.learning:
+                prev = run.prev[:n].tolist()
+                top.transitions.extend((s, a, r, s2) for (s, a), r, s2
+                                       in zip(prev, run.rewards[:n].tolist(), cells))
+        for f, cell, step, bits in run.visits[:nv].tolist():
+            frame = ep.stack[f]
+            frame.first_step[cell] = step
+            frame.first_bits[cell] = bits
+            frame.mirrored += 1
+
+    def _mirror(self, ep: _EpisodeState) -> np.ndarray:
+        """The running activations' first visits as rows of ``ep.seen`` (brought up to date)."""
+        depth = len(ep.stack)
+        if ep.seen is None or ep.seen.shape[0] < depth:
+            rows = max(depth, 4 if ep.seen is None else 2 * ep.seen.shape[0])
+            ep.seen = np.full((rows, self.n_cells), -1, dtype=np.int64)
+            ep.owners = []
+        del ep.owners[depth:]
+        for i, frame in enumerate(ep.stack):
+            row = ep.seen[i]
+            if i >= len(ep.owners) or ep.owners[i] is not frame:
+                row.fill(-1)
+                frame.mirrored = 0
+                if i < len(ep.owners):
+                    del ep.owners[i:]
+                ep.owners.append(frame)
+            if frame.mirrored < len(frame.first_step):
+                for cell in islice(frame.first_step, frame.mirrored, None):
+                    row[cell] = frame.first_step[cell]
+                frame.mirrored = len(frame.first_step)
+        return ep.seen[:depth]
+
+    def _mask(self, cells: frozenset) -> np.ndarray:
+        """uint8[cell], 1 in ``cells`` (cached while that set lives)."""
+        hit = self._masks.get(id(cells))
+        if hit is not None and hit[0] is cells:
+            return hit[1]
+        mask = np.zeros(self.n_cells, dtype=np.uint8)
+        if cells:
+            mask[np.fromiter(cells, dtype=np.int64, count=len(cells))] = 1
+        if len(self._masks) > 256:
+            self._masks.clear()
+        self._masks[id(cells)] = (cells, mask)
+        return mask
+
+    def _features(self, conts: list[Contingency]) -> np.ndarray:
+        """int64[contingency, cell]: the bit that arms it there, or -1 (cached until one
+        changes: features are only ever dropped)."""
+        lens = [len(k.features) for k in conts]
+        hit = self._masks.get(-1)
+        if (hit is not None and hit[1] == lens and len(hit[0]) == len(conts)
+                and all(a is b for a, b in zip(hit[0], conts))):
+            return hit[2]
+        out = np.full((len(conts), self.n_cells), -1, dtype=np.int64)
+        for i, k in enumerate(conts):
+            for cell, bit in k.features.items():
+                out[i, cell] = bit
+        self._masks[-1] = (list(conts), lens, out)
+        return out
+
     # -- pi': which policy acts -------------------------------------------------------------------
     def _decide(self, p: Percept) -> Decision:
         ep = self._ep
@@ -480,7 +671,11 @@ class ProspectiveLearner:
             a = _move_towards(cell, top.route[0], self.width)
         else:
             q = self.pi if c is None else c.q
-            a = epsilon_greedy(q[cell], self._epsilon(top), self.rng)
+            draws = self._draws
+            draws.ready()
+            a = choose_py(q, cell, self._epsilon(top), *draws.source)
+            if a == NAN_ROW:
+                raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
         ep.s, ep.a = cell, a
         if c is not None:
             ep.held_rejecting = False  # the held-back percept is out of view: no verdict
@@ -490,22 +685,26 @@ class ProspectiveLearner:
         return Decision(a, None if top.monitor is None else top.monitor[1])
 
     def _epsilon(self, frame: _Frame) -> float:
-        """Exploration of the acting policy. During a repair the failing policy runs greedily up
-        to the trigger, and pi_g greedily once a restore is known (falling back to exploring
-        when a run gets long), so that a candidate's cost is what the greedy hybrid policy will
-        pay there (P2); everything else explores as usual."""
+        return self._exploration(frame)[0]
+
+    def _exploration(self, frame: _Frame) -> tuple[float, float]:
+        """Exploration of the acting policy, and its own steps up to which that holds. During a
+        repair the failing policy runs greedily up to the trigger, and pi_g greedily once a
+        restore is known (falling back to exploring when a run gets long), so that a
+        candidate's cost is what the greedy hybrid policy will pay there (P2); everything else
+        explores as usual."""
         ep = self._ep
         if ep.probe or (ep.check and not ep.check_over):
-            return 0.0
+            return 0.0, math.inf
         rs = self._repair
         if rs is not None:
             if frame.key == rs.parent and not ep.fired_repair and not rs.explore_parent:
-                return 0.0
+                return 0.0, math.inf
             if frame.contingency is rs.contingency:
                 if rs.measuring and not frame.explored and frame.own <= rs.limit:
-                    return 0.0
+                    return 0.0, rs.limit
                 frame.explored = True
-        return self.epsilon
+        return self.epsilon, math.inf
 
     def _arm(self, p: Percept, cell: int) -> None:
         """Arm every contingency that reads a feature of its at the rejecting value here; disarm
@@ -1035,6 +1234,9 @@ class _EpisodeState:
     held_watch: Watch | None = None  # its percept, kept in view while pi acts
     held_rejecting: bool = False  # ... and still rejecting, always in view, since held back
     fired_set: set[int] = field(default_factory=set)  # contingencies that fired
+    # plain_run: row i mirrors stack[i]'s first visits while ``owners[i]`` is that frame
+    seen: np.ndarray | None = None
+    owners: list = field(default_factory=list)
 
     @property
     def first_step(self) -> dict[int, int]:

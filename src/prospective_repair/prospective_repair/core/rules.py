@@ -1,0 +1,142 @@
+"""The step rules, written once and compiled: the world's move, epsilon-greedy choice, the Q
+backup, and the indicator bits a cell shows.
+
+Every caller uses these functions: the flat kernel (``kernel.py``), the schema executor
+(``executor.py``), ``world.GridWorld.step``, the learner's Python steps (``repair.py``) and the
+nodes' compiled lanes. Inside compiled code they are inlined; from Python each is one call.
+
+Random numbers come from a *source*: a ``numpy.random.Generator`` (batch loops, one call per
+loop), or a block drawn ahead, ``(draws, pos)`` with ``pos`` a one-slot int64 array (a node's
+lane, which answers one message per call and cannot afford to unbox a Generator, about 7 us, each
+time). ``Generator.random(n)`` gives the same numbers as ``n`` calls of ``random()``, so both
+sources give the same stream (``draws.DrawBlock`` puts the generator back where single draws
+would have left it). The order of draws is fixed:
+
+1. ``u = uniform()``; if ``u < epsilon`` the action is ``int(uniform() * 4)``;
+2. otherwise the greedy action; when several actions tie for the maximum, the tie is broken by
+   the ``int(uniform() * n_ties)``-th of them, in action order.
+
+The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
+and ``world.reference_step`` (the world).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import types
+from numba.extending import overload
+
+from .gridmap import N_ACTIONS
+
+NAN_ROW = -2  # choose(): the greedy choice read a NaN
+
+
+def uniform(src):  # pragma: no cover - replaced by the overload in compiled code
+    raise NotImplementedError('rules.uniform is compiled only')
+
+
+@overload(uniform, inline='always')
+def _uniform(src):
+    if isinstance(src, types.NumPyRandomGeneratorType):
+        return lambda src: src.random()
+
+    def block(src):
+        draws, pos = src
+        v = draws[pos[0]]
+        pos[0] += 1
+        return v
+    return block
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def world_move(move, door_of, button_of, cell, mask, buttons_live, action):
+    """The world's move: ``move`` is the flat (cell * 4 + action) -> cell table. A closed door
+    blocks; entering a button's cell (while buttons are live) toggles its door. Returns
+    (next cell, door mask, bumped)."""
+    nxt = move[cell * N_ACTIONS + action]
+    door = door_of[nxt]
+    if door >= 0 and (mask >> door) & 1:
+        nxt = cell
+    bumped = nxt == cell
+    if not bumped and buttons_live:
+        button = button_of[nxt]
+        if button >= 0:
+            mask ^= np.int64(1) << button
+    return nxt, mask, bumped
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def indicator_bits(ind_doors, cell, mask):
+    """The cell's indicator bits packed (bit i = its indicator i: 1 = that door is closed);
+    ``ind_doors`` is the (cell, i) -> door table."""
+    bits = 0
+    for i in range(ind_doors.shape[1]):
+        bits |= ((mask >> ind_doors[cell, i]) & 1) << i
+    return bits
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def choose(q, s, epsilon, src):
+    """Epsilon-greedy action of row ``s``, or NAN_ROW when the greedy choice reads a NaN."""
+    if uniform(src) < epsilon:
+        return int(uniform(src) * N_ACTIONS)
+    best = q[s, 0]
+    for b in range(1, N_ACTIONS):
+        if q[s, b] > best:
+            best = q[s, b]
+    if best != best:
+        return NAN_ROW
+    n_ties = 0
+    a = -1
+    for b in range(N_ACTIONS):
+        if q[s, b] == best:
+            n_ties += 1
+            if a < 0:
+                a = b
+    if n_ties > 1:
+        pick = int(uniform(src) * n_ties)
+        for b in range(N_ACTIONS):
+            if q[s, b] == best:
+                if pick == 0:
+                    return b
+                pick -= 1
+    return a
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def backup(q, s, a, r, s2, terminal, alpha, gamma, raise_only):
+    """One Q-learning backup; no bootstrap from a terminal state (a capped episode bootstraps).
+    With ``raise_only`` the new value is kept only where it raises the old one: a policy that
+    assumes every door open learns better ways (a way back from a button) but no closed door it
+    knows nothing of lowers what it knows (SPEC P10)."""
+    if terminal:
+        target = r
+    else:
+        m = q[s2, 0]
+        for b in range(1, N_ACTIONS):
+            if q[s2, b] > m:
+                m = q[s2, b]
+        target = r + gamma * m
+    old = q[s, a]
+    new = old + alpha * (target - old)
+    if not raise_only or new > old:
+        q[s, a] = new
+
+
+@numba.njit(cache=True, nogil=True)
+def choose_py(q, s, epsilon, draws, pos):  # pragma: no cover - compiled
+    """``choose`` for a Python caller, from a block of draws."""
+    return choose(q, s, epsilon, (draws, pos))
+
+
+@numba.njit(cache=True, nogil=True)
+def backup_py(q, s, a, r, s2, terminal, alpha, gamma, raise_only):  # pragma: no cover
+    """``backup`` for a Python caller."""
+    backup(q, s, a, r, s2, terminal, alpha, gamma, raise_only)
+
+
+@numba.njit(cache=True, nogil=True)
+def world_move_py(move, door_of, button_of, cell, mask, buttons_live, action):  # pragma: no cover
+    """``world_move`` for a Python caller."""
+    return world_move(move, door_of, button_of, cell, mask, buttons_live, action)
