@@ -247,3 +247,26 @@ def test_core_does_not_import_rclpy():
                           cwd=REPO_ROOT)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == 'clean'
+
+
+@pytest.mark.parametrize('name', ['d2_nested', 'd4_depth2_anywhere', 'd6_rooms'])
+def test_executor_equals_the_python_step_on_suite_maps(cfg, name):
+    """The compiled executor makes the plain steps of every policy of the tree (pi, nested
+    pi_g, held-back checks, repairs): a whole trial with it equals the trial made by the
+    learner's Python step alone, episode by episode, event by event, and in the evaluation."""
+    from prospective_repair.core import paths
+    from prospective_repair.core.curriculum import load_curriculum
+    from prospective_repair.core.gridmap import load_map
+    gmap = load_map(paths.config_dir() / 'maps' / 'suite' / f'{name}.txt')
+    cur = load_curriculum(paths.default_curriculum(), gmap)
+    runs = [prospective.run_prospective_trial('prospective', gmap, cfg, 7, 1, 1500,
+                                              curriculum=cur, fast=fast) for fast in (True, False)]
+    fast, ref = runs
+    for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
+                'epsilon_steps', 'epsilon_success'):
+        np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+    assert fast['details']['events'] == ref['details']['events']
+    assert fast['details']['learner']['contingencies'], 'no contingency: the test shows little'
+    for qf, qr in zip([fast['details']['pi'], *fast['details']['pi_g']],
+                      [ref['details']['pi'], *ref['details']['pi_g']]):
+        np.testing.assert_array_equal(qf, qr)

@@ -356,3 +356,28 @@ def test_nine_doors_and_door_masks_beyond_a_byte():
         p = w.step(a)
     assert (p.x, p.y) == (9, 1)
     assert w.step(Action.RIGHT).bumped  # door 9
+
+
+@pytest.mark.parametrize('name', ['paper_30x30.txt', 'suite/d9_nested.txt', 'suite/d5_series.txt'])
+def test_compiled_move_rule_equals_the_reference_step(name):
+    """GridWorld.step moves with rules.world_move (the one move rule of the kernel, the executor
+    and the simulator's lane); on random walks with buttons live it equals reference_step."""
+    from pathlib import Path
+    from prospective_repair.core.gridmap import load_map
+    from prospective_repair.core.world import reference_step
+    gmap = load_map(Path(__file__).resolve().parents[1] / 'config' / 'maps' / name)
+    world = make_world(gmap, WorldConfig(step_cap=400))
+    rng = np.random.default_rng(1)
+    toggles = 0
+    for mask in rng.integers(0, 1 << gmap.n_doors, size=20):
+        p = world.reset(int(mask), buttons_live=True)
+        cell, m = gmap.start, int(mask)
+        while not p.episode_end:
+            a = int(rng.integers(4))
+            cell, m2, bumped = reference_step(gmap, cell, m, True, a)
+            toggles += m2 != m
+            m = m2
+            p = world.step(a)
+            h = world.hidden_state()
+            assert (h.cell, h.closed_mask, p.bumped) == (cell, m, bumped)
+    assert toggles > 0  # buttons were pressed: the toggle rule was exercised

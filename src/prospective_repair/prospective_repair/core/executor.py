@@ -92,8 +92,8 @@ def plain_step(cell, bits, reward, watched, step, q, path, features, reject, arm
 
 @numba.njit(cache=True, nogil=True)
 def run_plain(move, door_of, button_of, ind_doors, goal, step_cap, step_reward, ret, wst,
-              watch_cell, watch_bit, q, path, features, reject, armed, fire, zones, seen, start, ist, fst,
-              cells, prev, rewards, visits, src):  # pragma: no cover - compiled
+              watch_cell, watch_bit, q, path, features, reject, armed, fire, zones, seen, start,
+              ist, fst, cells, prev, rewards, visits, src):  # pragma: no cover - compiled
     """World steps and the learner's plain steps until one is declined (or the random block
     runs low); returns ``ret`` plus their rewards, added one by one. The world's state is
     ``wst`` (W_* slots)."""

@@ -1,7 +1,8 @@
 """The compiled batch kernel: many episodes of Q-learning in one numba loop.
 
-It fuses the world step of ``world.GridWorld`` with the learner of ``qlearning`` and draws random
-numbers in exactly the same order, so it reproduces the reference path bit for bit (tested). The
+It runs the step rules of ``rules.py`` (the world's move, epsilon-greedy choice, the backup) in
+one loop, drawing from the trial's generator, so it reproduces the reference path bit for bit
+(tested against ``qlearning`` and the reference world step). The
 learner's state is ``cell * obs_stride + obs_table[cell, closed_mask]``, a lookup table that picks
 what the learner is allowed to distinguish:
 
@@ -18,7 +19,8 @@ import numba
 import numpy as np
 
 from .config import QConfig, WorldConfig
-from .gridmap import GridMap, N_ACTIONS
+from .gridmap import GridMap
+from .rules import backup, choose, world_move
 
 ENCODINGS = ('xy', 'indicators', 'doors')
 
@@ -54,7 +56,8 @@ class KernelWorld:
     @classmethod
     def build(cls, gmap: GridMap, indicator_doors: np.ndarray, encoding: str) -> KernelWorld:
         table, stride = obs_table(gmap, indicator_doors, encoding)
-        return cls(move=gmap.move, door_of=gmap.door_of.astype(np.int64),
+        return cls(move=np.ascontiguousarray(gmap.move, dtype=np.int64).ravel(),
+                   door_of=gmap.door_of.astype(np.int64),
                    button_of=gmap.button_of.astype(np.int64), table=table, stride=stride,
                    start=gmap.start, goal=gmap.goal)
 
@@ -111,39 +114,10 @@ def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table
         steps = 0
         at_goal = False
         while True:
-            # Action selection: the order of draws matches qlearning.epsilon_greedy.
-            if rng.random() < epsilon:
-                a = int(rng.random() * N_ACTIONS)
-            else:
-                best = q[s, 0]
-                a = 0
-                n_ties = 1
-                for b in range(1, N_ACTIONS):
-                    v = q[s, b]
-                    if v > best:
-                        best = v
-                        a = b
-                        n_ties = 1
-                    elif v == best:
-                        n_ties += 1
-                if n_ties > 1:
-                    pick = int(rng.random() * n_ties)
-                    for b in range(N_ACTIONS):
-                        if q[s, b] == best:
-                            if pick == 0:
-                                a = b
-                                break
-                            pick -= 1
-            # World step: the order of checks matches world.GridWorld.step.
-            nxt = move[cell, a]
-            d = door_of[nxt]
-            if d >= 0 and (mask >> d) & 1:
-                nxt = cell
-            if nxt != cell and buttons_live:
-                btn = button_of[nxt]
-                if btn >= 0:
-                    mask ^= 1 << btn
-            cell = nxt
+            a = choose(q, s, epsilon, rng)
+            if a < 0:
+                raise FloatingPointError('a Q row holds NaN')
+            cell, mask, _ = world_move(move, door_of, button_of, cell, mask, buttons_live, a)
             steps += 1
             if record and out_first_step[e, cell] < 0:
                 out_first_step[e, cell] = steps
@@ -154,15 +128,7 @@ def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table
                 r += goal_reward
             s2 = cell * stride + table[cell, mask]
             if learn:
-                if at_goal:
-                    target = r
-                else:
-                    m = q[s2, 0]
-                    for b in range(1, N_ACTIONS):
-                        if q[s2, b] > m:
-                            m = q[s2, b]
-                    target = r + gamma * m
-                q[s, a] += alpha * (target - q[s, a])
+                backup(q, s, a, r, s2, at_goal, alpha, gamma, False)
             ret += r
             s = s2
             if at_goal or steps >= step_cap:

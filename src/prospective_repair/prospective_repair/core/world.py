@@ -1,7 +1,8 @@
 """The grid world: dynamics, indicators, rewards, and the split between percepts and hidden state.
 
-This is the plain reference step. The simulator node calls it, the prospective learner is driven
-through it in batch runs, and the compiled kernel (``kernel.py``) must agree with it exactly.
+``GridWorld.step`` moves with ``rules.world_move``, the one compiled move rule that the flat
+kernel, the schema executor and the simulator node's lane also use; ``reference_step`` is the same
+rule in plain Python, the tests' oracle.
 
 What a learner may see is a ``Percept`` (SPEC section 2): its (x, y), the indicator bits of its
 cell, the reward, episode start and end, whether the move was blocked, and the reading of the one
@@ -17,6 +18,7 @@ import numpy as np
 
 from .config import WorldConfig
 from .gridmap import GridMap, N_ACTIONS
+from .rules import world_move_py
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,12 +93,12 @@ class GridWorld:
         self.indicator_doors = indicator_doors
         self.cfg = cfg
         self._hidden = HiddenState(cell=gmap.start, closed_mask=0, buttons_live=False)
-        # The map's tables as Python lists, and each cell's indicator bits per door mask as
-        # they are first needed: the same values as the numpy tables, read without numpy's
-        # per-call overhead (the simulator node steps once per message).
-        self._move = gmap.move.tolist()
-        self._door_of = gmap.door_of.tolist()
-        self._button_of = gmap.button_of.tolist()
+        # The map's tables as the move rule reads them, and each cell's indicator bits per door
+        # mask as they are first needed (read without numpy's per-call overhead: the simulator
+        # node steps once per message).
+        self._move = np.ascontiguousarray(gmap.move, dtype=np.int64).ravel()
+        self._door_of = np.asarray(gmap.door_of, dtype=np.int64)
+        self._button_of = np.asarray(gmap.button_of, dtype=np.int64)
         self._xy = [gmap.xy(c) for c in range(gmap.n_cells)]
         self._cell_doors = [tuple(int(d) for d in row) for row in indicator_doors]
         self._bits: dict[tuple[int, int], tuple[int, ...]] = {}
@@ -124,14 +126,9 @@ class GridWorld:
             raise RuntimeError('step() called on a finished episode; call reset() first')
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f'action {action} out of range 0..{N_ACTIONS - 1}')
-        nxt = self._move[h.cell][action]
-        door = self._door_of[nxt]
-        if door >= 0 and (h.closed_mask >> door) & 1:
-            nxt = h.cell
-        bumped = nxt == h.cell
-        if not bumped and h.buttons_live and self._button_of[nxt] >= 0:
-            h.closed_mask ^= 1 << self._button_of[nxt]
-        h.cell = nxt
+        nxt, mask, bumped = world_move_py(self._move, self._door_of, self._button_of, h.cell,
+                                          h.closed_mask, h.buttons_live, action)
+        h.cell, h.closed_mask = nxt, mask
         h.step += 1
         cfg = self.cfg
         reward = cfg.step_reward
@@ -161,3 +158,17 @@ class GridWorld:
         return Percept(x, y, bits, reward, start, h.done, h.done and cell == self.map.goal,
                        bumped, -1 if watch is None else self.read_indicator(watch), h.episode,
                        h.step)
+
+
+def reference_step(gmap: GridMap, cell: int, mask: int, buttons_live: bool,
+                   action: int) -> tuple[int, int, bool]:
+    """``rules.world_move`` in plain Python, for the tests: (next cell, door mask, bumped). A
+    closed door blocks; entering a button's cell (while buttons are live) toggles its door."""
+    nxt = int(gmap.move[cell, action])
+    door = int(gmap.door_of[nxt])
+    if door >= 0 and (mask >> door) & 1:
+        nxt = cell
+    bumped = nxt == cell
+    if not bumped and buttons_live and gmap.button_of[nxt] >= 0:
+        mask ^= 1 << int(gmap.button_of[nxt])
+    return nxt, mask, bumped

@@ -4,8 +4,10 @@ Most actions ask for the same thing: check the action, move the robot, publish t
 its new cell. In Python (``common.ActionReader``, ``GridWorld.step``, the observation's
 encoding) that costs the simulator about as much CPU per step as the bare transport does, so
 for those steps one compiled call goes from the action's bytes to the observation's bytes,
-with every check that ``ActionReader`` and ``GridworldSim`` make and exactly the dynamics of
-``GridWorld.step`` (tested against it).
+with every check that ``ActionReader`` and ``GridworldSim`` make and the world's move rule
+itself (``core.rules.world_move``, which ``GridWorld.step`` calls too). Where each value sits in
+the messages comes from their layouts (``ACTION_FIELDS``, ``observation_fields``), handed to the
+compiled code in its state array.
 
 It declines, changing nothing, whatever it is not sure of: a message it does not accept, a
 repeat, an action for another step, and every step that ends an episode (the goal or the step
@@ -22,12 +24,22 @@ import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from .common import ACTION_FIELDS, direct_call, observation_fields, WireFormat
+from ..core.rules import world_move
 from ..core.world import GridWorld
 
 # Slots of the int64 state array; the map's tables follow at the offsets in MOVE..DOORS
 SEQ, CELL, MASK, LIVE, STEP, EPISODE, STAGE, WIDTH, HEIGHT, N_IND, GOAL, STEP_CAP, \
     ACT_OFFSET, OBS_OFFSET, N_OBS, MOVE, DOOR_OF, BUTTON_OF, DOORS, DOORS_STRIDE = range(20)
-HEAD = 20
+# Then the position of each action field and each observation field the lane writes
+ACT_AT = 20
+ACT_NAMES = ('seq', 'episode', 'step', 'action', 'watch_x', 'watch_y', 'watch_bit')
+OBS_AT = ACT_AT + len(ACT_NAMES)
+OBS_NAMES = ('seq', 'episode', 'step', 'stage', 'width', 'height', 'x', 'y', 'episode_start',
+             'episode_end', 'reached_goal', 'bumped', 'watched', 'indicator_0')
+(A_SEQ, A_EPISODE, A_STEP, A_ACTION, A_WX, A_WY, A_WB) = range(ACT_AT, OBS_AT)
+(O_SEQ, O_EPISODE, O_STEP, O_STAGE, O_WIDTH, O_HEIGHT, O_X, O_Y, O_START, O_END, O_GOAL,
+ O_BUMPED, O_WATCHED, O_BITS) = range(OBS_AT, OBS_AT + len(OBS_NAMES))
+HEAD = OBS_AT + len(OBS_NAMES)
 
 DECLINED = -1
 
@@ -48,9 +60,13 @@ def _world_step(buf, st, out):  # pragma: no cover - compiled; tested against Gr
     argument costs the call about 0.1 us); the observation's reward is written once, by
     ``WorldStepLane``, as no step the lane makes ends an episode."""
     at = st[ACT_OFFSET]
-    seq, episode, step = _int32_at(buf, at), _int32_at(buf, at + 4), _int32_at(buf, at + 8)
-    action, wx, wy, wb = (_int32_at(buf, at + 12), _int32_at(buf, at + 16),
-                          _int32_at(buf, at + 20), _int32_at(buf, at + 24))
+    seq = _int32_at(buf, at + 4 * st[A_SEQ])
+    episode = _int32_at(buf, at + 4 * st[A_EPISODE])
+    step = _int32_at(buf, at + 4 * st[A_STEP])
+    action = _int32_at(buf, at + 4 * st[A_ACTION])
+    wx = _int32_at(buf, at + 4 * st[A_WX])
+    wy = _int32_at(buf, at + 4 * st[A_WY])
+    wb = _int32_at(buf, at + 4 * st[A_WB])
     # What action_from_values accepts, and the node's checks: the answer to the last observation.
     if seq < 0 or episode < 0 or step < 0 or not 0 <= action < 4:
         return DECLINED
@@ -59,16 +75,9 @@ def _world_step(buf, st, out):  # pragma: no cover - compiled; tested against Gr
         return DECLINED
     if seq != st[SEQ] or episode != st[EPISODE] or step != st[STEP]:
         return DECLINED
-    # GridWorld.step
-    cell, mask = st[CELL], st[MASK]
-    nxt = st[st[MOVE] + 4 * cell + action]
-    door = st[st[DOOR_OF] + nxt]
-    if door >= 0 and (mask >> door) & 1:
-        nxt = cell
-    bumped = nxt == cell
-    button = st[st[BUTTON_OF] + nxt]
-    if not bumped and st[LIVE] and button >= 0:
-        mask ^= np.int64(1) << button
+    cell = st[CELL]
+    nxt, mask, bumped = world_move(st[st[MOVE]:st[DOOR_OF]], st[st[DOOR_OF]:st[BUTTON_OF]],
+                                   st[st[BUTTON_OF]:st[DOORS]], cell, st[MASK], st[LIVE], action)
     step += 1
     if nxt == st[GOAL] or step >= st[STEP_CAP]:
         return DECLINED  # the episode ends: the Python path's
@@ -77,24 +86,27 @@ def _world_step(buf, st, out):  # pragma: no cover - compiled; tested against Gr
         watched = (mask >> st[st[DOORS] + (wy * st[WIDTH] + wx) * st[DOORS_STRIDE] + wb]) & 1
     st[CELL], st[MASK], st[STEP] = nxt, mask, step
     st[SEQ] += 1
-    # the observation's values, in observation_fields order
+    # the observation's values, each where observation_fields puts it
     o = out[st[OBS_OFFSET]:st[OBS_OFFSET] + 8 * st[N_OBS]].view(np.float64)
-    o[0], o[1], o[2], o[3] = st[SEQ], episode, step, st[STAGE]
-    o[4], o[5], o[6], o[7] = st[WIDTH], st[HEIGHT], nxt % st[WIDTH], nxt // st[WIDTH]
-    o[9] = o[10] = o[11] = 0.0
-    o[12] = 1.0 if bumped else 0.0
-    o[13] = watched
+    o[st[O_SEQ]], o[st[O_EPISODE]], o[st[O_STEP]], o[st[O_STAGE]] = (st[SEQ], episode, step,
+                                                                     st[STAGE])
+    o[st[O_WIDTH]], o[st[O_HEIGHT]] = st[WIDTH], st[HEIGHT]
+    o[st[O_X]], o[st[O_Y]] = nxt % st[WIDTH], nxt // st[WIDTH]
+    o[st[O_START]] = o[st[O_END]] = o[st[O_GOAL]] = 0.0
+    o[st[O_BUMPED]] = 1.0 if bumped else 0.0
+    o[st[O_WATCHED]] = watched
     doors = st[DOORS] + nxt * st[DOORS_STRIDE]
     for i in range(st[N_IND]):
-        o[14 + i] = (mask >> st[doors + i]) & 1
+        o[st[O_BITS] + i] = (mask >> st[doors + i]) & 1
     return 0
 
 
 def warm_up() -> None:
     """Compile the lane (or load it from numba's cache) now, not on the first step."""
     msg = b'\xff' * 64  # seq -1: declined
-    if _world_step(msg, np.zeros(HEAD, dtype=np.int64), np.zeros(64, dtype=np.uint8)) \
-            != DECLINED:
+    st = np.zeros(HEAD, dtype=np.int64)
+    st[ACT_AT:OBS_AT] = range(len(ACT_NAMES))
+    if _world_step(msg, st, np.zeros(64, dtype=np.uint8)) != DECLINED:
         raise RuntimeError('the compiled lane accepted an action with a negative seq')
 
 
@@ -124,12 +136,16 @@ class WorldStepLane:
             st[at:at + t.size] = t
             at += t.size
         st[DOORS_STRIDE] = world.n_indicators
+        fields = observation_fields(world.n_indicators)
+        st[ACT_AT:OBS_AT] = [ACTION_FIELDS.index(name) for name in ACT_NAMES]
+        st[OBS_AT:HEAD] = [fields.index(name) if name in fields else len(fields)
+                           for name in OBS_NAMES]
         st[WIDTH], st[HEIGHT], st[N_IND] = gmap.width, gmap.height, world.n_indicators
         st[GOAL], st[STEP_CAP] = gmap.goal, world.cfg.step_cap
         st[ACT_OFFSET], st[OBS_OFFSET] = len(act.prefix), len(obs_wire.prefix)
         st[N_OBS] = len(observation_fields(world.n_indicators))
         values = [0.0] * int(st[N_OBS])
-        values[8] = world.cfg.step_reward  # the reward of every step the lane makes
+        values[fields.index('reward')] = world.cfg.step_reward  # every step the lane makes
         self.out_buf = bytearray(obs_wire.encode(values))
         self.out = np.frombuffer(self.out_buf, dtype=np.uint8)
         self.armed = False
