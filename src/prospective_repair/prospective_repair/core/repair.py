@@ -34,7 +34,6 @@ its own path (SPEC P3, P10).
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
@@ -47,7 +46,7 @@ from sklearn.tree import DecisionTreeClassifier
 from .config import LearningConfig, RepairConfig
 from .draws import DrawBlock
 from .qlearning import init_q
-from .rules import backup_py, choose_py, NAN_ROW
+from .rules import backup_py, choose_py, NAN_ROW, replay_py
 from .world import Percept, Watch
 
 ACQUIRE, EXECUTE, REPAIR = 'acquire', 'execute', 'repair'
@@ -887,10 +886,9 @@ class ProspectiveLearner:
         """Replay a successful sub-episode backwards ``replay_sweeps`` times at
         ``replay_alpha``, so the value of reaching its end reaches its start."""
         if self.learning and self.rc.replay_sweeps and transitions:
-            replay = dataclasses.replace(self.qc, alpha=self.rc.replay_alpha)
-            for _ in range(self.rc.replay_sweeps):
-                for i, (s, a, r, s2) in enumerate(reversed(transitions)):
-                    self._backup(c.policy, q, s, a, r, s2, i == 0, replay)
+            s, a, r, s2 = (np.array(column) for column in zip(*transitions))
+            replay_py(q, self._mask(c.policy.path), s, a, r.astype(np.float64), s2,
+                      self.rc.replay_sweeps, self.rc.replay_alpha, self.qc.gamma)
 
     def _record(self, p: Percept, cell: int) -> None:
         """Note the cell's indicator bits on the first visit of every running activation."""

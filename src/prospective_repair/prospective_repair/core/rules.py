@@ -125,6 +125,17 @@ def backup(q, s, a, r, s2, terminal, alpha, gamma, raise_only):
 
 
 @numba.njit(cache=True, nogil=True)
+def replay_py(q, path, s, a, r, s2, sweeps, alpha, gamma):  # pragma: no cover - compiled
+    """Replay transitions (s, a, r, s2) backwards ``sweeps`` times, the last one terminal, each a
+    ``backup`` (raise-only where ``path`` is set), so the value of reaching their end reaches
+    their start."""
+    n = r.shape[0]
+    for _ in range(sweeps):
+        for i in range(n - 1, -1, -1):
+            backup(q, s[i], a[i], r[i], s2[i], i == n - 1, alpha, gamma, path[s[i]] != 0)
+
+
+@numba.njit(cache=True, nogil=True)
 def choose_py(q, s, epsilon, draws, pos):  # pragma: no cover - compiled
     """``choose`` for a Python caller, from a block of draws."""
     return choose(q, s, epsilon, (draws, pos))
