@@ -553,19 +553,20 @@ class ProspectiveLearner:
             if w is not None:
                 armed[i] = (w.y * self.width + w.x) * 16 + w.bit
         fire = [k for k in self._fireable(ep.stack) if k is not ep.held_back]
-        n = self.n_cells
+        logs = self._masks.get(-2)
+        if logs is None:  # the logs, made once and reused
+            logs = self._masks[-2] = (np.empty(PLAIN_LOG, dtype=np.int64),
+                                      np.empty((PLAIN_LOG, 2), dtype=np.int64),
+                                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         return PlainRun(
             q=policy.q, path=self._mask(policy.path),
             features=self._features(conts),
             reject=np.array([k.reject_value for k in conts], dtype=np.int64),
             armed=armed, fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
-            zones=(np.stack([self._mask(self._zone(k)) for k in fire]) if fire
-                   else np.zeros((0, n), dtype=np.uint8)),
+            zones=self._zones([self._zone(k) for k in fire]),
             seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
-            ist=ist, fst=fst, cells=np.empty(PLAIN_LOG, dtype=np.int64),
-            prev=np.empty((PLAIN_LOG, 2), dtype=np.int64), rewards=np.empty(PLAIN_LOG),
-            visits=np.empty((PLAIN_LOG, 4), dtype=np.int64), source=self._draws.source,
-            contingencies=conts)
+            ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
+            source=self._draws.source, contingencies=conts)
 
     def plain_run_done(self, run: PlainRun) -> None:
         """Take back what the executor did in ``run``: the steps it made, in order."""
@@ -639,6 +640,17 @@ class ProspectiveLearner:
             self._masks.clear()
         self._masks[id(cells)] = (cells, mask)
         return mask
+
+    def _zones(self, zones: list[frozenset]) -> np.ndarray:
+        """uint8[k, cell]: the masks of ``zones`` stacked (cached while they are the same)."""
+        hit = self._masks.get(-3)
+        if (hit is not None and len(hit[0]) == len(zones)
+                and all(a is b for a, b in zip(hit[0], zones))):
+            return hit[1]
+        out = (np.stack([self._mask(z) for z in zones]) if zones
+               else np.zeros((0, self.n_cells), dtype=np.uint8))
+        self._masks[-3] = (list(zones), out)
+        return out
 
     def _features(self, conts: list[Contingency]) -> np.ndarray:
         """int64[contingency, cell]: the bit that arms it there, or -1 (cached until one
