@@ -47,6 +47,7 @@ from ..cli import quiet_on_closed_stdout
 from . import BagError, PROJECT_TOPICS
 from .completeness import check_run, format_report
 from .reader import Bag, open_run, RunBags
+from ..core.results import write_json
 
 PROG = 'prospective-analyze'
 READ_TOPICS = ('episode_stats', 'learner_events', 'curriculum_status')
@@ -279,11 +280,6 @@ def write_curve(runs: Sequence[Run], png: Path) -> None:
     learning_curve(curves, png, title, stage_starts=marks)
 
 
-def _atomic_json(path: Path, doc) -> None:
-    from ..core.experiment import atomic_write
-    atomic_write(path, lambda p: p.write_text(json.dumps(doc, indent=1) + '\n', 'utf-8'))
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG, description='Summarize recorded runs (MCAP bags) and draw their learning '
@@ -328,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
             write_curve(runs, png)
             print(f'learning curve: {png}')
         if args.json:
-            _atomic_json(Path(args.json), summaries if len(summaries) > 1 else summaries[0])
+            write_json(args.json, summaries if len(summaries) > 1 else summaries[0],
+                       allow_nan=True)
     except BrokenPipeError:
         raise  # stdout's reader has gone (| head): quiet_on_closed_stdout ends the run
     except OSError as exc:

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from . import quiet_on_closed_stdout
-from ..core.experiment import atomic_write
 from ..core.plots import learning_curve
 from ..core.prospective_figures import comparison, write_run_figures
+from ..core.results import write_text
 
 METHODS = ('flat-paper', 'flat-full', 'prospective')
 
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         write_run_figures(runs['prospective'])
     comparison(runs, args.out / 'comparison.png')
     table = results_table(runs)
-    atomic_write(args.out / 'results.md', lambda f: f.write_text(table, encoding='utf-8'))
+    write_text(args.out / 'results.md', table)
     print(table)
     print(f'figures in {args.out}/ (figure3_flat.png, comparison.png) and '
           f'{args.out}/prospective/ (figure4, figure5, figure6)')

@@ -30,6 +30,7 @@ import foxglove.layouts as fl
 from . import quiet_on_closed_stdout
 from ..core import paths
 from ..core.gridmap import load_map
+from ..core.results import write_text
 
 LIVE_CURVE = '/learning_curve'
 SCRIPT_CURVE = '/foxglove_script/learning_curve'
@@ -188,8 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     text = layout_json(args.map, args.format)
     if args.out:
-        from ..core.experiment import atomic_write
-        atomic_write(Path(args.out), lambda tmp: tmp.write_text(text, encoding='utf-8'))
+        write_text(args.out, text)
     else:
         print(text, end='')
     return 0

@@ -20,6 +20,8 @@ from pathlib import Path
 import re
 import sys
 
+from ..core.results import write_json
+
 
 def add_fault(path: str, beside: str, node: str, pid: str, reason: str, noticed: str,
               restarted: str, new_pid: str, new_part: str) -> None:
@@ -29,11 +31,7 @@ def add_fault(path: str, beside: str, node: str, pid: str, reason: str, noticed:
         'noticed_ns': int(noticed), 'restarted_ns': int(restarted) if restarted else None,
         'new_pid': int(new_pid) if new_pid else None, 'new_part': new_part or None})
     for p in filter(None, (path, beside)):
-        tmp = f'{p}.tmp-{os.getpid()}'
-        with open(tmp, 'w', encoding='utf-8') as fh:
-            json.dump(doc, fh, indent=1)
-            fh.write('\n')
-        os.replace(tmp, p)
+        write_json(p, doc)
 
 
 def _search(pattern: str, path: Path):

@@ -22,9 +22,9 @@ import sys
 
 from ..core import paths
 from ..core.config import ConfigError
-from ..core.experiment import atomic_write
 from ..core.gridmap import load_map, MapError
 from ..core.mapinfo import describe, format_report
+from ..core.results import write_json, write_text
 from ..core.worldgen import (BUTTON_MODES, generate_world, GenerationError, World, world_files,
                              WorldParams, WorldParamsError)
 from ..core.worldsuite import load_recipe, NAME, readme
@@ -96,7 +96,7 @@ def write_world(world: World, name: str, out: Path) -> list[Path]:
     written = []
     for file_name, text in world_files(world, name).items():
         path = out / file_name
-        atomic_write(path, lambda tmp, text=text: tmp.write_text(text, encoding='utf-8'))
+        write_text(path, text)
         written.append(path)
     return written
 
@@ -140,7 +140,7 @@ def cmd_suite(args: argparse.Namespace) -> int:
         command += f' --recipe {shlex.quote(str(args.recipe))}'
     shown = str(args.recipe) if args.recipe is not None else 'config/maps/suite.yaml'
     text = readme(entries, worlds, shown, command)
-    atomic_write(args.out / 'README.md', lambda tmp: tmp.write_text(text, encoding='utf-8'))
+    write_text(args.out / 'README.md', text)
     stale = sorted(p.name for p in args.out.iterdir() if p.is_file() and p.name not in names)
     if stale:
         print(f'{PROG}: note: {args.out} also holds files the recipe does not make: '
@@ -238,10 +238,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     table = report_table(rows)
     print(table, end='')
     if args.out is not None:
-        atomic_write(args.out, lambda f: f.write_text(table, encoding='utf-8'))
-        atomic_write(args.out.with_suffix('.json'),
-                     lambda f: f.write_text(json.dumps(rows, indent=1) + '\n',
-                                            encoding='utf-8'))
+        write_text(args.out, table)
+        # allow_nan: a trial without a greedy success has an infinite worst steps-over-optimum
+        write_json(args.out.with_suffix('.json'), rows, allow_nan=True)
     return 0
 
 

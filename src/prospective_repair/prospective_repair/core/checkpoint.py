@@ -13,12 +13,13 @@ saved.
 
 The file: a magic line, one line of JSON header (format version, payload length and SHA-256,
 episode, stage, mode, world shape, learning parameters, time) and the payload, a pickle of the
-state. ``save_checkpoint`` writes a temporary file in the same folder, fsyncs it, moves the
-current checkpoint (if it verifies) to ``<name>.prev`` and renames the new one into place, so
-a crash at any moment leaves a good checkpoint. ``load_checkpoint`` refuses a file that is
-truncated, corrupt, of another format or made with other parameters, with a message that says
-which, and then falls back to ``<name>.prev``. The payload is unpickled only after its
-checksum matched, and only with the classes a learner is made of.
+state. ``save_checkpoint`` writes through ``results.atomic_write`` (durable): a temporary file
+in the same folder, fsynced; then it moves the current checkpoint (if it verifies) to
+``<name>.prev`` and renames the new one into place, so a crash at any moment leaves a good
+checkpoint. ``load_checkpoint`` refuses a file that is truncated, corrupt, of another format or
+made with other parameters, with a message that says which, and then falls back to
+``<name>.prev``. The payload is unpickled only after its checksum matched, and only with the
+classes a learner is made of.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import numpy as np
 
 from .config import LearningConfig
 from .repair import ProspectiveLearner
+from .results import atomic_write
 
 MAGIC = b'prospective_repair learner checkpoint\n'
 FORMAT = 1
@@ -92,12 +94,8 @@ def save_checkpoint(learner: ProspectiveLearner, path: str | os.PathLike,
     }
     head = json.dumps(header, separators=(',', ':'), allow_nan=False).encode() + b'\n'
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-    try:
-        with open(tmp, 'wb') as fh:
-            fh.write(MAGIC + head + payload)
-            fh.flush()
-            os.fsync(fh.fileno())
+
+    def keep_previous() -> None:
         if path.exists():
             try:
                 _read(path)
@@ -105,11 +103,9 @@ def save_checkpoint(learner: ProspectiveLearner, path: str | os.PathLike,
                 pass  # the current file is bad: keep the .prev there is, overwrite this one
             else:
                 os.replace(path, prev_path(path))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    _fsync_dir(path.parent)
-    return path
+
+    return atomic_write(path, lambda tmp: tmp.write_bytes(MAGIC + head + payload), durable=True,
+                        before_replace=keep_previous)
 
 
 def load_checkpoint(path: str | os.PathLike, cfg: LearningConfig, rng: np.random.Generator,
@@ -232,16 +228,3 @@ def _restore(path: Path, header: dict, data: dict, cfg: LearningConfig, rng: np.
     rng.bit_generator.state = data['rng']
     learner.rng = rng
     return learner
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

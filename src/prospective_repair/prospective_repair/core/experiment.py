@@ -1,17 +1,15 @@
 """Batch experiments: many trials of one method on all cores, raw results to files.
 
 ``run_experiment`` computes; ``write_results`` writes ``curves.npz`` (byte-identical for the same
-seed) and ``summary.json`` atomically; ``plots.learning_curve`` draws from the saved file.
+seed) and ``summary.json`` through ``results``; ``plots.learning_curve`` draws from the saved file.
 """
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
 import sys
 import time
-import zipfile
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
 from dataclasses import asdict, dataclass, field
@@ -24,6 +22,7 @@ from .config import LearningConfig
 from .flat import FLAT_ENCODING, run_flat_trial
 from .gridmap import GridMap
 from .oracle import exploring_optimal_steps, optimal_steps
+from .results import write_json, write_npz
 
 TrialRunner = Callable[..., dict]
 # Per episode: outcome, and the door configuration and button liveness it started with.
@@ -236,38 +235,13 @@ def aggregate_details(exp: Experiment, result: ExperimentResult) -> dict:
     return summarize_details(exp, result)
 
 
-def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Like ``np.savez_compressed`` but with fixed zip timestamps, so equal arrays give equal
-    bytes (numpy stamps each member with the current time)."""
-    with zipfile.ZipFile(path, 'w', compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrays):
-            info = zipfile.ZipInfo(f'{name}.npy', date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            with zf.open(info, 'w', force_zip64=True) as fh:
-                np.lib.format.write_array(fh, np.ascontiguousarray(arrays[name]),
-                                          allow_pickle=False)
-
-
-def atomic_write(path: Path, writer: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the same folder, then rename: never a half file."""
-    tmp = path.with_name(f'.{path.name}.tmp-{os.getpid()}')
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_results(result: ExperimentResult, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(result)
-    atomic_write(out / 'curves.npz', lambda p: write_npz(p, curves(result)))
+    write_npz(out / 'curves.npz', curves(result))
     if 'details' in result.trials[0]:
         from .prospective import write_details
         write_details(result, out)
-    atomic_write(out / 'summary.json', lambda p: write_json(p, summary))
+    write_json(out / 'summary.json', summary)
     return summary
 
-
-def write_json(path: Path, data) -> None:
-    path.write_text(json.dumps(data, indent=1, allow_nan=False) + '\n', encoding='utf-8')

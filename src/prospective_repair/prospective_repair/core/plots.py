@@ -12,10 +12,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .measures import band95  # noqa: E402
+from .results import atomic_write  # noqa: E402
 
 
 def _save(fig, png: Path) -> None:
-    from .experiment import atomic_write
     fig.tight_layout()
     atomic_write(Path(png), lambda p: fig.savefig(p, dpi=110, format='png'))
     plt.close(fig)

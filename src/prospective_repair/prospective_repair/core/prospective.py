@@ -17,6 +17,7 @@ from .curriculum import Curriculum, Teacher
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
 from .repair import ACQUIRE, EpisodeTrace, ProspectiveLearner
+from .results import write_json, write_npz
 from .seeding import TrialStreams
 from .world import GridWorld, draw_indicators
 
@@ -195,7 +196,6 @@ def find_dips(reward: np.ndarray, stage_starts: list[list[int]], stages: list[st
 def write_details(result, out) -> None:
     """Beside curves.npz: ``repairs.json`` (every trial's decisions and events) and
     ``schema_trial0.npz`` (trial 0's pi, each pi_g and its indicator layout) for the figures."""
-    from .experiment import atomic_write, write_json, write_npz
     trials = []
     for i, t in enumerate(result.trials):
         d = t['details']
@@ -205,8 +205,8 @@ def write_details(result, out) -> None:
     d0 = result.trials[0]['details']
     doc = {'stages': [s.name for s in result.experiment.extra['curriculum'].stages],
            'trial_0_candidate_paths': d0['candidate_paths'], 'trials': trials}
-    atomic_write(out / 'repairs.json', lambda p: write_json(p, doc))
+    write_json(out / 'repairs.json', doc)
     arrays = {'pi': d0['pi'], 'pi_stage1': d0['pi_stage1'], 'indicators': d0['indicators']}
     for k, q in enumerate(d0['pi_g']):
         arrays[f'pi_g_{k}'] = q
-    atomic_write(out / 'schema_trial0.npz', lambda p: write_npz(p, arrays))
+    write_npz(out / 'schema_trial0.npz', arrays)

@@ -50,6 +50,7 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray, Int32MultiArray, MultiArr
 from std_msgs.msg import MultiArrayLayout, String
 
 from ..core import paths
+from ..core import results
 from ..core.config import check_value, ConfigError, from_mapping, LearningConfig
 from ..core.config import load_learning_config
 from ..core.world import Percept, Watch
@@ -921,8 +922,4 @@ def reserve_domain_id(ids: list[int] | None = None) -> tuple[int, int]:
 
 def write_json(path: str, obj: Any) -> None:
     """Write JSON atomically (temporary file, then rename)."""
-    tmp = f'{path}.tmp-{os.getpid()}'
-    with open(tmp, 'w', encoding='utf-8') as fh:
-        json.dump(jsonable(obj), fh, indent=1, allow_nan=False)
-        fh.write('\n')
-    os.replace(tmp, path)
+    results.write_json(path, jsonable(obj))

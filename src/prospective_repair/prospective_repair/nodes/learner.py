@@ -45,6 +45,7 @@ from ..core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..core.config import ConfigError
 from ..core.gridmap import ACTION_DELTAS
 from ..core.repair import ProspectiveLearner
+from ..core.results import atomic_write
 from ..core.seeding import AGENT, stream
 
 NODE_NAME = 'learner'
@@ -443,9 +444,8 @@ class LearnerNode(Node):
             arrays = {'pi': self.learner.pi}
             for c in self.learner.contingencies:
                 arrays[f'pi_g_{c.index}'] = c.q
-            tmp = os.path.join(out, f'.learner_policy.npz.tmp-{os.getpid()}.npz')
-            np.savez_compressed(tmp, **arrays)
-            os.replace(tmp, os.path.join(out, 'learner_policy.npz'))
+            atomic_write(os.path.join(out, 'learner_policy.npz'),
+                         lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def main(args: list[str] | None = None) -> int:

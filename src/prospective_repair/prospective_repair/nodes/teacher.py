@@ -42,6 +42,7 @@ from ..core import paths
 from ..core.config import ConfigError
 from ..core.curriculum import load_curriculum, Teacher
 from ..core.gridmap import load_map, MapError
+from ..core.results import write_text
 from ..core.seeding import DOORS, stream
 
 NODE_NAME = 'teacher'
@@ -186,10 +187,7 @@ class TeacherNode(Node):
             return
         try:
             os.makedirs(folder, exist_ok=True)
-            tmp = f'{path}.tmp-{os.getpid()}'
-            with open(tmp, 'w', encoding='utf-8') as fh:
-                fh.write(json.dumps(self._journal_header()) + '\n')
-            os.replace(tmp, path)
+            write_text(path, json.dumps(self._journal_header()) + '\n')
             self.journal = os.open(path, os.O_WRONLY | os.O_APPEND)
         except OSError as exc:
             raise ConfigError(f'teacher checkpoint {path}: {exc.strerror}') from None
