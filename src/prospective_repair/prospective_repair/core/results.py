@@ -1,4 +1,4 @@
-"""Writing files whole or not at all: every result, report, figure and checkpoint goes through here.
+"""Writing files whole or not at all: every result, report, figure and checkpoint goes here.
 
 A reader (a figure script, ``prospective-analyze``, a resumed learner, a person with ``cat``)
 must never find half a file, even after a crash or a kill in the middle of a write. So each
