@@ -14,8 +14,10 @@ from pathlib import Path
 from . import quiet_on_closed_stdout
 from ..core import paths
 from ..core.config import ConfigError, load_learning_config
-from ..core.experiment import Experiment, run_experiment, trial_runners, write_results
+from ..core.curriculum import load_curriculum
+from ..core.experiment import Experiment, run_experiment, write_results
 from ..core.gridmap import MapError, load_map
+from ..core.methods import METHODS, get_method
 from ..core.plots import learning_curve_from_npz
 
 
@@ -23,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='prospective-experiment',
         description='Batch experiments: trials of one learner, results written to --out.')
-    p.add_argument('--method', required=True, choices=sorted(trial_runners()),
+    p.add_argument('--method', required=True, choices=sorted(METHODS),
                    help='the learner to run')
     p.add_argument('--trials', type=int, default=100, help='independent trials (default 100)')
     p.add_argument('--episodes', type=int, default=None,
@@ -58,9 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = write_results(result, args.out)
     learning_curve_from_npz(args.out / 'curves.npz', args.out / 'learning_curve.png',
                             f'{exp.method} on {Path(exp.map_path).name}')
-    if exp.method == 'prospective':
-        from ..core.prospective_figures import write_run_figures
-        write_run_figures(args.out)
+    method = get_method(exp.method)
+    if method.draw_figures is not None:
+        method.draw_figures(args.out)
     print(json.dumps(headline(summary), indent=1))
     print(f'results in {args.out}/ (curves.npz, summary.json, learning_curve.png)')
     return 0
@@ -81,13 +83,13 @@ def load_experiment(args: argparse.Namespace) -> Experiment:
     cfg = load_learning_config(args.config or paths.default_learning_config())
     extra = {}
     episodes = args.episodes
-    if args.method == 'prospective':
-        from ..core.curriculum import load_curriculum
+    if get_method(args.method).curriculum:
         curriculum = load_curriculum(args.curriculum or paths.default_curriculum(), gmap)
         extra['curriculum'] = curriculum
         episodes = episodes or curriculum.total_episode_cap()
     elif args.curriculum is not None:
-        raise ValueError(f'--curriculum applies to --method prospective only, not {args.method}')
+        follow = ', '.join(m.name for m in METHODS.values() if m.curriculum)
+        raise ValueError(f'--curriculum applies to --method {follow} only, not {args.method}')
     return Experiment(method=args.method, gmap=gmap, cfg=cfg, trials=args.trials,
                       episodes=episodes or 30000, seed=args.seed, map_path=str(map_path),
                       extra=extra)

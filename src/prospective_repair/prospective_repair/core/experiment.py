@@ -2,6 +2,8 @@
 
 ``run_experiment`` computes; ``write_results`` writes ``curves.npz`` (byte-identical for the same
 seed) and ``summary.json`` through ``results``; ``plots.learning_curve`` draws from the saved file.
+What differs between methods (the trial, extra summary entries and files) is the method's record
+in ``methods``, which this module follows without asking which method it runs.
 """
 
 from __future__ import annotations
@@ -10,7 +12,6 @@ import multiprocessing as mp
 import os
 import sys
 import time
-from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,26 +20,14 @@ import numpy as np
 
 from . import measures
 from .config import LearningConfig
-from .flat import FLAT_ENCODING, run_flat_trial
+from .flat import run_flat_trial
 from .gridmap import GridMap
+from .methods import get_method
 from .oracle import exploring_optimal_steps, optimal_steps
 from .results import write_json, write_npz
 
-TrialRunner = Callable[..., dict]
 # Per episode: outcome, and the door configuration and button liveness it started with.
 CURVE_KEYS = ('reward', 'steps', 'success', 'mask', 'buttons_live')
-
-
-def trial_runners() -> dict[str, TrialRunner]:
-    """Method name -> function(method, gmap, cfg, seed, trial, episodes, progress, **extra)."""
-    runners: dict[str, TrialRunner] = {m: run_flat_trial for m in FLAT_ENCODING}
-    try:
-        from .prospective import run_prospective_trial
-    except ImportError:  # pragma: no cover - before the repair module exists
-        pass
-    else:
-        runners['prospective'] = run_prospective_trial
-    return runners
 
 
 @dataclass
@@ -74,7 +63,7 @@ def _run_trial(args: tuple) -> tuple[int, dict]:
     exp_method, gmap, cfg, seed, trial, episodes, extra = args
     queue = _progress_queue
     progress = (lambda n: queue.put(n)) if queue is not None else None
-    runner = trial_runners()[exp_method]
+    runner = get_method(exp_method).run_trial
     return trial, runner(exp_method, gmap, cfg, seed, trial, episodes, progress=progress, **extra)
 
 
@@ -121,9 +110,7 @@ class Progress:
 def run_experiment(exp: Experiment, workers: int | None = None,
                    show_progress: bool = True) -> ExperimentResult:
     """Run all trials, in parallel on ``workers`` processes (all cores by default)."""
-    runners = trial_runners()
-    if exp.method not in runners:
-        raise ValueError(f'unknown method {exp.method!r} (known: {", ".join(runners)})')
+    get_method(exp.method)  # an unknown method is refused before any worker starts
     workers = max(1, min(workers or os.cpu_count() or 1, exp.trials))
     jobs = [(exp.method, exp.gmap, exp.cfg, exp.seed, t, exp.episodes, exp.extra)
             for t in range(exp.trials)]
@@ -161,7 +148,7 @@ def run_experiment(exp: Experiment, workers: int | None = None,
 
 def _run_trial_inline(job: tuple, bar: Progress) -> tuple[int, dict]:
     method, gmap, cfg, seed, trial, episodes, extra = job
-    runner = trial_runners()[method]
+    runner = get_method(method).run_trial
     return trial, runner(method, gmap, cfg, seed, trial, episodes,
                          progress=lambda n: bar.add(episodes=n), **extra)
 
@@ -224,24 +211,21 @@ def summarize(result: ExperimentResult) -> dict:
         'steps_per_s': round(agent_steps / result.wall_s, 1) if result.wall_s > 0 else None,
         'config': asdict(exp.cfg),
     }
-    if 'details' in result.trials[0]:
-        summary.update(aggregate_details(exp, result))
+    method = get_method(exp.method)
+    if method.summarize_extra is not None:
+        summary.update(method.summarize_extra(exp, result))
     return summary
 
 
-def aggregate_details(exp: Experiment, result: ExperimentResult) -> dict:
-    """Method-specific summary entries (the repair decisions), filled in by the method module."""
-    from .prospective import summarize_details
-    return summarize_details(exp, result)
-
-
 def write_results(result: ExperimentResult, out: Path) -> dict:
+    """``curves.npz``, the method's own files, then ``summary.json`` (last: a folder with a
+    summary is a finished run)."""
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(result)
     write_npz(out / 'curves.npz', curves(result))
-    if 'details' in result.trials[0]:
-        from .prospective import write_details
-        write_details(result, out)
+    method = get_method(result.experiment.method)
+    if method.write_extra is not None:
+        method.write_extra(result, out)
     write_json(out / 'summary.json', summary)
     return summary
 
