@@ -44,10 +44,10 @@ import sys
 import numpy as np
 
 from ..cli import quiet_on_closed_stdout
+from ..core.results import write_json
 from . import BagError, PROJECT_TOPICS
 from .completeness import check_run, format_report
 from .reader import Bag, open_run, RunBags
-from ..core.results import write_json
 
 PROG = 'prospective-analyze'
 READ_TOPICS = ('episode_stats', 'learner_events', 'curriculum_status')
