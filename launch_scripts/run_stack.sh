@@ -150,7 +150,7 @@ rm -f "$OUT"/teacher.json "$OUT"/learner.json "$OUT"/sim.json "$OUT"/pids "$OUT"
   "$OUT"/sim.state "$OUT"/learner.ckpt "$OUT"/learner.ckpt.prev "$OUT"/teacher.ckpt \
   "$OUT"/*.log
 
-# A domain id no other run holds: the same lock files as prospective_repair.nodes.common.
+# A domain id no other run holds: the same lock files as prospective_repair.cli.domains.
 LOCKS=/tmp/prospective_repair_domains
 mkdir -p "$LOCKS"
 if [ -z "$DOMAIN" ]; then

@@ -26,7 +26,7 @@ from prospective_repair.bag import BagError, PROJECT_TOPICS
 from prospective_repair.bag import writer as bw
 from prospective_repair.bag.reader import open_bag
 from prospective_repair.bag.writer import BagWriter, message_definition, qos_profile
-from prospective_repair.nodes import common
+from prospective_repair.nodes import messages, qos
 
 from conftest import REPO_ROOT
 
@@ -36,11 +36,11 @@ CLASSES = {'std_msgs/msg/Float64MultiArray': Float64MultiArray,
            'std_msgs/msg/Int32MultiArray': Int32MultiArray, 'std_msgs/msg/String': String,
            'nav_msgs/msg/OccupancyGrid': OccupancyGrid,
            'visualization_msgs/msg/MarkerArray': MarkerArray}
-QOS_OF = {'map': common.LATCHED_QOS, 'world_markers': common.LATCHED_QOS,
-          'policy_markers': common.LATCHED_QOS, 'command': common.LATCHED_QOS,
-          'curriculum_status': common.LATCHED_QOS, 'learner_events': common.EVENTS_QOS,
-          'episode_stats': common.REPORT_QOS, 'observation': common.LOCKSTEP_QOS,
-          'action': common.LOCKSTEP_QOS}
+QOS_OF = {'map': qos.LATCHED_QOS, 'world_markers': qos.LATCHED_QOS,
+          'policy_markers': qos.LATCHED_QOS, 'command': qos.LATCHED_QOS,
+          'curriculum_status': qos.LATCHED_QOS, 'learner_events': qos.EVENTS_QOS,
+          'episode_stats': qos.REPORT_QOS, 'observation': qos.LOCKSTEP_QOS,
+          'action': qos.LOCKSTEP_QOS}
 
 
 # -- a fake run: the messages the nodes send, in lock-step order -------------------------------
@@ -49,7 +49,7 @@ def fake_run(episodes: int = 12, steps: int = 20, stages: tuple[int, ...] = (4, 
     a command, the observations and actions, the statistics and the learner's report, markers
     now and then and the teacher's status at each stage change. Rewards dip at stage starts.
     (The bytes are serialized once: rclpy leaves CDR padding bytes uninitialised.)"""
-    obs_fields = common.observation_fields(3)
+    obs_fields = messages.observation_fields(3)
     out = []
     grid = OccupancyGrid()
     grid.header.frame_id = 'map'
@@ -66,18 +66,18 @@ def fake_run(episodes: int = 12, steps: int = 20, stages: tuple[int, ...] = (4, 
                 {'stage': stage, 'stage_name': names[stage], 'stage_start': e, 'episode': e,
                  'budget': episodes, 'finished_curriculum': False, 'done': False}))))
         out.append(('command', Int32MultiArray(
-            layout=common.labelled_layout(common.command_fields(1 if stage else 0)),
+            layout=messages.labelled_layout(messages.command_fields(1 if stage else 0)),
             data=array('i', [e, stage, 1] + ([1] if stage else [])))))
         n = steps + (15 if e in starts[1:] else 0)
         for k in range(n + 1):
             out.append(('observation', Float64MultiArray(
-                layout=common.labelled_layout(obs_fields),
+                layout=messages.labelled_layout(obs_fields),
                 data=array('d', [seq, e, k, stage, 4, 3, k % 4, 1, -0.01 if k else 0.0,
                                  int(k == 0), int(k == n), int(k == n), 0, -1, 0, 1, 0]))))
             seq += 1
             if k < n:
                 out.append(('action', Int32MultiArray(
-                    layout=common.labelled_layout(common.ACTION_FIELDS),
+                    layout=messages.labelled_layout(messages.ACTION_FIELDS),
                     data=array('i', [seq - 1, e, k, k % 4, -1, -1, -1]))))
         reward = 1.0 - 0.01 * n - (4.0 if e in starts[1:] else 0.0)
         out.append(('episode_stats', String(data=json.dumps(

@@ -23,7 +23,7 @@ from prospective_repair.cli import foxglove_layout
 from prospective_repair.cli.foxglove_probe import FoxgloveProbe
 from prospective_repair.cli.ros_graph import draw, GRAPH
 from prospective_repair.core.gridmap import load_map
-from prospective_repair.nodes.common import BadMessage
+from prospective_repair.nodes.messages import BadMessage
 from prospective_repair.nodes.foxglove_view import learning_curve_point
 
 from conftest import PYTHON, REPO_ROOT, SHORT_CURRICULUM

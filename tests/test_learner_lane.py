@@ -17,10 +17,13 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.repair import ProspectiveLearner
 from prospective_repair.core.world import Percept
-from prospective_repair.nodes import common, learner_lane
+from prospective_repair.nodes import learner_lane
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
 from prospective_repair.nodes.learner_lane import DRAWS, HEAD, PlainStepLane, VALUES
+from prospective_repair.nodes.messages import (ACTION_FIELDS, labelled_layout, observation_fields,
+                                               observation_values)
+from prospective_repair.nodes.wire import ActionReader, direct_call, WireFormat
 
 from conftest import LEARNING_YAML
 from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
@@ -39,8 +42,8 @@ def percept(rng: random.Random, episode: int, step: int, **kw) -> Percept:
 
 
 def observation(p: Percept, seq: int, stage: int = 0, width: int = W, height: int = H) -> bytes:
-    wire = common.WireFormat(Float64MultiArray, common.observation_fields(len(p.indicators)))
-    return wire.encode(common.observation_values(seq, stage, width, height, p))
+    wire = WireFormat(Float64MultiArray, observation_fields(len(p.indicators)))
+    return wire.encode(observation_values(seq, stage, width, height, p))
 
 
 def started(seed: int = 0, epsilon: float | None = None,
@@ -84,7 +87,7 @@ def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe):
         python.pi[cell] = [0.5, 0.5, 0.25, 0.5] if cell % 2 else [0.1, 0.7, 0.7, 0.0]
     fast = copy.deepcopy(python)
     lane = lane_for(fast, block)
-    act = common.ActionReader(W, H, K)
+    act = ActionReader(W, H, K)
     armed_with = set(python._ep.first_step)
     rng = random.Random(seed)
     for step in range(1, 400):
@@ -124,15 +127,15 @@ def test_generator_is_handed_back_where_single_draws_leave_it():
 
 def _declined_variants(rng: random.Random) -> list[tuple[str, bytes]]:
     good = percept(rng, 0, 1)
-    bits = common.WireFormat(Float64MultiArray, common.observation_fields(K))
-    values = list(common.observation_values(1, 0, W, H, good))
+    bits = WireFormat(Float64MultiArray, observation_fields(K))
+    values = list(observation_values(1, 0, W, H, good))
 
     def spoiled(i: int, v: float) -> bytes:
         out = list(values)
         out[i] = v
         return bits.encode(out)
 
-    labels = Float64MultiArray(layout=common.labelled_layout(('Seq',) + bits_fields()[1:]),
+    labels = Float64MultiArray(layout=labelled_layout(('Seq',) + bits_fields()[1:]),
                                data=array('d', values))
     return [
         ('a gap', observation(good, seq=2)),
@@ -165,7 +168,7 @@ def _declined_variants(rng: random.Random) -> list[tuple[str, bytes]]:
 
 
 def bits_fields() -> tuple[str, ...]:
-    return common.observation_fields(K)
+    return observation_fields(K)
 
 
 def test_lane_declines_and_changes_nothing():
@@ -243,7 +246,7 @@ def test_lane_agrees_on_nan_after_the_first_entry():
         except FloatingPointError:  # a NaN written at index 0 by a backup: both decline/raise
             assert out is None
             break
-        assert out is not None and common.ActionReader(W, H, K)(out).action == expected
+        assert out is not None and ActionReader(W, H, K)(out).action == expected
     lane.take_back()
     assert np.array_equal(fast.pi, python.pi, equal_nan=True)
     assert fast.rng.bit_generator.state == python.rng.bit_generator.state
@@ -308,10 +311,10 @@ def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
 def test_wire_format_reads_messages_whatever_their_padding_holds():
     """CDR leaves the padding after the label and before the doubles open (rclpy's serializer
     leaves stale memory there): the codecs send zeros and read any padding."""
-    for msg_type, fields in ((Float64MultiArray, common.observation_fields(K)),
-                             (Float64MultiArray, common.observation_fields(2)),
-                             (Int32MultiArray, common.ACTION_FIELDS)):
-        wire = common.WireFormat(msg_type, fields)
+    for msg_type, fields in ((Float64MultiArray, observation_fields(K)),
+                             (Float64MultiArray, observation_fields(2)),
+                             (Int32MultiArray, ACTION_FIELDS)):
+        wire = WireFormat(msg_type, fields)
         pads = [i for i in range(len(wire.prefix))
                 if not (i < len(wire.head) or wire.dims_at <= i < wire.dims_at + 16)]
         assert all(wire.prefix[i] == 0 for i in pads)
@@ -323,7 +326,7 @@ def test_wire_format_reads_messages_whatever_their_padding_holds():
         back = deserialize_message(bytes(raw), msg_type)
         assert tuple(back.data) == values
         assert back.layout.dim[0].label == ','.join(fields)
-    obs_pads = common.WireFormat(Float64MultiArray, common.observation_fields(K))
+    obs_pads = WireFormat(Float64MultiArray, observation_fields(K))
     assert len(obs_pads.prefix) - len(obs_pads.head) - 16 > 0  # there was padding to spoil
 
 
@@ -401,9 +404,9 @@ def test_direct_call_only_for_a_function_of_one_signature():
     def add(a, b):
         return a + b
 
-    assert common.direct_call(add) is add  # not compiled yet
+    assert direct_call(add) is add  # not compiled yet
     add(1, 2)
-    direct = common.direct_call(add)
+    direct = direct_call(add)
     assert direct is not add and direct(3, 4) == 7
     add(1.5, 2.0)
-    assert common.direct_call(add) is add  # two signatures: the dispatcher chooses
+    assert direct_call(add) is add  # two signatures: the dispatcher chooses

@@ -73,7 +73,7 @@ def test_installed_executables_run(install):
         path = install / 'lib' / PACKAGE / exe
         assert path.is_file(), f'{path} missing: add it to console_scripts in setup.py'
     env = installed_env(install)
-    where = subprocess.run([sys.executable, '-c', 'import prospective_repair.nodes.common as m; '
+    where = subprocess.run([sys.executable, '-c', 'import prospective_repair.nodes.messages as m; '
                             'print(m.__file__)'], env=env, capture_output=True, text=True,
                            timeout=60)
     assert where.returncode == 0 and where.stdout.startswith(str(install)), where
@@ -82,7 +82,7 @@ def test_installed_executables_run(install):
     assert r.returncode == 0, r.stderr
     assert 'map_file' in r.stdout and 'world.step_cap' in r.stdout
 
-    from prospective_repair.nodes.common import reserve_domain_id
+    from prospective_repair.cli.domains import reserve_domain_id
     domain, fd = reserve_domain_id()
     env['ROS_DOMAIN_ID'] = str(domain)
     try:

@@ -26,8 +26,9 @@ from prospective_repair.bag import BagError, PROJECT_TOPICS
 from prospective_repair.bag import analyze
 from prospective_repair.bag.completeness import CHECKED
 from prospective_repair.bag.reader import open_bag
+from prospective_repair.cli import domains
 from prospective_repair.core.config import ConfigError
-from prospective_repair.nodes import common
+from prospective_repair.nodes import runtime
 from prospective_repair.nodes.recorder import Recorder
 from test_bag_writer_reader import CLASSES, check_rosbag2_layout, fake_run, QOS_OF
 
@@ -39,9 +40,9 @@ SCRIPTS = REPO_ROOT / 'launch_scripts'
 # -- shared with the other bag tests ------------------------------------------------------------
 @contextlib.contextmanager
 def reserved_domain(offset: int):
-    """A ROS_DOMAIN_ID in 150-199, from 150 + offset on, held with ``common.reserve_domain_id``'s
+    """A ROS_DOMAIN_ID in 150-199, from 150 + offset on, held with ``domains.reserve_domain_id``'s
     lock files so that concurrent runs never share one."""
-    i, fd = common.reserve_domain_id([150 + (offset + k) % 50 for k in range(50)])
+    i, fd = domains.reserve_domain_id([150 + (offset + k) % 50 for k in range(50)])
     try:
         yield i
     finally:
@@ -114,7 +115,7 @@ class Ros:
     def __init__(self, domain: int):
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.executor = common.make_executor(self.context)
+        self.executor = runtime.make_executor(self.context)
         self.nodes = []
 
     def add(self, node):

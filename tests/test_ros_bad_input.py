@@ -18,11 +18,12 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 
+from prospective_repair.cli import domains
 from prospective_repair.core.config import WorldConfig
 from prospective_repair.core.gridmap import parse_map
 from prospective_repair.core.seeding import LAYOUT, stream
 from prospective_repair.core.world import draw_indicators, GridWorld
-from prospective_repair.nodes import common
+from prospective_repair.nodes import messages, qos, reports, runtime
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
 from prospective_repair.nodes.teacher import TeacherNode
@@ -40,10 +41,10 @@ class Ros:
     """A private Context on a reserved domain, one executor, the nodes added to it."""
 
     def __init__(self):
-        self.domain, self._fd = common.reserve_domain_id()
+        self.domain, self._fd = domains.reserve_domain_id()
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.domain)
-        self.executor = common.make_executor(self.context)
+        self.executor = runtime.make_executor(self.context)
         self.nodes = []
 
     def add(self, node):
@@ -103,16 +104,16 @@ def test_simulator_ignores_bad_actions_and_commands(ros, map_file):
     fake = ros.add(rclpy.create_node('fake_learner', context=ros.context))
     obs: list = []
     fake.create_subscription(Float64MultiArray, 'observation', lambda m: obs.append(
-        common.decode_observation(m)), common.LOCKSTEP_QOS)
-    act_pub = fake.create_publisher(Int32MultiArray, 'action', common.LOCKSTEP_QOS)
-    cmd_pub = fake.create_publisher(Int32MultiArray, 'command', common.LATCHED_QOS)
+        messages.decode_observation(m)), qos.LOCKSTEP_QOS)
+    act_pub = fake.create_publisher(Int32MultiArray, 'action', qos.LOCKSTEP_QOS)
+    cmd_pub = fake.create_publisher(Int32MultiArray, 'command', qos.LATCHED_QOS)
     got_action = lambda: sim.counts['actions']  # noqa: E731
     got_command = lambda: sim.counts['commands']  # noqa: E731
     # Episode 0 waits for its command; a bad one first, then the good one.
     ros.spin_until(lambda: sim.state == 'waiting_command')
     send(ros, cmd_pub, Int32MultiArray(data=[0, 0, 1, 9]), got_command)  # unknown door 9
     assert not obs
-    send(ros, cmd_pub, Int32MultiArray(data=common.encode_command(0, 0, True, [])), got_command)
+    send(ros, cmd_pub, Int32MultiArray(data=messages.encode_command(0, 0, True, [])), got_command)
     ros.spin_until(lambda: len(obs) == 1)
     rng = random.Random(1)
     bad_actions = bad_commands = good = 0
@@ -122,7 +123,7 @@ def test_simulator_ignores_bad_actions_and_commands(ros, map_file):
         p = o.percept
         if p.episode_end:  # the next episode waits for its command
             episode += 1
-            send(ros, cmd_pub, Int32MultiArray(data=common.encode_command(
+            send(ros, cmd_pub, Int32MultiArray(data=messages.encode_command(
                 episode, 0, True, [1] if episode % 2 else [])), got_command)
             ros.spin_until(lambda: obs[-1].percept.episode == episode)
             continue
@@ -130,7 +131,7 @@ def test_simulator_ignores_bad_actions_and_commands(ros, map_file):
         if kind == 0:
             good += 1
             n = len(obs)
-            send(ros, act_pub, Int32MultiArray(data=common.encode_action(
+            send(ros, act_pub, Int32MultiArray(data=messages.encode_action(
                 o.seq, p.episode, p.step, rng.randrange(4), None)), got_action)
             ros.spin_until(lambda: len(obs) > n)
         elif kind == 1:
@@ -168,8 +169,8 @@ def test_learner_ignores_bad_observations(ros, map_file):
     fake = ros.add(rclpy.create_node('fake_sim', context=ros.context))
     actions: list = []
     fake.create_subscription(Int32MultiArray, 'action', lambda m: actions.append(
-        common.decode_action(m, 11, 5, 2)), common.LOCKSTEP_QOS)
-    obs_pub = fake.create_publisher(Float64MultiArray, 'observation', common.LOCKSTEP_QOS)
+        messages.decode_action(m, 11, 5, 2)), qos.LOCKSTEP_QOS)
+    obs_pub = fake.create_publisher(Float64MultiArray, 'observation', qos.LOCKSTEP_QOS)
     ros.spin_until(lambda: obs_pub.get_subscription_count() > 0)
     gmap = parse_map(TWO_DOOR_MAP, 'two_doors.txt')
     world = GridWorld(gmap, draw_indicators(gmap, stream(0, 0, LAYOUT), 3),
@@ -178,7 +179,7 @@ def test_learner_ignores_bad_observations(ros, map_file):
     rng = random.Random(2)
     seq, bad, good = 0, 0, 0
     p = world.reset(0, True)
-    data = common.encode_observation(seq, 0, gmap.width, gmap.height, p)
+    data = messages.encode_observation(seq, 0, gmap.width, gmap.height, p)
 
     def send_good(data) -> None:
         nonlocal good
@@ -198,7 +199,7 @@ def test_learner_ignores_bad_observations(ros, map_file):
                 assert a.seq == seq
                 p = world.step(a.action, a.watch)
             seq += 1
-            data = common.encode_observation(seq, 0, gmap.width, gmap.height, p)
+            data = messages.encode_observation(seq, 0, gmap.width, gmap.height, p)
             send_good(data)
             continue
         bad += 1
@@ -226,7 +227,7 @@ def test_learner_ignores_bad_observations(ros, map_file):
     if not p.episode_end:
         n, restarts = len(actions), learner.counts['restarts']
         again = world.reset(0, True)
-        send(ros, obs_pub, Float64MultiArray(data=common.encode_observation(
+        send(ros, obs_pub, Float64MultiArray(data=messages.encode_observation(
             seq, 0, gmap.width, gmap.height, again)), got)
         ros.spin_until(lambda: len(actions) > n)
         assert (actions[-1].seq, actions[-1].episode, actions[-1].step) == \
@@ -244,9 +245,9 @@ def test_teacher_ignores_bad_stats_and_event_reports(ros, map_file, tmp_path):
     fake = ros.add(rclpy.create_node('fake_sim_and_learner', context=ros.context))
     commands: list = []
     fake.create_subscription(Int32MultiArray, 'command', lambda m: commands.append(
-        common.decode_command(m, ('1', '2'), 3)), common.LATCHED_QOS)
-    stats_pub = fake.create_publisher(String, 'episode_stats', common.REPORT_QOS)
-    events_pub = fake.create_publisher(String, 'learner_events', common.EVENTS_QOS)
+        messages.decode_command(m, ('1', '2'), 3)), qos.LATCHED_QOS)
+    stats_pub = fake.create_publisher(String, 'episode_stats', qos.REPORT_QOS)
+    events_pub = fake.create_publisher(String, 'learner_events', qos.EVENTS_QOS)
     ros.spin_until(lambda: len(commands) == 1)
     got_stats = lambda: teacher.counts['stats']  # noqa: E731
     got_report = lambda: teacher.counts['reports']  # noqa: E731
@@ -261,8 +262,8 @@ def test_teacher_ignores_bad_stats_and_event_reports(ros, map_file, tmp_path):
         r = rng.random()
         if r < 0.15:  # a good episode: its statistics and the learner's report, in any order
             n = len(commands)
-            pairs = [(stats_pub, common.json_msg(stats), got_stats),
-                     (events_pub, common.json_msg(report), got_report)]
+            pairs = [(stats_pub, reports.json_msg(stats), got_stats),
+                     (events_pub, reports.json_msg(report), got_report)]
             rng.shuffle(pairs)
             for pub, msg, got in pairs:
                 send(ros, pub, msg, got)
@@ -303,20 +304,20 @@ def test_teacher_waits_for_both_reports_of_an_episode(ros, map_file, tmp_path):
     teacher = ros.add(TeacherNode(context=ros.context, parameter_overrides=params(
         map_file=str(map_file), curriculum_file=str(cur), log_period=0.0)))
     fake = ros.add(rclpy.create_node('fake_sim_and_learner', context=ros.context))
-    stats_pub = fake.create_publisher(String, 'episode_stats', common.REPORT_QOS)
-    events_pub = fake.create_publisher(String, 'learner_events', common.EVENTS_QOS)
+    stats_pub = fake.create_publisher(String, 'episode_stats', qos.REPORT_QOS)
+    events_pub = fake.create_publisher(String, 'learner_events', qos.EVENTS_QOS)
     ros.spin_until(lambda: stats_pub.get_subscription_count() > 0
                    and events_pub.get_subscription_count() > 0)
     stats = {'episode': 0, 'stage': 0, 'steps': 10, 'reward': 0.91, 'success': True}
-    send(ros, stats_pub, common.json_msg(stats), lambda: teacher.counts['stats'])
+    send(ros, stats_pub, reports.json_msg(stats), lambda: teacher.counts['stats'])
     assert teacher.expected == 0
-    send(ros, events_pub, common.json_msg({'episode': 1, 'events': []}),
+    send(ros, events_pub, reports.json_msg({'episode': 1, 'events': []}),
          lambda: teacher.counts['reports'])
     assert teacher.expected == 0  # a report for a later episode is kept, not used
-    send(ros, events_pub, common.json_msg({'episode': 0, 'events': []}),
+    send(ros, events_pub, reports.json_msg({'episode': 0, 'events': []}),
          lambda: teacher.counts['reports'])
     assert teacher.expected == 1
-    send(ros, stats_pub, common.json_msg({**stats, 'episode': 1}),
+    send(ros, stats_pub, reports.json_msg({**stats, 'episode': 1}),
          lambda: teacher.counts['stats'])
     assert teacher.expected == 2
 
@@ -331,12 +332,12 @@ def test_teacher_goes_on_when_a_learner_report_never_comes(ros, map_file, tmp_pa
         report_timeout=0.5)))
     fake = ros.add(rclpy.create_node('fake_sim', context=ros.context))
     commands: list = []
-    fake.create_subscription(Int32MultiArray, 'command', commands.append, common.LATCHED_QOS)
-    stats_pub = fake.create_publisher(String, 'episode_stats', common.REPORT_QOS)
+    fake.create_subscription(Int32MultiArray, 'command', commands.append, qos.LATCHED_QOS)
+    stats_pub = fake.create_publisher(String, 'episode_stats', qos.REPORT_QOS)
     ros.spin_until(lambda: stats_pub.get_subscription_count() > 0 and commands)
     stats = {'episode': 0, 'stage': 0, 'steps': 10, 'reward': 0.91, 'success': True}
     for _ in range(3):  # the simulator re-sends its statistics while it waits
-        send(ros, stats_pub, common.json_msg(stats), lambda: teacher.counts['stats'])
+        send(ros, stats_pub, reports.json_msg(stats), lambda: teacher.counts['stats'])
         assert teacher.expected == 0
     ros.spin_until(lambda: teacher.expected == 1, timeout=5.0)
     assert teacher.counts['missing_reports'] == 1
@@ -352,8 +353,8 @@ def test_nodes_ignore_bytes_that_are_no_message(ros, map_file):
     learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=params(
         log_period=0.0, policy_marker_period=0.0)))
     fake = ros.add(rclpy.create_node('junk', context=ros.context))
-    obs_pub = fake.create_publisher(Float64MultiArray, 'observation', common.LOCKSTEP_QOS)
-    act_pub = fake.create_publisher(Int32MultiArray, 'action', common.LOCKSTEP_QOS)
+    obs_pub = fake.create_publisher(Float64MultiArray, 'observation', qos.LOCKSTEP_QOS)
+    act_pub = fake.create_publisher(Int32MultiArray, 'action', qos.LOCKSTEP_QOS)
     ros.spin_until(lambda: sim.counts['steps'] > 20)  # the pair is stepping
     junk = [b'\x00\x01\x00\x00' + bytes([i]) * (i % 50) for i in range(60)]
     for payload in junk:  # (the pair's own traffic counts too, so wait for the bad counts)

@@ -20,7 +20,7 @@ from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.curriculum import load_curriculum
 from prospective_repair.core.gridmap import load_map
 from prospective_repair.core.prospective import run_prospective_trial
-from prospective_repair.nodes.common import reserve_domain_id
+from prospective_repair.cli.domains import reserve_domain_id
 
 from conftest import LEARNING_YAML, PYTHON, REPO_ROOT, SHORT_CURRICULUM, TWO_DOOR_MAP
 

@@ -16,7 +16,7 @@ import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64MultiArray, Int32MultiArray
+from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 import yaml
 
 from prospective_repair.core.config import ConfigError, load_learning_config
@@ -24,8 +24,9 @@ from prospective_repair.core.curriculum import load_curriculum
 from prospective_repair.core.gridmap import load_map, MapError
 from prospective_repair.core.prospective import run_prospective_trial
 from prospective_repair.core.world import Percept, Watch
-from prospective_repair.nodes import common
-from prospective_repair.nodes.common import BadMessage
+from prospective_repair.cli import domains
+from prospective_repair.nodes import messages, qos, runtime
+from prospective_repair.nodes.messages import BadMessage
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
 from prospective_repair.nodes.teacher import TeacherNode
@@ -52,10 +53,10 @@ class Ros:
     """A private Context on a reserved domain, one executor, and the nodes added to it."""
 
     def __init__(self):
-        self.domain, self._fd = common.reserve_domain_id()
+        self.domain, self._fd = domains.reserve_domain_id()
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.domain)
-        self.executor = common.make_executor(self.context)
+        self.executor = runtime.make_executor(self.context)
         self.nodes = []
 
     def add(self, node):
@@ -122,7 +123,7 @@ def core_imports(tree: ast.AST) -> dict[str, set[str]]:
 def test_learner_code_never_names_the_world_or_its_hidden_state():
     """The learner node and its compiled lane name nothing of the world's dynamics or hidden
     state, and import from the core only the learner, its config and the seed streams; the
-    common module they share with the simulator takes only the Percept and Watch types from
+    node modules they share with the simulator take only the Percept and Watch types from
     core.world."""
     tree = ast.parse((NODES_DIR / 'learner.py').read_text(encoding='utf-8'))
     lane = ast.parse((NODES_DIR / 'learner_lane.py').read_text(encoding='utf-8'))
@@ -131,17 +132,25 @@ def test_learner_code_never_names_the_world_or_its_hidden_state():
         names |= {n.attr for n in ast.walk(t) if isinstance(n, ast.Attribute)}
         assert not names & HIDDEN_NAMES, names & HIDDEN_NAMES
     imports = core_imports(tree)
-    assert set(imports) <= {'core.checkpoint', 'core.config', 'core.gridmap', 'core.repair',
-                            'core.seeding', '', 'common', 'learner_lane'}
+    shared = {m for m in imports if m and not m.startswith('core.')} - {'learner_lane'}
+    assert set(imports) - shared <= {'core.checkpoint', 'core.config', 'core.gridmap',
+                                     'core.repair', 'core.seeding', 'learner_lane'}
     assert imports['core.gridmap'] == {'ACTION_DELTAS'}  # what the four actions mean, no map
     assert imports['core.seeding'] == {'AGENT', 'stream'}
-    assert core_imports(lane) == {'common': {'_MAX_INT', '_N_OBS', 'ACTION_FIELDS',
-                                             'direct_call', 'observation_fields',
-                                             'WireFormat'},
+    assert core_imports(lane) == {'messages': {'_MAX_INT', '_N_OBS', 'ACTION_FIELDS',
+                                               'observation_fields'},
+                                  'wire': {'direct_call', 'WireFormat'},
                                   'core.repair': {'ProspectiveLearner'}}
-    common_imports = core_imports(ast.parse((NODES_DIR / 'common.py').read_text('utf-8')))
-    assert set(common_imports) <= {'core', 'core.config', 'core.world'}
-    assert common_imports['core.world'] == {'Percept', 'Watch'}
+    seen: set[str] = set()
+    while shared - seen:  # every node module the learner reads, and what those read
+        name = min(shared - seen)
+        seen.add(name)
+        found = core_imports(ast.parse((NODES_DIR / f'{name}.py').read_text('utf-8')))
+        assert {m for m in found if m.startswith('core')} <= {'core', 'core.config',
+                                                              'core.world'}, name
+        assert found.get('core.world', {'Percept', 'Watch'}) <= {'Percept', 'Watch'}, name
+        shared |= {m for m in found if m and not m.startswith('core')}
+    assert 'messages' in seen
 
 
 def test_learner_node_subscribes_to_observations_only(ros):
@@ -159,9 +168,9 @@ def test_learner_node_subscribes_to_observations_only(ros):
 def test_observation_round_trip_and_labels():
     p = Percept(x=3, y=2, indicators=(1, 0, 1), reward=-0.01, episode_start=False,
                 episode_end=True, reached_goal=True, bumped=False, watched=1, episode=7, step=12)
-    msg = Float64MultiArray(layout=common.labelled_layout(common.observation_fields(3)),
-                            data=common.encode_observation(41, 2, 11, 5, p))
-    obs = common.decode_observation(msg)
+    msg = Float64MultiArray(layout=messages.labelled_layout(messages.observation_fields(3)),
+                            data=messages.encode_observation(41, 2, 11, 5, p))
+    obs = messages.decode_observation(msg)
     assert (obs.seq, obs.stage, obs.width, obs.height) == (41, 2, 11, 5)
     assert obs.percept == p
     label = msg.layout.dim[0].label.split(',')
@@ -179,32 +188,32 @@ def test_bad_observations_say_what_is_wrong(index, value, needle):
     p = Percept(x=3, y=2, indicators=(1, 0, 1), reward=-0.01, episode_start=False,
                 episode_end=False, reached_goal=False, bumped=False, watched=-1, episode=7,
                 step=12)
-    data = list(common.encode_observation(41, 2, 11, 5, p))
+    data = list(messages.encode_observation(41, 2, 11, 5, p))
     data[index] = value
     with pytest.raises(BadMessage, match=needle):
-        common.decode_observation(Float64MultiArray(data=data))
+        messages.decode_observation(Float64MultiArray(data=data))
     with pytest.raises(BadMessage, match='values'):
-        common.decode_observation(Float64MultiArray(data=data[:5]))
+        messages.decode_observation(Float64MultiArray(data=data[:5]))
 
 
 def test_action_and_command_round_trip():
-    msg = Int32MultiArray(data=common.encode_action(5, 1, 3, 2, Watch(4, 1, 2)))
-    a = common.decode_action(msg, 11, 5, 3)
+    msg = Int32MultiArray(data=messages.encode_action(5, 1, 3, 2, Watch(4, 1, 2)))
+    a = messages.decode_action(msg, 11, 5, 3)
     assert (a.seq, a.episode, a.step, a.action, a.watch) == (5, 1, 3, 2, Watch(4, 1, 2))
-    assert common.decode_action(Int32MultiArray(data=common.encode_action(5, 1, 3, 0, None)),
-                                11, 5, 3).watch is None
+    assert messages.decode_action(Int32MultiArray(data=messages.encode_action(5, 1, 3, 0, None)),
+                                  11, 5, 3).watch is None
     with pytest.raises(BadMessage, match='unknown action 4'):
-        common.decode_action(Int32MultiArray(data=[5, 1, 3, 4, -1, -1, -1]), 11, 5, 3)
+        messages.decode_action(Int32MultiArray(data=[5, 1, 3, 4, -1, -1, -1]), 11, 5, 3)
     with pytest.raises(BadMessage, match='watch'):
-        common.decode_action(Int32MultiArray(data=[5, 1, 3, 0, 11, 0, 0]), 11, 5, 3)
-    c = common.decode_command(Int32MultiArray(data=common.encode_command(4, 2, True, [2])),
-                              ('1', '2'), 4)
+        messages.decode_action(Int32MultiArray(data=[5, 1, 3, 0, 11, 0, 0]), 11, 5, 3)
+    c = messages.decode_command(Int32MultiArray(data=messages.encode_command(4, 2, True, [2])),
+                                ('1', '2'), 4)
     assert (c.episode, c.stage, c.buttons_live, c.closed_mask, c.closed_doors) == (
         4, 2, True, 0b10, (2,))
     with pytest.raises(BadMessage, match='unknown door 3'):
-        common.decode_command(Int32MultiArray(data=[4, 2, 1, 3]), ('1', '2'), 4)
+        messages.decode_command(Int32MultiArray(data=[4, 2, 1, 3]), ('1', '2'), 4)
     with pytest.raises(BadMessage, match='unknown stage 4'):
-        common.decode_command(Int32MultiArray(data=[4, 4, 1]), ('1', '2'), 4)
+        messages.decode_command(Int32MultiArray(data=[4, 4, 1]), ('1', '2'), 4)
 
 
 # -- lock step across the transport equals the batch runner ------------------------------------
@@ -340,12 +349,12 @@ def test_hand_command_applies_at_the_next_episode_start(ros, small_inputs):
     ros.add(LearnerNode(context=ros.context, parameter_overrides=params(log_period=0.0)))
     stats = []
     probe = ros.add(rclpy.create_node('probe', context=ros.context))
-    probe.create_subscription(common.String, 'episode_stats',
-                              lambda m: stats.append(json.loads(m.data)), common.REPORT_QOS)
-    pub = probe.create_publisher(Int32MultiArray, 'command', common.LATCHED_QOS)
+    probe.create_subscription(String, 'episode_stats',
+                              lambda m: stats.append(json.loads(m.data)), qos.REPORT_QOS)
+    pub = probe.create_publisher(Int32MultiArray, 'command', qos.LATCHED_QOS)
     ros.spin_until(lambda: len(stats) >= 1)
     assert stats[0]['closed_doors'] == [] and stats[0]['stage'] == 0
-    pub.publish(Int32MultiArray(data=common.encode_command(-1, 2, True, [1, 2])))
+    pub.publish(Int32MultiArray(data=messages.encode_command(-1, 2, True, [1, 2])))
     ros.spin_until(lambda: sim.current.closed_doors == (1, 2))
     n = len(stats)
     ros.spin_until(lambda: len(stats) >= n + 2, timeout=60)

@@ -22,8 +22,11 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from prospective_repair.cli import bench_ros
 from prospective_repair.core.config import ConfigError
-from prospective_repair.nodes import common
-from prospective_repair.nodes.common import BadMessage
+from prospective_repair.nodes.cpus import parse_cpus
+from prospective_repair.nodes.messages import (BadMessage, decode_action, decode_observation,
+                                               _decode_observation_checked, labelled_layout,
+                                               MAX_INDICATORS, observation_fields)
+from prospective_repair.nodes.wire import ActionReader, ObservationReader, WireFormat
 
 from test_ros_multiprocess import domain  # noqa: F401  (a reserved ROS_DOMAIN_ID)
 
@@ -67,19 +70,19 @@ def test_observation_reader_agrees_with_decode_observation():
     """Over valid and spoiled observations of every indicator count, the fast reader returns
     what ``decode_observation`` returns and refuses with the same message."""
     rng = random.Random(7)
-    read = common.ObservationReader()
+    read = ObservationReader()
     refused = 0
     for _ in range(3000):
-        k = rng.randrange(common.MAX_INDICATORS + 1)
+        k = rng.randrange(MAX_INDICATORS + 1)
         v = _observation_values(rng, k)
         if rng.random() < 0.5:
             v = _spoil(rng, v)
-        wire = common.WireFormat(Float64MultiArray, common.observation_fields(k))
+        wire = WireFormat(Float64MultiArray, observation_fields(k))
         fast = wire.encode(v)
         general = serialize_message(Float64MultiArray(data=array('d', v)))  # no labels
-        expected = _outcome(common.decode_observation, Float64MultiArray(data=array('d', v)))
+        expected = _outcome(decode_observation, Float64MultiArray(data=array('d', v)))
         # the quick checks decide as the field-by-field checker (which names the problem) does
-        assert expected == _outcome(common._decode_observation_checked, list(v))
+        assert expected == _outcome(_decode_observation_checked, list(v))
         assert _outcome(read, fast) == expected
         assert _outcome(read, general) == expected
         refused += isinstance(expected, str)
@@ -87,19 +90,19 @@ def test_observation_reader_agrees_with_decode_observation():
 
 
 def test_wire_format_decodes_only_its_own_layout():
-    obs3 = common.WireFormat(Float64MultiArray, common.observation_fields(3))
-    obs2 = common.WireFormat(Float64MultiArray, common.observation_fields(2))
+    obs3 = WireFormat(Float64MultiArray, observation_fields(3))
+    obs2 = WireFormat(Float64MultiArray, observation_fields(2))
     values = tuple(float(i) for i in range(17))
     assert obs3.decode(obs3.encode(values)) == values
     assert obs2.decode(obs3.encode(values)) is None  # other length
-    fields = common.observation_fields(3)
+    fields = observation_fields(3)
     same_size = [  # the same length as obs3's messages, another layout: must not be read
-        Float64MultiArray(layout=common.labelled_layout(('Seq',) + fields[1:]),
+        Float64MultiArray(layout=labelled_layout(('Seq',) + fields[1:]),
                           data=array('d', values)),  # one letter of the label differs
-        Float64MultiArray(layout=common.labelled_layout(fields), data=array('d', values)),
+        Float64MultiArray(layout=labelled_layout(fields), data=array('d', values)),
     ]
     same_size[1].layout.data_offset = 1
-    same_size.append(Float64MultiArray(layout=common.labelled_layout(fields),
+    same_size.append(Float64MultiArray(layout=labelled_layout(fields),
                                        data=array('d', values)))
     same_size[2].layout.dim[0].stride = 99
     for msg in same_size:
@@ -114,14 +117,14 @@ def test_readers_refuse_bytes_that_are_no_message(junk):
     """Bytes rclpy's deserializer cannot read are a BadMessage (logged and ignored by the
     nodes), not its RMWError."""
     with pytest.raises(BadMessage, match='not a serialized Float64MultiArray'):
-        common.ObservationReader()(junk)
+        ObservationReader()(junk)
     with pytest.raises(BadMessage, match='not a serialized Int32MultiArray'):
-        common.ActionReader(11, 5, 3)(junk)
+        ActionReader(11, 5, 3)(junk)
 
 
 def test_action_reader_agrees_with_decode_action():
     rng = random.Random(3)
-    read = common.ActionReader(11, 5, 3)
+    read = ActionReader(11, 5, 3)
     for _ in range(2000):
         v = [rng.randrange(-2, 50), rng.randrange(-1, 9), rng.randrange(-1, 9),
              rng.randrange(-1, 6), rng.randrange(-2, 12), rng.randrange(-2, 6),
@@ -129,7 +132,7 @@ def test_action_reader_agrees_with_decode_action():
         if rng.random() < 0.4:
             v[4:] = [-1, -1, -1]
         msg = Int32MultiArray(data=array('i', v))
-        expected = _outcome(lambda m: common.decode_action(m, 11, 5, 3), msg)
+        expected = _outcome(lambda m: decode_action(m, 11, 5, 3), msg)
         assert _outcome(read, read.wire.encode(v)) == expected
         assert _outcome(read, serialize_message(msg)) == expected
 
@@ -138,7 +141,7 @@ def test_action_reader_agrees_with_decode_action():
 @pytest.mark.parametrize('spec, cpus', [('', set()), ('0', {0}), (' 0 , 1 ', {0, 1}),
                                         ('1-3', {1, 2, 3}), ('0,2-3', {0, 2, 3})])
 def test_parse_cpus(spec, cpus):
-    assert common.parse_cpus(spec) == cpus
+    assert parse_cpus(spec) == cpus
 
 
 @pytest.mark.parametrize('spec, words', [('a', "'a'"), ('0,,1', "''"), ('3-1', "'3-1'"),
@@ -148,7 +151,7 @@ def test_parse_cpus(spec, cpus):
                                          ('8192', 'CPU 8192')])
 def test_parse_cpus_names_the_bad_part(spec, words):
     with pytest.raises(ConfigError, match='parameter cpus') as info:
-        common.parse_cpus(spec)
+        parse_cpus(spec)
     assert words in str(info.value)
 
 
@@ -201,7 +204,7 @@ def test_cpus_parameter_pins_every_thread_of_a_node(domain, tmp_path):
         threads = _cpus_allowed(pinned.pid)
         assert len(threads) >= 4 and any(t.startswith('dds.') for t in threads)
         assert set(threads.values()) == {str(cpu)}, threads
-        everything = common.parse_cpus(','.join(sorted(set(_cpus_allowed(free.pid).values()))))
+        everything = parse_cpus(','.join(sorted(set(_cpus_allowed(free.pid).values()))))
         assert everything == os.sched_getaffinity(0) or len(os.sched_getaffinity(0)) == 1
     finally:
         for p in procs:
@@ -243,16 +246,16 @@ import rclpy
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray
-from prospective_repair.nodes import common
+from prospective_repair.nodes import qos, runtime
 role, n = sys.argv[1], int(sys.argv[2])
 rclpy.init()
 node = Node('wakes_' + role)
 done = Future()
 if role == 'echo':
-    pub = node.create_publisher(Int32MultiArray, 'back', common.LOCKSTEP_QOS)
-    node.create_subscription(Int32MultiArray, 'out', pub.publish, common.LOCKSTEP_QOS)
+    pub = node.create_publisher(Int32MultiArray, 'back', qos.LOCKSTEP_QOS)
+    node.create_subscription(Int32MultiArray, 'out', pub.publish, qos.LOCKSTEP_QOS)
 else:
-    pub = node.create_publisher(Int32MultiArray, 'out', common.LOCKSTEP_QOS)
+    pub = node.create_publisher(Int32MultiArray, 'out', qos.LOCKSTEP_QOS)
     state = {'count': 0, 'wakes0': 0}
     def back(msg):
         state['count'] += 1
@@ -269,15 +272,15 @@ else:
                 status = open(f'/proc/self/task/{tid}/status').read()
                 total += int(status.split('voluntary_ctxt_switches:')[1].split()[0])
         return total
-    sub = node.create_subscription(Int32MultiArray, 'back', back, common.LOCKSTEP_QOS)
+    sub = node.create_subscription(Int32MultiArray, 'back', back, qos.LOCKSTEP_QOS)
     t_end = time.monotonic() + 30
     while (pub.get_subscription_count() == 0 or sub.get_publisher_count() == 0) \
             and time.monotonic() < t_end:
         time.sleep(0.05)
     pub.publish(Int32MultiArray(data=[1, 2, 3]))
-executor = common.make_executor()
+executor = runtime.make_executor()
 executor.add_node(node)
-common.spin_until(executor, done)
+runtime.spin_until(executor, done)
 if role == 'send':
     print('event thread wake-ups', done.result())
 '''

@@ -18,13 +18,15 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.core.config import WorldConfig
 from prospective_repair.core.seeding import TrialStreams
 from prospective_repair.core.world import draw_indicators, GridWorld, Watch
-from prospective_repair.nodes import common
 from prospective_repair.nodes.gridworld_sim import GridworldSim
+from prospective_repair.nodes.messages import (ACTION_FIELDS, encode_command, observation_fields,
+                                               observation_values)
 from prospective_repair.nodes.sim_lane import WorldStepLane
+from prospective_repair.nodes.wire import ObservationReader, WireFormat
 
 from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
 
-ACT = common.WireFormat(Int32MultiArray, common.ACTION_FIELDS)
+ACT = WireFormat(Int32MultiArray, ACTION_FIELDS)
 
 
 def world_pair(gmap, step_cap: int, seed: int, per_cell: int = 3):
@@ -46,7 +48,7 @@ def test_lane_steps_equal_world_steps(paper_map, door_map, tiny_map, which, step
     gmap = {'paper': paper_map, 'door': door_map, 'tiny': tiny_map}[which]
     python, lane_world = world_pair(gmap, step_cap, seed=len(which))
     k = python.n_indicators
-    wire = common.WireFormat(Float64MultiArray, common.observation_fields(k))
+    wire = WireFormat(Float64MultiArray, observation_fields(k))
     lane = WorldStepLane(lane_world, wire)
     rng = random.Random(step_cap)
     seq, stage, made, ends = 0, 3, 0, 0
@@ -75,8 +77,8 @@ def test_lane_steps_equal_world_steps(paper_map, door_map, tiny_map, which, step
                 ends += 1
                 break
             made += 1
-            assert out == wire.encode(common.observation_values(seq, stage, gmap.width,
-                                                                gmap.height, p))
+            assert out == wire.encode(observation_values(seq, stage, gmap.width,
+                                                         gmap.height, p))
             if rng.random() < 0.05:  # the node takes back now and then (markers)
                 assert lane.take_back() == seq
                 h, g = lane_world.hidden_state(), python.hidden_state()
@@ -89,7 +91,7 @@ def test_lane_steps_equal_world_steps(paper_map, door_map, tiny_map, which, step
 
 def test_lane_declines_and_changes_nothing(door_map):
     world, _ = world_pair(door_map, 40, seed=1)
-    wire = common.WireFormat(Float64MultiArray, common.observation_fields(world.n_indicators))
+    wire = WireFormat(Float64MultiArray, observation_fields(world.n_indicators))
     lane = WorldStepLane(world, wire)
     world.reset(0, True)
     lane.arm(7, 0)
@@ -120,22 +122,22 @@ def test_lane_declines_and_changes_nothing(door_map):
 
 def test_lane_needs_a_world_of_its_observation_layout(door_map):
     world, _ = world_pair(door_map, 40, seed=1)
-    wrong = common.WireFormat(Float64MultiArray, common.observation_fields(2))
+    wrong = WireFormat(Float64MultiArray, observation_fields(2))
     with pytest.raises(RuntimeError, match='layout'):
         WorldStepLane(world, wrong)
 
 
 def test_lane_steps_a_world_without_indicators(door_map):
     python, lane_world = world_pair(door_map, 40, seed=2, per_cell=0)
-    wire = common.WireFormat(Float64MultiArray, common.observation_fields(0))
+    wire = WireFormat(Float64MultiArray, observation_fields(0))
     lane = WorldStepLane(lane_world, wire)
     python.reset(1, True)
     lane_world.reset(1, True)
     lane.arm(0, 0)
     out = lane.step(action(0, python.hidden_state(), 2, None))
     p = python.step(2)
-    assert out == wire.encode(common.observation_values(1, 0, door_map.width, door_map.height,
-                                                        p))
+    assert out == wire.encode(observation_values(1, 0, door_map.width, door_map.height,
+                                                 p))
 
 
 # -- the node: lane on and off publish the same ------------------------------------------------
@@ -154,12 +156,12 @@ def _sim_run(ros, compiled: bool, marker_rate: float, n: int = 4000):
     sim.stats_pub.publish = lambda m: (stats.append(m.data), publish_stats(m))
     sim.state = 'waiting_command'
     sim._try_start_episode()
-    read = common.ObservationReader()
+    read = ObservationReader()
     rng = random.Random(3)
     prev = None
     for i in range(n):
         if i == n // 3:  # by hand: stage 2, doors 1 and 3 closed from the next episode
-            sim._on_command(Int32MultiArray(data=common.encode_command(-1, 2, True, [1, 3])))
+            sim._on_command(Int32MultiArray(data=encode_command(-1, 2, True, [1, 3])))
         o = read(published[-1])
         p = o.percept
         w = (-1, -1, -1) if rng.random() < 0.5 else (
@@ -199,5 +201,5 @@ def test_node_publishes_the_same_with_and_without_the_lane(ros, marker_rate):
     assert fast[4] > 2000 if marker_rate == 0.0 else fast[4] > 1000
     assert slow[2]['duplicate_actions'] > 0 and slow[2]['bad_messages']
     assert slow[2]['resent_observations'] > 0 and len(slow[1]) > 20
-    read = common.ObservationReader()
+    read = ObservationReader()
     assert {read(m).stage for m in fast[0]} == {0, 2}

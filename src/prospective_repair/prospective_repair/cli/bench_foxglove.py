@@ -59,7 +59,7 @@ def one_run(steps: int, timeout: float, map_file: str, cpu: int, other: str, pro
             view: bool, viewer: bool = True, view_params: tuple[str, ...] = ()) -> dict | None:
     """One measurement (with ``view``: foxglove_view, given ``view_params``, and with
     ``viewer`` a connected client); None when a process failed (logged)."""
-    from ..nodes.common import reserve_domain_id
+    from .domains import reserve_domain_id
     domain, fd = reserve_domain_id()
     env = ros_env(domain, profile)
     procs: list[subprocess.Popen] = []

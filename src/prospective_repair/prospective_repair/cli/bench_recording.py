@@ -38,7 +38,7 @@ CONFIGS = {'bare': (False, None), 'recorded': (True, None),
 
 def run_once(steps: int, timeout: float, map_file: str, cpu: int, other: str, profile: str,
              record: bool, depth: int | None) -> dict | None:
-    from ..nodes.common import reserve_domain_id
+    from .domains import reserve_domain_id
     domain, fd = reserve_domain_id()
     env = ros_env(domain, profile)
     py = sys.executable

@@ -6,7 +6,7 @@ run so that every number sees the same machine:
 - ``pingpong``: a bare rclpy ping-pong between two processes: one publishes an observation-sized
   ``Float64MultiArray`` (the same labelled layout and length), the other answers each with an
   action-sized ``Int32MultiArray``; round trips per second. Same QoS, EventsExecutor, spin loop
-  and pre-serialized bytes as the nodes (``nodes.common``): the fastest way found here.
+  and pre-serialized bytes as the nodes (``nodes.wire``): the fastest way found here.
 - ``sim_learner``: ``gridworld_sim`` and ``learner`` as two processes on the paper map in the
   first, all-open context (the learner acquiring pi), no teacher (``wait_for_command`` false):
   agent steps per second, from the simulator's own clock after a 1,000-step warm-up.
@@ -18,7 +18,7 @@ without the profile; ``pinned_python_steps`` is ``pinned`` with the nodes' compi
 (``compiled_steps`` false: every step on the Python path). Each ratio compares the stack with
 the ping-pong of its own configuration.
 
-Each pair runs on its own ROS_DOMAIN_ID (reserved, see ``nodes.common.reserve_domain_id``) with
+Each pair runs on its own ROS_DOMAIN_ID (reserved, see ``cli.domains.reserve_domain_id``) with
 localhost discovery. Prints one JSON object on stdout (medians, every repeat, the targets of
 issue 4 and whether the ``pinned`` configuration meets them); progress goes to stderr.
 """
@@ -94,17 +94,21 @@ def run_role(role: str, count: int, raw: bool) -> int:
     from rclpy.task import Future
     from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-    from ..nodes import common
+    from ..nodes.messages import (ACTION_FIELDS, labelled_layout, multiarray_values,
+                                  observation_fields)
+    from ..nodes.qos import LOCKSTEP_QOS
+    from ..nodes.runtime import make_executor, spin_until
+    from ..nodes.wire import WireFormat
 
     rclpy.init()
     node = Node(f'bench_{role}')
     done = Future()
-    qos = common.LOCKSTEP_QOS
-    fields = common.observation_fields(3)
-    obs = Float64MultiArray(layout=common.labelled_layout(fields))
-    act = Int32MultiArray(layout=common.labelled_layout(common.ACTION_FIELDS))
-    obs_wire = common.WireFormat(Float64MultiArray, fields)
-    act_wire = common.WireFormat(Int32MultiArray, common.ACTION_FIELDS)
+    qos = LOCKSTEP_QOS
+    fields = observation_fields(3)
+    obs = Float64MultiArray(layout=labelled_layout(fields))
+    act = Int32MultiArray(layout=labelled_layout(ACTION_FIELDS))
+    obs_wire = WireFormat(Float64MultiArray, fields)
+    act_wire = WireFormat(Int32MultiArray, ACTION_FIELDS)
     state = {'n': 0, 't0': 0.0, 'cpu0': 0.0, 'main0': 0.0}
 
     def mark() -> None:
@@ -150,7 +154,7 @@ def run_role(role: str, count: int, raw: bool) -> int:
             def on_observation(msg) -> None:
                 n = state['n'] = state['n'] + 1
                 if raw:
-                    values = obs_wire.decode(msg) or common.multiarray_values(
+                    values = obs_wire.decode(msg) or multiarray_values(
                         msg, Float64MultiArray)
                     pub.publish(act_wire.encode((int(values[0]), 0, 1, 2, -1, -1, -1)))
                 else:
@@ -163,9 +167,9 @@ def run_role(role: str, count: int, raw: bool) -> int:
 
             node.create_subscription(Float64MultiArray, 'observation', on_observation, qos,
                                      raw=raw)
-        executor = common.make_executor()
+        executor = make_executor()
         executor.add_node(node)
-        common.spin_until(executor, done)
+        spin_until(executor, done)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -175,7 +179,7 @@ def run_role(role: str, count: int, raw: bool) -> int:
 
 
 def pingpong(count: int, timeout: float, cpu: int | None, profile: str | None) -> dict | None:
-    from ..nodes.common import reserve_domain_id
+    from .domains import reserve_domain_id
     domain, fd = reserve_domain_id()
     env = ros_env(domain, profile)
     cmd = [sys.executable, '-m', 'prospective_repair.cli.bench_ros', '--count', str(count),
@@ -220,7 +224,7 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
                 profile: str | None, compiled: bool = True) -> dict | None:
     """The two nodes; with ``cpu``, pinned there by their own ``cpus`` parameter; without
     ``compiled``, both make every step on their Python path (``compiled_steps`` false)."""
-    from ..nodes.common import reserve_domain_id
+    from .domains import reserve_domain_id
     domain, fd = reserve_domain_id()
     env = ros_env(domain, profile)
     pin = [] if cpu is None else ['-p', f'cpus:={cpu}']

@@ -117,12 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from std_msgs.msg import Int32MultiArray
 
-    from ..nodes import common
+    from ..nodes.messages import command_fields, encode_command, labelled_layout
+    from ..nodes.qos import LATCHED_QOS
 
     rclpy.init(args=[], domain_id=domain)
     node = rclpy.create_node('send_command')
     try:
-        pub = node.create_publisher(Int32MultiArray, args.topic, common.LATCHED_QOS)
+        pub = node.create_publisher(Int32MultiArray, args.topic, LATCHED_QOS)
         deadline = time.monotonic() + args.timeout
         while pub.get_subscription_count() == 0:
             if time.monotonic() > deadline:
@@ -131,8 +132,8 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr)
                 return 1
             time.sleep(0.05)
-        msg = Int32MultiArray(layout=common.labelled_layout(common.command_fields(len(closed))),
-                              data=common.encode_command(episode, stage, live, closed))
+        msg = Int32MultiArray(layout=labelled_layout(command_fields(len(closed))),
+                              data=encode_command(episode, stage, live, closed))
         pub.publish(msg)
         acked = pub.wait_for_all_acked(Duration(seconds=args.timeout))
         print(f'send_command: sent to {pub.topic_name} (domain {domain}): episode '

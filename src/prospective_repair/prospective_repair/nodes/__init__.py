@@ -1,5 +1,10 @@
-"""The ROS 2 nodes: thin rclpy layers over the core (simulator, teacher, learner).
+"""The ROS 2 nodes: thin rclpy layers over the core (simulator, teacher, learner, recorder,
+Foxglove view).
 
-``common`` holds what they share: message layouts and their validation, QoS profiles, parameter
-declaration, markers and the spin loop. Each node module has a Jazzy-style ``main``.
+What they share, one module per purpose: ``messages`` (the lock-step layouts, encoders and
+validating decoders), ``wire`` (those messages serialized by hand, and the compiled lanes'
+direct calls), ``reports`` (the JSON messages and result files), ``qos`` (the topics' QoS
+profiles), ``params`` (typed parameters and ``--help``), ``cpus`` (thread pinning),
+``runtime`` (the Jazzy ``main``, spinning, waits, bad-input logging) and ``markers`` (the map
+frame of RViz/Foxglove markers). Each node module has a Jazzy-style ``main``.
 """

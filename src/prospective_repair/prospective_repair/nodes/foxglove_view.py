@@ -45,8 +45,12 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
-from . import common
-from .common import BadMessage, Param
+from .cpus import CPUS_PARAM, pin_threads
+from .messages import BadMessage
+from .params import declare_params, Param
+from .qos import REPORT_QOS
+from .reports import decode_json
+from .runtime import BadInputLog, run_node
 from ..bag.writer import message_definition
 from ..core.config import ConfigError
 
@@ -76,7 +80,7 @@ PARAMS = [
     Param('learning_curve_channel', 'learning_curve',
           'Foxglove channel of the per-episode learning curve (JSON); relative names are '
           "resolved like ROS topics (namespace)"),
-    common.CPUS_PARAM,
+    CPUS_PARAM,
 ]
 
 # What a latched topic's late subscriber needs: the publisher's last sample (the sampled
@@ -143,8 +147,8 @@ class FoxgloveView(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
-        prm = self.prm = common.declare_params(self, PARAMS)
-        self.cpus = common.pin_threads(prm['cpus'])
+        prm = self.prm = declare_params(self, PARAMS)
+        self.cpus = pin_threads(prm['cpus'])
         self._set_rate(prm['observation_rate'])
         self.add_post_set_parameters_callback(self._apply_params)
         self.fox = foxglove.Context()
@@ -152,7 +156,7 @@ class FoxgloveView(Node):
         self.latched: dict[int, bytes] = {}  # channel id -> the last message
         self.curve: list[bytes] = []  # the learning curve so far, encoded
         self.counts = {'observations_sent': 0, 'episodes': 0, 'replays': 0}
-        self.bad = common.BadInputLog(self.get_logger())
+        self.bad = BadInputLog(self.get_logger())
         self.t_obs = 0.0
         self.last_episode: int | None = None
         try:
@@ -180,7 +184,7 @@ class FoxgloveView(Node):
             schema=LEARNING_CURVE_SCHEMA, context=self.fox)
         self.channels[self.curve_channel.id()] = self.curve_channel
         self.subs.append(self.create_subscription(String, prm['stats_topic'], self._on_stats,
-                                                  common.REPORT_QOS))
+                                                  REPORT_QOS))
         self.get_logger().info(
             f'serving the Foxglove WebSocket protocol on ws://{prm["host"]}:{self.server.port}'
             f' (channels: {", ".join(sorted(c.topic() for c in self.channels.values()))}); '
@@ -216,7 +220,7 @@ class FoxgloveView(Node):
 
     def _on_stats(self, msg: String) -> None:
         try:
-            point = learning_curve_point(common.decode_json(msg))
+            point = learning_curve_point(decode_json(msg))
         except BadMessage as exc:
             self.bad('episode_stats', str(exc))
             return
@@ -270,8 +274,8 @@ def all_params() -> list[Param]:
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, FoxgloveView,
-                           (ConfigError,))
+    return run_node(args, NODE_NAME, DESCRIPTION, all_params, FoxgloveView,
+                    (ConfigError,))
 
 
 if __name__ == '__main__':

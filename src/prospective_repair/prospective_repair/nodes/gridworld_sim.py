@@ -41,8 +41,17 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
-from . import common
-from .common import BadMessage, Command, Param
+from .cpus import CPUS_PARAM, pin_threads
+from .markers import cell_point, color
+from .messages import BadMessage, Command, decode_command, observation_fields, observation_values
+from .params import (declare_learning_config, declare_params, LEARNING_CONFIG_PARAM,
+                     learning_params, load_base_learning_config, Param)
+from .qos import (LATCHED_QOS, LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, lockstep_pub_qos,
+                  LOCKSTEP_QOS, REPORT_QOS)
+from .reports import json_msg, write_json
+from .runtime import BadInputLog, run_node, SubscriberWait, wait_acked
+from std_msgs.msg import String
+from .wire import ActionReader, WireFormat
 from .sim_lane import warm_up, WorldStepLane
 from ..core import paths
 from ..core.config import ConfigError
@@ -91,7 +100,7 @@ PARAMS = [
     Param('compiled_steps', True, 'make the world steps that do not end an episode in one '
           'compiled call (sim_lane): the same results, a fraction of the CPU; false = the '
           'Python path for every step'),
-    Param('lockstep_depth', common.LOCKSTEP_DEPTH, common.LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
+    Param('lockstep_depth', LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
     Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
           'subscribe to observation and episode_stats before the first observation goes out, '
           "so that it misses none (run_stack.sh sets it when it records); '' = no wait"),
@@ -99,7 +108,7 @@ PARAMS = [
           "restart with resume; '' = none"),
     Param('resume', False, 'go on from state_file: the next seq, the cut episode restarted '
           'from step 0 with its command (refuse to start if the file is unusable)'),
-    common.CPUS_PARAM,
+    CPUS_PARAM,
 ]
 WORLD_SECTIONS = ('world',)
 
@@ -162,8 +171,8 @@ WAITING_PEERS, WAITING_COMMAND, RUNNING, STOPPED = 'waiting_peers', 'waiting_com
 
 
 def all_params() -> list[Param]:
-    base = common.load_base_learning_config('')
-    return [*PARAMS, common.LEARNING_CONFIG_PARAM, *common.learning_params(base, WORLD_SECTIONS)]
+    base = load_base_learning_config('')
+    return [*PARAMS, LEARNING_CONFIG_PARAM, *learning_params(base, WORLD_SECTIONS)]
 
 
 class GridworldSim(Node):
@@ -172,9 +181,9 @@ class GridworldSim(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
-        prm = common.declare_params(self, PARAMS)
-        self.cpus = common.pin_threads(prm['cpus'])
-        self.cfg = common.declare_learning_config(self, WORLD_SECTIONS)
+        prm = declare_params(self, PARAMS)
+        self.cpus = pin_threads(prm['cpus'])
+        self.cfg = declare_learning_config(self, WORLD_SECTIONS)
         self.prm = prm
         self.gmap: GridMap = load_map(prm['map_file'] or paths.default_map())
         self.stage_names: list[str] | None = None
@@ -193,12 +202,12 @@ class GridworldSim(Node):
         self.add_post_set_parameters_callback(self._apply_params)
 
         # Observations go out serialized by hand and actions come in as raw bytes (see
-        # common.WireFormat): the same standard messages, at about half the CPU per step.
-        self.obs_wire = common.WireFormat(Float64MultiArray,
-                                          common.observation_fields(self.n_indicators))
+        # WireFormat): the same standard messages, at about half the CPU per step.
+        self.obs_wire = WireFormat(Float64MultiArray,
+                                   observation_fields(self.n_indicators))
         self.obs_bytes = b''
-        self.read_action = common.ActionReader(self.gmap.width, self.gmap.height,
-                                               self.n_indicators)
+        self.read_action = ActionReader(self.gmap.width, self.gmap.height,
+                                        self.n_indicators)
         self.lane: WorldStepLane | None = None
         if prm['compiled_steps']:
             warm_up()
@@ -206,23 +215,23 @@ class GridworldSim(Node):
         self.step_reward = self.cfg.world.step_reward
         self.stop_at = prm['stop_after_steps'] or float('inf')
         self.obs_pub = self.create_publisher(Float64MultiArray, prm['observation_topic'],
-                                             common.lockstep_pub_qos(prm['lockstep_depth']))
-        self.stats_pub = self.create_publisher(common.String, prm['stats_topic'],
-                                               common.REPORT_QOS)
-        self.map_pub = self.create_publisher(OccupancyGrid, prm['map_topic'], common.LATCHED_QOS)
+                                             lockstep_pub_qos(prm['lockstep_depth']))
+        self.stats_pub = self.create_publisher(String, prm['stats_topic'],
+                                               REPORT_QOS)
+        self.map_pub = self.create_publisher(OccupancyGrid, prm['map_topic'], LATCHED_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, prm['markers_topic'],
-                                                common.LATCHED_QOS)
+                                                LATCHED_QOS)
         self.sample_pub = self.create_publisher(Float64MultiArray,
                                                 prm['observation_sample_topic'],
-                                                common.LATCHED_QOS)
+                                                LATCHED_QOS)
         self.action_sub = self.create_subscription(Int32MultiArray, prm['action_topic'],
-                                                   self._on_action, common.LOCKSTEP_QOS,
+                                                   self._on_action, LOCKSTEP_QOS,
                                                    raw=True)
         self.command_sub = self.create_subscription(Int32MultiArray, prm['command_topic'],
-                                                    self._on_command, common.LATCHED_QOS)
-        self.bad = common.BadInputLog(self.get_logger())
-        self.subscriber_wait = common.SubscriberWait(self, prm['wait_for_subscriber'],
-                                                     (self.obs_pub, self.stats_pub))
+                                                    self._on_command, LATCHED_QOS)
+        self.bad = BadInputLog(self.get_logger())
+        self.subscriber_wait = SubscriberWait(self, prm['wait_for_subscriber'],
+                                              (self.obs_pub, self.stats_pub))
 
         self.state = WAITING_PEERS
         self.seq = -1  # sequence number of the last observation published
@@ -318,7 +327,7 @@ class GridworldSim(Node):
 
     def _publish_observation(self, p: Percept) -> None:
         self.seq += 1
-        self.obs_bytes = self.obs_wire.encode(common.observation_values(
+        self.obs_bytes = self.obs_wire.encode(observation_values(
             self.seq, self.current.stage, self.gmap.width, self.gmap.height, p))
         now = self.t_sent = time.monotonic()
         if self.sim_state is not None:
@@ -416,7 +425,7 @@ class GridworldSim(Node):
         }
         if self.stage_names is not None:
             stats['stage_name'] = self.stage_names[cmd.stage]
-        self.last_stats_msg = common.json_msg(stats)
+        self.last_stats_msg = json_msg(stats)
         self.stats_pub.publish(self.last_stats_msg)
         if self.sim_state is not None:
             self.sim_state.stats_out()
@@ -428,7 +437,7 @@ class GridworldSim(Node):
         self.counts['commands'] += 1
         n_stages = None if self.stage_names is None else len(self.stage_names)
         try:
-            cmd = common.decode_command(msg, self.gmap.door_labels, n_stages)
+            cmd = decode_command(msg, self.gmap.door_labels, n_stages)
         except BadMessage as exc:
             self.bad('command', str(exc))
             return
@@ -542,10 +551,10 @@ class GridworldSim(Node):
             m.header.frame_id = self.prm['frame_id']
             m.header.stamp = stamp
             x, y = g.xy(cell)
-            m.pose.position = common.cell_point(x, y, g.height, z)
+            m.pose.position = cell_point(x, y, g.height, z)
             m.pose.orientation.w = 1.0
             m.scale.x, m.scale.y, m.scale.z = scale
-            m.color = common.color(*rgba)
+            m.color = color(*rgba)
             out.append(m)
             return m
 
@@ -591,18 +600,18 @@ class GridworldSim(Node):
                 'main_thread_cpu_us_per_step_after_warmup': main_cpu, 'resumed': self.resumed}
 
     def close(self) -> None:
-        common.wait_acked(self, (self.obs_pub, self.stats_pub))
+        wait_acked(self, (self.obs_pub, self.stats_pub))
         if self.sim_state is not None:
             self.sim_state.close()
         out = self.prm['out_dir']
         if out:
             os.makedirs(out, exist_ok=True)
-            common.write_json(os.path.join(out, 'sim.json'), self.report())
+            write_json(os.path.join(out, 'sim.json'), self.report())
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, GridworldSim,
-                           (ConfigError, MapError))
+    return run_node(args, NODE_NAME, DESCRIPTION, all_params, GridworldSim,
+                    (ConfigError, MapError))
 
 
 if __name__ == '__main__':

@@ -38,8 +38,16 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from . import common
-from .common import BadMessage, Param
+from .cpus import CPUS_PARAM, pin_threads
+from .markers import cell_point, color
+from .messages import ACTION_FIELDS, BadMessage
+from .params import (declare_learning_config, declare_params, LEARNING_CONFIG_PARAM,
+                     learning_params, load_base_learning_config, Param)
+from .qos import (EVENTS_QOS, LATCHED_QOS, LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC,
+                  lockstep_pub_qos, LOCKSTEP_QOS)
+from .reports import json_msg, write_json
+from .runtime import BadInputLog, run_node, SubscriberWait, wait_acked
+from .wire import ObservationReader, WireFormat
 from .learner_lane import PlainStepLane, warm_up
 from ..core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..core.config import ConfigError
@@ -76,19 +84,19 @@ PARAMS = [
     Param('compiled_steps', True, "answer pi's plain steps (the first context) with one "
           'compiled call (learner_lane): the same results, a fraction of the CPU; false = the '
           'Python path for every step'),
-    Param('lockstep_depth', common.LOCKSTEP_DEPTH, common.LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
+    Param('lockstep_depth', LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
     Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
           'subscribe to action and learner_events before the first action goes out (until '
           "then observations are left unanswered; the simulator re-sends them); '' = no wait"),
-    common.CPUS_PARAM,
+    CPUS_PARAM,
 ]
 LEARNING_SECTIONS = ('world', 'q_learning', 'repair')
 
 
 def all_params() -> list[Param]:
-    base = common.load_base_learning_config('')
-    return [*PARAMS, common.LEARNING_CONFIG_PARAM,
-            *common.learning_params(base, LEARNING_SECTIONS)]
+    base = load_base_learning_config('')
+    return [*PARAMS, LEARNING_CONFIG_PARAM,
+            *learning_params(base, LEARNING_SECTIONS)]
 
 
 class LearnerNode(Node):
@@ -97,29 +105,29 @@ class LearnerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
-        prm = self.prm = common.declare_params(self, PARAMS)
-        self.cpus = common.pin_threads(prm['cpus'])
-        self.cfg = common.declare_learning_config(self, LEARNING_SECTIONS)
+        prm = self.prm = declare_params(self, PARAMS)
+        self.cpus = pin_threads(prm['cpus'])
+        self.cfg = declare_learning_config(self, LEARNING_SECTIONS)
         self.rng = stream(prm['seed'], prm['trial'], AGENT)
         self.policy_period = prm['policy_marker_period']
         self.log_period = prm['log_period']
         self.idle_period = prm['idle_log_period']
         self.add_post_set_parameters_callback(self._apply_params)
         # Observations come in as raw bytes and actions go out serialized by hand (see
-        # common.WireFormat): the same standard messages, at about half the CPU per step.
+        # WireFormat): the same standard messages, at about half the CPU per step.
         self.obs_sub = self.create_subscription(Float64MultiArray, prm['observation_topic'],
-                                                self._on_observation, common.LOCKSTEP_QOS,
+                                                self._on_observation, LOCKSTEP_QOS,
                                                 raw=True)
         self.action_pub = self.create_publisher(Int32MultiArray, prm['action_topic'],
-                                                common.lockstep_pub_qos(prm['lockstep_depth']))
-        self.events_pub = self.create_publisher(String, prm['events_topic'], common.EVENTS_QOS)
+                                                lockstep_pub_qos(prm['lockstep_depth']))
+        self.events_pub = self.create_publisher(String, prm['events_topic'], EVENTS_QOS)
         self.policy_pub = self.create_publisher(MarkerArray, prm['policy_topic'],
-                                                common.LATCHED_QOS)
-        self.action_wire = common.WireFormat(Int32MultiArray, common.ACTION_FIELDS)
-        self.read_observation = common.ObservationReader()
+                                                LATCHED_QOS)
+        self.action_wire = WireFormat(Int32MultiArray, ACTION_FIELDS)
+        self.read_observation = ObservationReader()
         self.action_bytes = b''
         self.answered = False  # whether action_bytes answers the last observation
-        self.bad = common.BadInputLog(self.get_logger())
+        self.bad = BadInputLog(self.get_logger())
         self.learner: ProspectiveLearner | None = None  # made on the first episode start
         self.shape: tuple[int, int, int] | None = None  # width, height, indicator bits
         self.visited: set[int] = set()
@@ -135,8 +143,8 @@ class LearnerNode(Node):
             warm_up()
         if prm['resume']:
             self._resume()
-        self.subscriber_wait: common.SubscriberWait | None = None if not \
-            prm['wait_for_subscriber'] else common.SubscriberWait(
+        self.subscriber_wait: SubscriberWait | None = None if not \
+            prm['wait_for_subscriber'] else SubscriberWait(
                 self, prm['wait_for_subscriber'], (self.action_pub, self.events_pub))
         self.counts = {'observations': 0, 'actions': 0, 'episodes': 0, 'gaps': 0,
                        'missing_observations': 0, 'duplicates': 0, 'stale': 0,
@@ -340,8 +348,8 @@ class LearnerNode(Node):
         for ev in new:
             if ev['event'] not in ('failure', 'greedy_probe'):
                 self.get_logger().info(f'{ev["event"]} at episode {ev["episode"]}')
-        self.events_pub.publish(common.json_msg({'episode': episode, 'stage': lr.stage,
-                                                 'mode': lr.mode, 'events': new}))
+        self.events_pub.publish(json_msg({'episode': episode, 'stage': lr.stage,
+                                          'mode': lr.mode, 'events': new}))
 
     def _tick(self) -> None:
         now = time.monotonic()
@@ -386,13 +394,13 @@ class LearnerNode(Node):
 
         lines = base('pi', 0, Marker.LINE_LIST)
         lines.scale.x = 0.08
-        lines.color = common.color(1.0, 1.0, 1.0, 0.8)
+        lines.color = color(1.0, 1.0, 1.0, 0.8)
         greedy = np.argmax(self.learner.pi, axis=1)
         for cell in sorted(self.visited):
             x, y = cell % width, cell // width
             dx, dy = ACTION_DELTAS[int(greedy[cell])]
-            lines.points.append(common.cell_point(x, y, height, 0.2))
-            lines.points.append(common.cell_point(x + 0.4 * dx, y + 0.4 * dy, height, 0.2))
+            lines.points.append(cell_point(x, y, height, 0.2))
+            lines.points.append(cell_point(x + 0.4 * dx, y + 0.4 * dy, height, 0.2))
         out = [lines]
         for c in self.learner.contingencies:
             if c.retired:  # found not needed: no longer part of the schema
@@ -400,13 +408,13 @@ class LearnerNode(Node):
             rgb = palette[c.index % len(palette)]
             zone = base('contingency_zone', c.index, Marker.POINTS)
             zone.scale.x = zone.scale.y = 0.25
-            zone.color = common.color(*rgb, 0.8)
-            zone.points = [common.cell_point(cell % width, cell // width, height, 0.3)
+            zone.color = color(*rgb, 0.8)
+            zone.points = [cell_point(cell % width, cell // width, height, 0.3)
                            for cell in sorted(c.zone)]
             trig = base('contingency_trigger', c.index, Marker.SPHERE)
-            trig.pose.position = common.cell_point(c.trigger[0], c.trigger[1], height, 0.4)
+            trig.pose.position = cell_point(c.trigger[0], c.trigger[1], height, 0.4)
             trig.scale.x = trig.scale.y = trig.scale.z = 0.6
-            trig.color = common.color(*rgb, 1.0)
+            trig.color = color(*rgb, 1.0)
             out += [zone, trig]
         return MarkerArray(markers=out)
 
@@ -432,13 +440,13 @@ class LearnerNode(Node):
                 'main_thread_cpu_us_per_observation_after_warmup': (last[2] - first[2]) / n * 1e6}
 
     def close(self) -> None:
-        common.wait_acked(self, (self.action_pub, self.events_pub))
+        wait_acked(self, (self.action_pub, self.events_pub))
         self.save_checkpoint()
         out = self.prm['out_dir']
         if not out:
             return
         os.makedirs(out, exist_ok=True)
-        common.write_json(os.path.join(out, 'learner.json'), self.report())
+        write_json(os.path.join(out, 'learner.json'), self.report())
         if self.learner is not None:
             arrays = {'pi': self.learner.pi}
             for c in self.learner.contingencies:
@@ -449,7 +457,7 @@ class LearnerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, LearnerNode, (ConfigError,))
+    return run_node(args, NODE_NAME, DESCRIPTION, all_params, LearnerNode, (ConfigError,))
 
 
 if __name__ == '__main__':

@@ -37,10 +37,10 @@ from numpy.random import PCG64, PCG64DXSM
 
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-# (numba freezes _MAX_INT into the cached kernel, and its cache watches this file only: after
-# changing that constant in common.py, touch this file.)
-from .common import (_MAX_INT, _N_OBS, ACTION_FIELDS, direct_call, observation_fields,
-                     WireFormat)
+# (numba freezes _MAX_INT and _N_OBS into the cached kernel, and its cache watches this file
+# only: after changing those constants in messages.py, touch this file.)
+from .messages import _MAX_INT, _N_OBS, ACTION_FIELDS, observation_fields
+from .wire import direct_call, WireFormat
 from ..core.repair import ProspectiveLearner
 
 # Slots of the lane's int64 state array

@@ -58,8 +58,10 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from . import common
-from .common import Param
+from .cpus import CPUS_PARAM, pin_threads
+from .params import declare_params, handle_cli, Param
+from .qos import EVENTS_QOS, LATCHED_QOS, LOCKSTEP_QOS, REPORT_QOS
+from .runtime import make_executor, spin_until
 from ..bag import BagError, PROJECT_TOPICS, RECORDING_METADATA
 from ..bag.writer import BagWriter, COMPRESSIONS, DEFAULT_CHUNK_SIZE, qos_profile
 from ..core import paths
@@ -69,15 +71,15 @@ NODE_NAME = 'recorder'
 DESCRIPTION = ("Records the project's topics to an MCAP bag in the rosbag2 layout "
                '(bags/<run_id>.mcap); SIGINT or SIGTERM finishes the bag.')
 
-# The durability each topic's publishers offer (nodes/common.py): a subscription asking for
+# The durability each topic's publishers offer (nodes/qos.py): a subscription asking for
 # transient local would not match a volatile publisher, one asking for volatile would miss
 # what a latched publisher sent before it joined.
 TOPIC_QOS = {
-    'observation': common.LOCKSTEP_QOS, 'action': common.LOCKSTEP_QOS,
-    'command': common.LATCHED_QOS, 'episode_stats': common.REPORT_QOS,
-    'learner_events': common.EVENTS_QOS, 'curriculum_status': common.LATCHED_QOS,
-    'map': common.LATCHED_QOS, 'world_markers': common.LATCHED_QOS,
-    'policy_markers': common.LATCHED_QOS,
+    'observation': LOCKSTEP_QOS, 'action': LOCKSTEP_QOS,
+    'command': LATCHED_QOS, 'episode_stats': REPORT_QOS,
+    'learner_events': EVENTS_QOS, 'curriculum_status': LATCHED_QOS,
+    'map': LATCHED_QOS, 'world_markers': LATCHED_QOS,
+    'policy_markers': LATCHED_QOS,
 }
 
 PARAMS = [
@@ -113,7 +115,7 @@ PARAMS = [
           "publisher before the recorder logs 'ready: ...' (once); run_stack.sh waits for that "
           "line before it starts the teacher, so the run's first messages reach the bag; '' = "
           'no such line'),
-    common.CPUS_PARAM,
+    CPUS_PARAM,
 ]
 
 def _msg_class(type_name: str):
@@ -228,8 +230,8 @@ class Recorder(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
-        prm = self.prm = common.declare_params(self, PARAMS)
-        self.cpus = common.pin_threads(prm['cpus'])
+        prm = self.prm = declare_params(self, PARAMS)
+        self.cpus = pin_threads(prm['cpus'])
         self.log_period = prm['log_period']
         self.add_post_set_parameters_callback(self._apply_params)
         if prm['compression'] not in COMPRESSIONS:
@@ -495,7 +497,7 @@ def _install_stop_handlers(node: Recorder) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    code = common.handle_cli(args, NODE_NAME, DESCRIPTION, all_params)
+    code = handle_cli(args, NODE_NAME, DESCRIPTION, all_params)
     if code is not None:
         return code
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -503,9 +505,9 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = Recorder()
         _install_stop_handlers(node)
-        executor = common.make_executor()
+        executor = make_executor()
         executor.add_node(node)
-        common.spin_until(executor, node.done)
+        spin_until(executor, node.done)
     except (ConfigError, BagError) as exc:
         rclpy.logging.get_logger(NODE_NAME).fatal(f'refusing to start: {exc}')
         return 2

@@ -21,7 +21,8 @@ import numba
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from .common import ACTION_FIELDS, direct_call, observation_fields, WireFormat
+from .messages import ACTION_FIELDS, observation_fields
+from .wire import direct_call, WireFormat
 from ..core.world import GridWorld
 
 # Slots of the int64 state array; the map's tables follow at the offsets in MOVE..DOORS

@@ -36,8 +36,13 @@ from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray, String
 
-from . import common
-from .common import BadMessage, Param
+from .cpus import CPUS_PARAM, pin_threads
+from .messages import BadMessage, command_fields, encode_command, labelled_layout
+from .params import declare_params, Param
+from .qos import EVENTS_QOS, HISTORY_QOS, REPORT_QOS
+from .reports import (decode_episode_stats, decode_learner_report, EpisodeStats, json_msg,
+                      jsonable, write_json)
+from .runtime import BadInputLog, run_node, SubscriberWait, wait_acked
 from ..core import paths
 from ..core.config import ConfigError
 from ..core.curriculum import load_curriculum, Teacher
@@ -76,7 +81,7 @@ PARAMS = [
           "before the next command goes out) to resume from; '' = none"),
     Param('resume', False, 'rebuild stage, episode and history from checkpoint_path and go on '
           'from there (refuse to start if it is unusable); false: start a new journal'),
-    common.CPUS_PARAM,
+    CPUS_PARAM,
 ]
 
 
@@ -93,8 +98,8 @@ class TeacherNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
-        prm = self.prm = common.declare_params(self, PARAMS)
-        self.cpus = common.pin_threads(prm['cpus'])
+        prm = self.prm = declare_params(self, PARAMS)
+        self.cpus = pin_threads(prm['cpus'])
         self.log_period = prm['log_period']
         self.add_post_set_parameters_callback(self._apply_params)
         self.gmap = load_map(prm['map_file'] or paths.default_map())
@@ -105,13 +110,13 @@ class TeacherNode(Node):
                                stream(prm['seed'], prm['trial'], DOORS))
         self.budget = prm['episodes'] or self.curriculum.total_episode_cap()
         self.cmd_pub = self.create_publisher(Int32MultiArray, prm['command_topic'],
-                                             common.HISTORY_QOS)
-        self.status_pub = self.create_publisher(String, prm['status_topic'], common.HISTORY_QOS)
+                                             HISTORY_QOS)
+        self.status_pub = self.create_publisher(String, prm['status_topic'], HISTORY_QOS)
         self.stats_sub = self.create_subscription(String, prm['stats_topic'], self._on_stats,
-                                                  common.REPORT_QOS)
+                                                  REPORT_QOS)
         self.events_sub = self.create_subscription(String, prm['events_topic'],
-                                                   self._on_report, common.EVENTS_QOS)
-        self.bad = common.BadInputLog(self.get_logger())
+                                                   self._on_report, EVENTS_QOS)
+        self.bad = BadInputLog(self.get_logger())
         self.reward = np.zeros(self.budget)
         self.steps = np.zeros(self.budget, dtype=np.int64)
         self.success = np.zeros(self.budget, dtype=bool)
@@ -120,7 +125,7 @@ class TeacherNode(Node):
         self.counts = {'stats': 0, 'duplicate_stats': 0, 'missed_stats': 0, 'reports': 0,
                        'events': 0, 'stage_mismatch': 0, 'missing_reports': 0}
         self.report_timeout = prm['report_timeout']
-        self.pending_stats: common.EpisodeStats | None = None  # of episode ``expected``
+        self.pending_stats: EpisodeStats | None = None  # of episode ``expected``
         self.reports: dict[int, list[dict]] = {}  # learner events by episode, not yet used
         self.expected = 0  # the episode whose statistics come next
         self.last_command: tuple[int, Int32MultiArray] | None = None
@@ -143,8 +148,8 @@ class TeacherNode(Node):
             f'{prm["trial"]}')
         self.t_start_wait = time.monotonic()
         self.start_timer = None
-        self.subscriber_wait = common.SubscriberWait(self, prm['wait_for_subscriber'],
-                                                     (self.cmd_pub, self.status_pub))
+        self.subscriber_wait = SubscriberWait(self, prm['wait_for_subscriber'],
+                                              (self.cmd_pub, self.status_pub))
         if prm['wait_for_subscriber']:
             self.start_timer = self.create_timer(0.02, self._start_when_subscribed)
         else:
@@ -262,7 +267,7 @@ class TeacherNode(Node):
     def _journal_line(self, e: int, st, events: list[dict]) -> None:
         if self.journal is None:
             return
-        line = json.dumps(common.jsonable({
+        line = json.dumps(jsonable({
             'e': e, 'steps': st.steps, 'success': st.success, 'reward': st.reward,
             'stage': int(self.stage[e]), 'mask': int(self.masks[e]), 'events': events}),
             separators=(',', ':')) + '\n'
@@ -290,8 +295,8 @@ class TeacherNode(Node):
         stage = self.teacher.stage_index
         self.stage[episode] = stage
         self.masks[episode] = mask
-        msg = Int32MultiArray(layout=common.labelled_layout(common.command_fields(len(doors))),
-                              data=common.encode_command(episode, stage, live, doors))
+        msg = Int32MultiArray(layout=labelled_layout(command_fields(len(doors))),
+                              data=encode_command(episode, stage, live, doors))
         self.last_command = (episode, msg)
         self.cmd_pub.publish(msg)
 
@@ -299,7 +304,7 @@ class TeacherNode(Node):
         self.counts['stats'] += 1
         self.t_stats = time.monotonic()
         try:
-            st = common.decode_episode_stats(msg, len(self.stage_names))
+            st = decode_episode_stats(msg, len(self.stage_names))
         except BadMessage as exc:
             self.bad('episode_stats', str(exc))
             return
@@ -323,7 +328,7 @@ class TeacherNode(Node):
     def _on_report(self, msg: String) -> None:
         self.counts['reports'] += 1
         try:
-            episode, events = common.decode_learner_report(msg)
+            episode, events = decode_learner_report(msg)
         except BadMessage as exc:
             self.bad('learner_events', str(exc))
             return
@@ -372,7 +377,7 @@ class TeacherNode(Node):
 
     def _publish_status(self) -> None:
         i = self.teacher.stage_index
-        self.status_pub.publish(common.json_msg({
+        self.status_pub.publish(json_msg({
             'stage': i, 'stage_name': self.stage_names[i],
             'stage_start': self.teacher.stage_starts[-1], 'episode': self.expected,
             'budget': self.budget, 'finished_curriculum': self.teacher.finished,
@@ -455,7 +460,7 @@ class TeacherNode(Node):
         if self.journal is not None:
             os.close(self.journal)
             self.journal = None
-        common.wait_acked(self, (self.status_pub, self.cmd_pub), 2.0)
+        wait_acked(self, (self.status_pub, self.cmd_pub), 2.0)
 
     def _finish(self) -> None:
         self.finished = True
@@ -464,7 +469,7 @@ class TeacherNode(Node):
         out = self.prm['out_dir']
         if out:
             os.makedirs(out, exist_ok=True)
-            common.write_json(os.path.join(out, 'teacher.json'), res)
+            write_json(os.path.join(out, 'teacher.json'), res)
         sys.stdout.write(summary_table(res) + '\n')
         sys.stdout.flush()
         self.get_logger().info(f'{self.budget} episodes done in {res["wall_s"]:.1f} s'
@@ -494,8 +499,8 @@ def _fmt(v: float | None, digits: int) -> str:
 
 
 def main(args: list[str] | None = None) -> int:
-    return common.run_node(args, NODE_NAME, DESCRIPTION, all_params, TeacherNode,
-                           (ConfigError, MapError))
+    return run_node(args, NODE_NAME, DESCRIPTION, all_params, TeacherNode,
+                    (ConfigError, MapError))
 
 
 if __name__ == '__main__':
