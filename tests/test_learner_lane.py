@@ -296,6 +296,7 @@ def test_nan_in_pi_raises_in_the_node_as_without_the_lane(ros):
     (fast, fast_err), (slow, slow_err) = nodes[True], nodes[False]
     assert fast_err == slow_err
     # the lane made every step after the start (armed at the learner's very first answer)
+    fast, slow = fast.session, slow.session
     assert fast.counts.pop('compiled_steps') == 6 and slow.counts.pop('compiled_steps') == 0
     assert fast.counts == slow.counts
     for name in ('last_seq', 'expect', 'visited', 'action_bytes', 'answered', 'in_episode'):
@@ -386,7 +387,7 @@ def test_node_answers_equal_with_and_without_the_lane(ros, monkeypatch):
     assert fast_report == slow_report
     assert slow_report['duplicates'] > 0 and slow_report['bad_messages']
     assert np.array_equal(fast_node.learner.pi, slow_node.learner.pi)
-    assert fast_node.visited == slow_node.visited
+    assert fast_node.session.visited == slow_node.session.visited
     assert fast_node.rng.bit_generator.state == slow_node.rng.bit_generator.state
 
 

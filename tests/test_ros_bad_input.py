@@ -107,10 +107,10 @@ def test_simulator_ignores_bad_actions_and_commands(ros, map_file):
         messages.decode_observation(m)), qos.LOCKSTEP_QOS)
     act_pub = fake.create_publisher(Int32MultiArray, 'action', qos.LOCKSTEP_QOS)
     cmd_pub = fake.create_publisher(Int32MultiArray, 'command', qos.LATCHED_QOS)
-    got_action = lambda: sim.counts['actions']  # noqa: E731
-    got_command = lambda: sim.counts['commands']  # noqa: E731
+    got_action = lambda: sim.session.counts['actions']  # noqa: E731
+    got_command = lambda: sim.session.counts['commands']  # noqa: E731
     # Episode 0 waits for its command; a bad one first, then the good one.
-    ros.spin_until(lambda: sim.state == 'waiting_command')
+    ros.spin_until(lambda: sim.session.state == 'waiting_command')
     send(ros, cmd_pub, Int32MultiArray(data=[0, 0, 1, 9]), got_command)  # unknown door 9
     assert not obs
     send(ros, cmd_pub, Int32MultiArray(data=messages.encode_command(0, 0, True, [])), got_command)
@@ -154,10 +154,11 @@ def test_simulator_ignores_bad_actions_and_commands(ros, map_file):
                 [-1, p.episode, p.step, 1, -1, -1, -1],
             ])
             send(ros, act_pub, Int32MultiArray(data=data), got_action)
-    assert sim.counts['steps'] == good  # each good action moved the world once, no bad one did
+    # each good action moved the world once, no bad one did
+    assert sim.session.counts['steps'] == good
     assert sim.bad.counts['action'] == bad_actions
     assert sim.bad.counts['command'] == bad_commands + 1
-    assert sim.counts['episodes'] == episode
+    assert sim.session.counts['episodes'] == episode
     seqs = [o.seq for o in obs]
     assert seqs == list(range(len(obs)))  # one observation per good action, plus resets
     assert rclpy.ok(context=ros.context)
@@ -175,7 +176,7 @@ def test_learner_ignores_bad_observations(ros, map_file):
     gmap = parse_map(TWO_DOOR_MAP, 'two_doors.txt')
     world = GridWorld(gmap, draw_indicators(gmap, stream(0, 0, LAYOUT), 3),
                       WorldConfig(step_cap=60))
-    got = lambda: learner.counts['observations']  # noqa: E731
+    got = lambda: learner.session.counts['observations']  # noqa: E731
     rng = random.Random(2)
     seq, bad, good = 0, 0, 0
     p = world.reset(0, True)
@@ -213,27 +214,27 @@ def test_learner_ignores_bad_observations(ros, map_file):
             broken = broken[:rng.randrange(14)]  # wrong length
         send(ros, obs_pub, Float64MultiArray(data=broken), got)
     assert learner.bad.counts['observation'] == bad
-    assert learner.counts['actions'] == len(actions)
-    assert learner.counts['gaps'] == learner.counts['duplicates'] == 0
+    assert learner.session.counts['actions'] == len(actions)
+    assert learner.session.counts['gaps'] == learner.session.counts['duplicates'] == 0
     # A repeat of the last good observation is answered with the same action, learning nothing.
     n = len(actions)
     if not p.episode_end:
         send(ros, obs_pub, Float64MultiArray(data=data), got)
         ros.spin_until(lambda: len(actions) > n)
-        assert actions[-1] == actions[-2] and learner.counts['duplicates'] == 1
+        assert actions[-1] == actions[-2] and learner.session.counts['duplicates'] == 1
     # A simulator restarted from a state saved just before its last observation starts the cut
     # episode again at the same seq: that is a new observation (an episode start), answered
     # for itself, not a repeat of the old one (whose answer the simulator would refuse).
     if not p.episode_end:
-        n, restarts = len(actions), learner.counts['restarts']
+        n, restarts = len(actions), learner.session.counts['restarts']
         again = world.reset(0, True)
         send(ros, obs_pub, Float64MultiArray(data=messages.encode_observation(
             seq, 0, gmap.width, gmap.height, again)), got)
         ros.spin_until(lambda: len(actions) > n)
         assert (actions[-1].seq, actions[-1].episode, actions[-1].step) == \
             (seq, again.episode, 0)
-        assert learner.counts['restarts'] == restarts + 1
-        assert learner.counts['duplicates'] == 1
+        assert learner.session.counts['restarts'] == restarts + 1
+        assert learner.session.counts['duplicates'] == 1
     assert rclpy.ok(context=ros.context)
 
 
@@ -355,7 +356,7 @@ def test_nodes_ignore_bytes_that_are_no_message(ros, map_file):
     fake = ros.add(rclpy.create_node('junk', context=ros.context))
     obs_pub = fake.create_publisher(Float64MultiArray, 'observation', qos.LOCKSTEP_QOS)
     act_pub = fake.create_publisher(Int32MultiArray, 'action', qos.LOCKSTEP_QOS)
-    ros.spin_until(lambda: sim.counts['steps'] > 20)  # the pair is stepping
+    ros.spin_until(lambda: sim.session.counts['steps'] > 20)  # the pair is stepping
     junk = [b'\x00\x01\x00\x00' + bytes([i]) * (i % 50) for i in range(60)]
     for payload in junk:  # (the pair's own traffic counts too, so wait for the bad counts)
         obs_pub.publish(payload)
@@ -365,6 +366,6 @@ def test_nodes_ignore_bytes_that_are_no_message(ros, map_file):
                    and sim.bad.counts['action'] >= len(junk))
     assert learner.bad.counts['observation'] == len(junk)
     assert sim.bad.counts['action'] == len(junk)
-    steps = sim.counts['steps']
-    ros.spin_until(lambda: sim.counts['steps'] > steps + 20)  # and the lock step goes on
-    assert learner.counts['gaps'] == 0 and rclpy.ok(context=ros.context)
+    steps = sim.session.counts['steps']
+    ros.spin_until(lambda: sim.session.counts['steps'] > steps + 20)  # and the lock step goes on
+    assert learner.session.counts['gaps'] == 0 and rclpy.ok(context=ros.context)

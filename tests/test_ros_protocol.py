@@ -121,36 +121,30 @@ def core_imports(tree: ast.AST) -> dict[str, set[str]]:
 
 
 def test_learner_code_never_names_the_world_or_its_hidden_state():
-    """The learner node and its compiled lane name nothing of the world's dynamics or hidden
-    state, and import from the core only the learner, its config and the seed streams; the
-    node modules they share with the simulator take only the Percept and Watch types from
-    core.world."""
-    tree = ast.parse((NODES_DIR / 'learner.py').read_text(encoding='utf-8'))
-    lane = ast.parse((NODES_DIR / 'learner_lane.py').read_text(encoding='utf-8'))
-    for t in (tree, lane):
-        names = {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
-        names |= {n.attr for n in ast.walk(t) if isinstance(n, ast.Attribute)}
-        assert not names & HIDDEN_NAMES, names & HIDDEN_NAMES
-    imports = core_imports(tree)
-    shared = {m for m in imports if m and not m.startswith('core.')} - {'learner_lane'}
-    assert set(imports) - shared <= {'core.checkpoint', 'core.config', 'core.gridmap',
-                                     'core.repair', 'core.seeding', 'learner_lane'}
-    assert imports['core.gridmap'] == {'ACTION_DELTAS'}  # what the four actions mean, no map
-    assert imports['core.seeding'] == {'AGENT', 'stream'}
-    assert core_imports(lane) == {'messages': {'_MAX_INT', '_N_OBS', 'ACTION_FIELDS',
-                                               'observation_fields'},
-                                  'wire': {'direct_call', 'WireFormat'},
-                                  'core.repair': {'ProspectiveLearner'}}
-    seen: set[str] = set()
-    while shared - seen:  # every node module the learner reads, and what those read
-        name = min(shared - seen)
+    """The learner node, its session, its compiled lane and its markers name nothing of the
+    world's dynamics or hidden state, and they and every node module they import take from the
+    core only the learner, its config and checkpoints, the seed streams,
+    what the four actions mean, and the Percept and Watch types."""
+    allowed = {'core': None, 'core.config': None, 'core.checkpoint': None,
+               'core.repair': None, 'core.seeding': {'AGENT', 'stream'},
+               'core.gridmap': {'ACTION_DELTAS'}, 'core.world': {'Percept', 'Watch'}}
+    todo, seen = {'learner'}, set()
+    while todo:
+        name = todo.pop()
         seen.add(name)
-        found = core_imports(ast.parse((NODES_DIR / f'{name}.py').read_text('utf-8')))
-        assert {m for m in found if m.startswith('core')} <= {'core', 'core.config',
-                                                              'core.world'}, name
-        assert found.get('core.world', {'Percept', 'Watch'}) <= {'Percept', 'Watch'}, name
-        shared |= {m for m in found if m and not m.startswith('core')}
-    assert 'messages' in seen
+        tree = ast.parse((NODES_DIR / f'{name}.py').read_text(encoding='utf-8'))
+        if name.startswith('learner') or name == 'markers':  # (messages decodes commands)
+            names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+            names |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+            assert not names & HIDDEN_NAMES, (name, names & HIDDEN_NAMES)
+        for module, imported in core_imports(tree).items():
+            if module.startswith('core'):
+                assert module in allowed, (name, module)
+                assert allowed[module] is None or imported <= allowed[module], (name, imported)
+            elif module:
+                todo |= {module} - seen
+    assert {'learner_session', 'learner_lane', 'messages', 'wire', 'markers'} <= seen
+    assert not seen & {'gridworld_sim', 'sim_session', 'sim_lane', 'world_markers'}
 
 
 def test_learner_node_subscribes_to_observations_only(ros):
@@ -247,9 +241,10 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     assert teacher.teacher.stage_starts == ref['details']['stage_starts']
     assert len(teacher.teacher.stage_starts) == len(cur.stages), 'the curriculum must finish'
     assert learner.learner.events == ref['details']['events']
-    assert learner.counts['gaps'] == learner.counts['duplicates'] == 0
-    assert learner.counts['observations'] == sim.counts['steps'] + cur.episodes
-    assert sim.counts['steps'] == int(ref['steps'].sum()) == learner.counts['actions']
+    assert learner.session.counts['gaps'] == learner.session.counts['duplicates'] == 0
+    assert learner.session.counts['observations'] == sim.session.counts['steps'] + cur.episodes
+    assert sim.session.counts['steps'] == int(ref['steps'].sum()) == \
+        learner.session.counts['actions']
     assert not sim.bad.counts and not learner.bad.counts and not teacher.bad.counts
     kinds = {e['event'] for e in teacher.events}
     assert {'tree_learned', 'contingency_added'} <= kinds
@@ -266,8 +261,9 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     assert saved['compiled_steps'] < first_context
     # the simulator's lane made every step but the episodes' last ones and those after
     # each of its hand-backs (markers, at most 10 a second, and duplicates)
-    assert (sim.counts['compiled_steps'] > sim.counts['steps'] // 2) if compiled else \
-        sim.counts['compiled_steps'] == 0
+    counts = sim.session.counts
+    assert (counts['compiled_steps'] > counts['steps'] // 2) if compiled else \
+        counts['compiled_steps'] == 0
 
 
 # -- parameters --------------------------------------------------------------------------------
@@ -314,16 +310,16 @@ def test_simulator_waits_for_a_vanished_learner_and_a_new_one_joins(ros, small_i
         log_period=0.0)))
     learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=params(
         log_period=0.0)))
-    ros.spin_until(lambda: sim.counts['steps'] > 200)
+    ros.spin_until(lambda: sim.session.counts['steps'] > 200)
     ros.remove(learner)
-    steps = sim.counts['steps']
+    steps = sim.session.counts['steps']
     ros.spin_for(0.6)
-    assert sim.counts['resent_observations'] >= 2  # waiting, re-sending, not crashing
-    assert sim.counts['steps'] - steps <= 1
+    assert sim.session.counts['resent_observations'] >= 2  # waiting, re-sending, not crashing
+    assert sim.session.counts['steps'] - steps <= 1
     learner = ros.add(LearnerNode(context=ros.context, parameter_overrides=params(
         log_period=0.0)))
-    ros.spin_until(lambda: sim.counts['steps'] > steps + 200)
-    assert learner.counts['late_joins'] + learner.counts['episodes'] >= 1
+    ros.spin_until(lambda: sim.session.counts['steps'] > steps + 200)
+    assert learner.session.counts['late_joins'] + learner.session.counts['episodes'] >= 1
 
 
 def test_learner_waits_for_a_missing_simulator(ros):
@@ -331,7 +327,7 @@ def test_learner_waits_for_a_missing_simulator(ros):
         idle_log_period=0.1, log_period=0.0)))
     ros.spin_for(1.2)
     assert learner.t_idle_log > 0  # it logged that it waits
-    assert learner.counts['observations'] == 0
+    assert learner.session.counts['observations'] == 0
 
 
 def test_teacher_waits_for_a_missing_simulator(ros, small_inputs):
@@ -355,7 +351,7 @@ def test_hand_command_applies_at_the_next_episode_start(ros, small_inputs):
     ros.spin_until(lambda: len(stats) >= 1)
     assert stats[0]['closed_doors'] == [] and stats[0]['stage'] == 0
     pub.publish(Int32MultiArray(data=messages.encode_command(-1, 2, True, [1, 2])))
-    ros.spin_until(lambda: sim.current.closed_doors == (1, 2))
+    ros.spin_until(lambda: sim.session.current.closed_doors == (1, 2))
     n = len(stats)
     ros.spin_until(lambda: len(stats) >= n + 2, timeout=60)
     assert stats[-1]['closed_doors'] == [1, 2] and stats[-1]['stage'] == 2

@@ -154,8 +154,8 @@ def _sim_run(ros, compiled: bool, marker_rate: float, n: int = 4000):
     sim.obs_pub.publish = lambda m: (published.append(m), publish(m))
     publish_stats = sim.stats_pub.publish
     sim.stats_pub.publish = lambda m: (stats.append(m.data), publish_stats(m))
-    sim.state = 'waiting_command'
-    sim._try_start_episode()
+    sim.session.state = 'waiting_command'
+    sim._send(sim.session.try_start_episode())
     read = ObservationReader()
     rng = random.Random(3)
     prev = None
@@ -173,11 +173,11 @@ def _sim_run(ros, compiled: bool, marker_rate: float, n: int = 4000):
         elif r < 0.05:
             sim._on_action(msg[:-4])  # bad
         elif r < 0.06:
-            sim.t_sent = 0.0  # the learner is late: the tick re-sends
+            sim.session.t_sent = 0.0  # the learner is late: the tick re-sends
             sim._tick()
         sim._on_action(msg)
         prev = msg
-        if sim.state == 'stopped':
+        if sim.session.state == 'stopped':
             break
     report = sim.report()
     for k in ('stepping_wall_s', 'steps_per_s', 'steps_per_s_after_warmup',
