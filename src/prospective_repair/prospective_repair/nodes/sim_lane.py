@@ -23,7 +23,8 @@ import numba
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from .common import ACTION_FIELDS, direct_call, observation_fields, WireFormat
+from .messages import ACTION_FIELDS, observation_fields
+from .wire import direct_call, WireFormat
 from ..core.rules import world_move
 from ..core.world import GridWorld
 
