@@ -124,9 +124,10 @@ def test_learner_code_never_names_the_world_or_its_hidden_state():
     """The learner node, its session, its compiled lane and its markers name nothing of the
     world's dynamics or hidden state, and they and every node module they import take from the
     core only the learner, its config and checkpoints, the seed streams,
-    what the four actions mean, and the Percept and Watch types."""
+    what the four actions mean, the Percept and Watch types, and the writing of files."""
     allowed = {'core': None, 'core.config': None, 'core.checkpoint': None,
                'core.repair': None, 'core.seeding': {'AGENT', 'stream'},
+               'core.results': {'atomic_write', 'write_json'},
                'core.gridmap': {'ACTION_DELTAS'}, 'core.world': {'Percept', 'Watch'}}
     todo, seen = {'learner'}, set()
     while todo:

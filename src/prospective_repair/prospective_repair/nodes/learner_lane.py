@@ -5,7 +5,7 @@ small thing: back up pi, note a first visit, draw the epsilon-greedy action. In 
 decoding and the node's checks, that is about 10 us of the learner's ~45 us CPU per lock-step
 round trip here, and more in cache misses; the round trip itself is only ~55 us. So for those
 steps one compiled call reads the observation's bytes, makes every check that
-``common.ObservationReader`` and ``LearnerNode`` make, does exactly what
+``wire.ObservationReader`` and ``LearnerNode`` make, does exactly what
 ``ProspectiveLearner.step`` would (the same float arithmetic as ``core.qlearning``, the same
 random numbers in the same order) and writes the action message.
 

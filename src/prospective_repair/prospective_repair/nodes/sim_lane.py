@@ -1,7 +1,7 @@
 """The simulator node's compiled lane: a world step answered in one numba call.
 
 Most actions ask for the same thing: check the action, move the robot, publish the percepts of
-its new cell. In Python (``common.ActionReader``, ``GridWorld.step``, the observation's
+its new cell. In Python (``wire.ActionReader``, ``GridWorld.step``, the observation's
 encoding) that costs the simulator about as much CPU per step as the bare transport does, so
 for those steps one compiled call goes from the action's bytes to the observation's bytes,
 with every check that ``ActionReader`` and ``GridworldSim`` make and the world's move rule
