@@ -14,13 +14,15 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
+from prospective_repair.core import draws as draws_module
 from prospective_repair.core.config import load_learning_config
+from prospective_repair.core.draws import DrawBlock
 from prospective_repair.core.repair import ProspectiveLearner
 from prospective_repair.core.world import Percept
 from prospective_repair.nodes import learner_lane
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.learner import LearnerNode
-from prospective_repair.nodes.learner_lane import DRAWS, HEAD, PlainStepLane, VALUES
+from prospective_repair.nodes.learner_lane import PlainStepLane, VALUES
 from prospective_repair.nodes.messages import (ACTION_FIELDS, labelled_layout, observation_fields,
                                                observation_values)
 from prospective_repair.nodes.wire import ActionReader, direct_call, WireFormat
@@ -68,10 +70,20 @@ def quiet_learner(ros, compiled: bool) -> LearnerNode:
         Parameter('policy_marker_period', value=0.0)]))
 
 
-def lane_for(learner: ProspectiveLearner, block: int = 4096) -> PlainStepLane:
-    lane = PlainStepLane(W, H, K, block=block)
+def lane_for(learner: ProspectiveLearner, block: int | None = None) -> PlainStepLane:
+    if block is not None:  # the learner's random numbers in blocks of this size
+        learner._draws = DrawBlock(learner._draws.generator(), block)
+    lane = PlainStepLane(W, H, K)
     assert lane.arm(learner, last_seq=0, expect=(0, 1))
     return lane
+
+
+def lane_state(lane: PlainStepLane, learner: ProspectiveLearner) -> list[np.ndarray]:
+    """Everything a declined step must leave as it was: the lane's slots (but the scratch
+    slots the message's values are read into), the learner's arrays and its random block."""
+    run = lane.run
+    return [lane.st[:VALUES].copy(), learner.pi.copy(), run.ist.copy(), run.armed.copy(),
+            run.seen.copy(), run.source[0].copy(), run.source[1].copy(), run.cells[:1].copy()]
 
 
 @pytest.mark.parametrize('seed, epsilon, learning, block, probe', [
@@ -90,8 +102,10 @@ def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe):
     act = ActionReader(W, H, K)
     armed_with = set(python._ep.first_step)
     rng = random.Random(seed)
+    cells = []
     for step in range(1, 400):
         p = percept(rng, 0, step)
+        cells.append(p.y * W + p.x)
         out = lane.step(observation(p, seq=step))
         assert out is not None
         a = act(out)
@@ -104,11 +118,12 @@ def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe):
     assert list(fast._ep.first_step.items()) == list(python._ep.first_step.items())
     assert list(fast._ep.first_bits.items()) == list(python._ep.first_bits.items())
     assert (fast._ep.s, fast._ep.a) == (python._ep.s, python._ep.a)
-    assert back.visited == [c for c in python._ep.first_step if c not in armed_with]
+    assert back.visited == cells
+    assert set(python._ep.first_step) - armed_with <= set(cells)
 
 
 def test_generator_is_handed_back_where_single_draws_leave_it():
-    """Even with a buffered 32-bit half in the generator (which advance() alone forgets)."""
+    """Even with a buffered 32-bit half in the generator, and blocks of 5 numbers."""
     python, _ = started(4)
     python.rng.integers(0, 10, dtype=np.int32)  # leaves half a 64-bit draw buffered
     assert python.rng.bit_generator.state['has_uint32'] == 1
@@ -174,25 +189,26 @@ def bits_fields() -> tuple[str, ...]:
 def test_lane_declines_and_changes_nothing():
     learner, _ = started(5)
     lane = lane_for(learner)
-
-    def state():  # all of st but the scratch slots the message's values are read into
-        return np.concatenate([lane.st[:VALUES], lane.st[HEAD:]])
-
-    before = (learner.pi.copy(), state(), lane.fl.copy(), bytes(lane.out_buf))
+    before = (lane_state(lane, learner), bytes(lane.out_buf))
     variants = _declined_variants(random.Random(5))
     for what, msg in variants:
         assert lane.step(msg) is None, what
-        after = (learner.pi, state(), lane.fl, bytes(lane.out_buf))
-        assert all(np.array_equal(a, b) for a, b in zip(before[:3], after[:3])), what
-        assert before[3] == after[3], what
+        after = (lane_state(lane, learner), bytes(lane.out_buf))
+        assert all(np.array_equal(a, b) for a, b in zip(before[0], after[0])), what
+        assert before[1] == after[1], what
     assert lane.step(observation(percept(random.Random(5), 0, 1), seq=1)) is not None
 
 
-def test_lane_is_not_armed_outside_plain_steps():
-    learner, _ = started(6)
-    learner.set_stage(1)  # pi is frozen, the schema is executed: not plain steps
-    assert learner.plain_steps() is None
+def test_lane_is_not_armed_outside_an_episode_or_on_a_way_back():
+    cfg = load_learning_config(LEARNING_YAML)
+    learner = ProspectiveLearner(W, H, K, cfg, np.random.default_rng(6))
+    assert learner.plain_run() is None  # no episode under way
     assert not PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
+    learner, _ = started(6)
+    learner.set_stage(1)  # the schema is executed: its plain steps are the lane's too
+    assert PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
+    learner._ep.stack[-1].phase = 1  # a pi_g retracing its way: the Python path's
+    assert learner.plain_run() is None
 
 
 @pytest.mark.parametrize('how', ['nan_in_the_row', 'nan_from_the_backup'])
@@ -217,13 +233,10 @@ def test_lane_declines_a_nan_row_and_changes_nothing(how):
             q[rows[0], 0] = np.nan
         else:
             q[s_prev] = [np.inf, 0.0, 0.0, 0.0]  # inf + alpha * (inf - inf) = NaN
-    before = (learner.pi.copy(), lane.st[HEAD:].copy(), lane.st[:VALUES].copy(),
-              lane.fl[DRAWS:].copy())
+    before = lane_state(lane, learner)
     assert lane.step(observation(p, seq=1)) is None
-    assert np.array_equal(learner.pi, before[0], equal_nan=True)
-    assert np.array_equal(lane.st[HEAD:], before[1])  # first visits, order
-    assert np.array_equal(lane.st[:VALUES], before[2])
-    assert np.array_equal(lane.fl[DRAWS:], before[3])  # (the scratch row before it may change)
+    for a, b in zip(before, lane_state(lane, learner)):
+        assert np.array_equal(a, b, equal_nan=True)  # pi, first visits, the block, ...
     with pytest.raises(FloatingPointError):
         python.step(p)
 
@@ -253,20 +266,20 @@ def test_lane_agrees_on_nan_after_the_first_entry():
 
 
 def test_lane_guards_what_it_is_given():
-    """Only PCG64/PCG64DXSM generators (advance(n) = n draws; not Philox), a writeable pi,
-    and messages as bytes; after warm_up the compiled entry point is called directly."""
+    """Any bit generator (the block is drawn again to put it back), a writeable pi, and
+    messages as bytes; after warm_up the compiled entry point is called directly."""
     learner_lane.warm_up()
-    for bit_generator, armed in ((np.random.PCG64(1), True), (np.random.PCG64DXSM(1), True),
-                                 (np.random.Philox(1), False), (np.random.MT19937(1), False)):
+    for bit_generator in (np.random.PCG64(1), np.random.PCG64DXSM(1), np.random.Philox(1),
+                          np.random.MT19937(1)):
         learner, _ = started(11)
         learner.rng = np.random.Generator(bit_generator)
-        assert PlainStepLane(W, H, K).arm(learner, 0, (0, 1)) == armed
+        assert PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
     learner, _ = started(12)
     learner.pi.flags.writeable = False
     assert not PlainStepLane(W, H, K).arm(learner, 0, (0, 1))
     learner.pi.flags.writeable = True
     lane = lane_for(learner)
-    assert lane._step is not learner_lane._plain_step  # the entry point, not the dispatcher
+    assert lane._step is not learner_lane._lane_step  # the entry point, not the dispatcher
     msg = observation(percept(random.Random(12), 0, 1), seq=1)
     assert lane.step(bytearray(msg)) is None
     assert lane.step(msg) is not None
@@ -373,7 +386,7 @@ def _answers(ros, messages: list[bytes], compiled: bool) -> tuple[list[bytes], d
 def test_node_answers_equal_with_and_without_the_lane(ros, monkeypatch):
     """The same answers and counters among repeats, junk and stale messages; blocks of 5 random
     numbers, so that the lane draws again and again."""
-    monkeypatch.setattr(learner_lane, 'BLOCK', 5)
+    monkeypatch.setattr(draws_module, 'BLOCK', 5)
     messages = _lock_step_messages(ros, 3000)
     fast, fast_report, fast_node = _answers(ros, messages, True)
     slow, slow_report, slow_node = _answers(ros, messages, False)
@@ -392,9 +405,9 @@ def test_node_answers_equal_with_and_without_the_lane(ros, monkeypatch):
             == slow_node.learner.rng.bit_generator.state)
 
 
-def test_lane_rejects_too_small_a_block():
+def test_draw_block_rejects_too_small_a_block():
     with pytest.raises(ValueError, match='block'):
-        PlainStepLane(W, H, K, block=1)
+        DrawBlock(np.random.default_rng(0), 1)
 
 
 def test_direct_call_only_for_a_function_of_one_signature():
@@ -412,3 +425,67 @@ def test_direct_call_only_for_a_function_of_one_signature():
     assert direct is not add and direct(3, 4) == 7
     add(1.5, 2.0)
     assert direct_call(add) is add  # two signatures: the dispatcher chooses
+
+
+@pytest.mark.parametrize('name', ['paper_30x30', 'suite/d2_nested'])
+def test_lane_equals_python_steps_in_the_later_stages(name):
+    """With contingencies merged (nested ones on d2_nested): a learner answering through the
+    lane (the Python path where it declines) and one answering in Python alone, fed the same
+    observations of a real world over every door configuration, give the same actions and
+    watches, Q tables, events and random stream; most steps are the lane's."""
+    from prospective_repair.core import paths
+    from prospective_repair.core.curriculum import load_curriculum, Teacher
+    from prospective_repair.core.gridmap import load_map
+    from prospective_repair.core.prospective import Executor, run_episode
+    from prospective_repair.core.seeding import TrialStreams
+    from prospective_repair.core.world import draw_indicators, GridWorld
+    gmap = load_map(paths.config_dir() / 'maps' / f'{name}.txt')
+    cfg = load_learning_config(LEARNING_YAML)
+    streams = TrialStreams.make(3, 0)
+    world = GridWorld(gmap, draw_indicators(gmap, streams.layout, 3), cfg.world)
+    learner = ProspectiveLearner(gmap.width, gmap.height, world.n_indicators, cfg, streams.agent)
+    teacher = Teacher(load_curriculum(paths.default_curriculum(), gmap), gmap.n_doors,
+                      streams.doors)
+    learner.set_stage(0)
+    executor = Executor(world)
+    while len(learner.contingencies) < gmap.n_doors - 1 and learner.episode < 3000:
+        mask, live = teacher.episode_config()
+        _, steps, ok = run_episode(world, learner, mask, live, executor)
+        if teacher.record(steps, ok, [e['event'] for e in learner.events[-20:]]):
+            learner.set_stage(teacher.stage_index)
+    assert learner.contingencies, 'no contingency to test the lane on'
+    python, fast = learner, copy.deepcopy(learner)
+    lane = PlainStepLane(gmap.width, gmap.height, world.n_indicators)
+    act = ActionReader(gmap.width, gmap.height, world.n_indicators)
+    seq, lane_steps, all_steps = 0, 0, 0
+    for mask in range(1 << gmap.n_doors):
+        p = world.reset(mask, True)
+        d, d_fast = python.start_episode(p), fast.start_episode(p)
+        while d is not None:
+            assert d_fast is not None and (d_fast.action, d_fast.watch) == (d.action, d.watch)
+            if not lane.armed:  # after an answer of the Python path, as the session does
+                lane.arm(fast, seq, (p.episode, p.step + 1), d_fast.watch)
+            p = world.step(d.action, d.watch)
+            seq += 1
+            all_steps += 1
+            out = lane.step(observation(p, seq, p.episode and 0, gmap.width, gmap.height)) \
+                if lane.armed else None
+            d = python.step(p)
+            if out is not None:
+                lane_steps += 1
+                a = act(out)
+                assert d is not None and (a.action, a.watch) == (d.action, d.watch)
+                d_fast = d  # (the lane answered; its learner's decision is the action sent)
+                continue
+            if lane.armed:
+                lane.take_back()
+            d_fast = fast.step(p)
+            assert (d is None) == (d_fast is None)
+        if lane.armed:
+            lane.take_back()
+    assert lane_steps > all_steps / 2
+    assert fast.events == python.events
+    for qf, qp in zip([fast.pi, *(c.q for c in fast.contingencies)],
+                      [python.pi, *(c.q for c in python.contingencies)]):
+        np.testing.assert_array_equal(qf, qp)
+    assert fast.rng.bit_generator.state == python.rng.bit_generator.state

@@ -757,6 +757,21 @@ def test_repair_module_imports_only_percepts_from_the_world():
     assert not used & HIDDEN_NAMES
 
 
+def test_executor_module_sees_percepts_only():
+    """The learner's compiled step (core/executor.py, also run by the learner node's lane)
+    imports only the learner's state layout and the step rules, and names nothing hidden."""
+    source = REPAIR_SOURCE.with_name('executor.py').read_text(encoding='utf-8')
+    tree = ast.parse(source)
+    local = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            local.add(node.module)
+    assert local == {'repair', 'rules'}, local
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+    assert not used & HIDDEN_NAMES
+
+
 def reachable_objects(root, limit=200_000):
     """Every object reachable from ``root`` through attributes, slots and containers."""
     seen, stack, out = set(), [root], []

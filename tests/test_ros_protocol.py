@@ -128,6 +128,7 @@ def test_learner_code_never_names_the_world_or_its_hidden_state():
     allowed = {'core': None, 'core.config': None, 'core.checkpoint': None,
                'core.repair': None, 'core.seeding': {'AGENT', 'stream'},
                'core.results': {'atomic_write', 'write_json'},
+               'core.draws': {'STEP_DRAWS'}, 'core.executor': {'DECLINED', 'plain_step'},
                'core.gridmap': {'ACTION_DELTAS'}, 'core.world': {'Percept', 'Watch'}}
     todo, seen = {'learner'}, set()
     while todo:
@@ -255,11 +256,11 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     learner.close()
     saved = json.loads((small_inputs['out'] / 'learner.json').read_text())
     assert saved['gaps'] == 0 and saved['summary']['contingencies']
-    # the lane made most of the first context's steps, and none after it
+    # the lane made most of the steps, also after the first context (the schema's plain steps)
     first_context = int(ref['steps'][:ref['details']['stage_starts'][1]].sum())
-    assert (saved['compiled_steps'] > first_context // 2) if compiled else \
+    assert (saved['compiled_steps'] > int(ref['steps'].sum()) // 2
+            and saved['compiled_steps'] > first_context) if compiled else \
         saved['compiled_steps'] == 0
-    assert saved['compiled_steps'] < first_context
     # the simulator's lane made every step but the episodes' last ones and those after
     # each of its hand-backs (markers, at most 10 a second, and duplicates)
     counts = sim.session.counts

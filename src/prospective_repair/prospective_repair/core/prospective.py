@@ -10,17 +10,93 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numba
 import numpy as np
 
 from .config import LearningConfig
 from .curriculum import Curriculum, Teacher
-from .executor import Executor
+from .executor import DECLINED, plain_step
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
-from .repair import ACQUIRE, EpisodeTrace, ProspectiveLearner
+from .repair import ACQUIRE, Decision, EpisodeTrace, I_A, ProspectiveLearner
+from .rules import indicator_bits, world_move
 from .results import write_json, write_npz
 from .seeding import TrialStreams
 from .world import GridWorld, draw_indicators
+
+
+# run_plain's world state slots
+W_CELL, W_MASK, W_LIVE, W_STEP = range(4)
+
+
+@numba.njit(cache=True, nogil=True)
+def run_plain(move, door_of, button_of, ind_doors, goal, step_cap, step_reward, ret, wst,
+              watch_cell, watch_bit, q, path, features, reject, armed, fire, zones, seen, start,
+              ist, fst, cells, prev, rewards, visits, src):  # pragma: no cover - compiled
+    """World steps and the learner's plain steps (``executor.plain_step``) until one is
+    declined (or the random block runs low); returns ``ret`` plus their rewards, added one by
+    one. The world's state is ``wst`` (W_* slots); the learner sees only the percepts."""
+    draws, pos = src
+    while pos[0] + 2 <= draws.shape[0]:
+        nxt, mask, _ = world_move(move, door_of, button_of, wst[W_CELL], wst[W_MASK],
+                                  wst[W_LIVE], ist[I_A])
+        step = wst[W_STEP] + 1
+        if nxt == goal or step >= step_cap:
+            break  # the episode ends: the Python step's
+        watched = -1 if watch_cell < 0 else (mask >> ind_doors[watch_cell, watch_bit]) & 1
+        bits = indicator_bits(ind_doors, nxt, mask)
+        action = plain_step(nxt, bits, step_reward, watched, step, q, path, features, reject,
+                            armed, fire, zones, seen, start, ist, fst, cells, prev, rewards,
+                            visits, src)
+        if action == DECLINED:
+            break
+        wst[W_CELL], wst[W_MASK], wst[W_STEP] = nxt, mask, step
+        ret += step_reward
+    return ret
+
+
+class Executor:
+    """Runs a learner's plain steps compiled in one world (batch runs): ``run`` makes as many
+    as it can, from the decision the learner last returned, and returns the decision to act on
+    next and the rewards' sum; the step after that is the learner's Python step."""
+
+    def __init__(self, world: GridWorld):
+        gmap = world.map
+        self.world = world
+        self.move = np.ascontiguousarray(gmap.move, dtype=np.int64).ravel()
+        self.door_of = np.asarray(gmap.door_of, dtype=np.int64)
+        self.button_of = np.asarray(gmap.button_of, dtype=np.int64)
+        self.ind_doors = np.ascontiguousarray(world.indicator_doors, dtype=np.int64)
+        self.goal, self.step_cap = gmap.goal, world.cfg.step_cap
+        self.step_reward = float(world.cfg.step_reward)
+        self.wst = np.zeros(4, dtype=np.int64)
+        self.width = gmap.width
+
+    def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
+            ) -> tuple[Decision, float]:
+        run = learner.plain_run()
+        if run is None:
+            return decision, ret
+        h = self.world.hidden_state()
+        wst = self.wst
+        wst[W_CELL], wst[W_MASK], wst[W_LIVE], wst[W_STEP] = (h.cell, h.closed_mask,
+                                                              h.buttons_live, h.step)
+        w = decision.watch
+        watch_cell = -1 if w is None else w.y * self.width + w.x
+        watch_bit = 0 if w is None else w.bit
+        while True:
+            learner._draws.ready(2)
+            ret = run_plain(self.move, self.door_of, self.button_of, self.ind_doors, self.goal,
+                            self.step_cap, self.step_reward, ret, wst, watch_cell, watch_bit,
+                            run.q, run.path, run.features, run.reject, run.armed, run.fire,
+                            run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
+                            run.prev, run.rewards, run.visits, run.source)
+            draws, pos = run.source
+            if pos[0] + 2 <= draws.shape[0]:
+                break  # declined (not the random block running low)
+        h.cell, h.closed_mask, h.step = int(wst[W_CELL]), int(wst[W_MASK]), int(wst[W_STEP])
+        learner.plain_run_done(run)
+        return Decision(int(run.ist[I_A]), w), ret
 
 
 def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int, buttons_live: bool,

@@ -1,28 +1,22 @@
-"""The learner node's compiled lane: pi's plain steps answered in one numba call.
+"""The learner node's compiled lane: the hybrid policy's plain steps answered in one numba call.
 
-While the learner acquires pi (the first context) almost every observation asks for the same
-small thing: back up pi, note a first visit, draw the epsilon-greedy action. In Python, with the
-decoding and the node's checks, that is about 10 us of the learner's ~45 us CPU per lock-step
-round trip here, and more in cache misses; the round trip itself is only ~55 us. So for those
-steps one compiled call reads the observation's bytes, makes every check that
-``wire.ObservationReader`` and ``LearnerNode`` make, does exactly what
-``ProspectiveLearner.step`` would (the same float arithmetic as ``core.qlearning``, the same
-random numbers in the same order) and writes the action message.
+Almost every observation asks the learner for a plain step (``core.executor.plain_step``): the
+acting policy, pi or a compensatory pi_g on its way to its button, backs up, notes first
+visits, arms or disarms contingencies and chooses. In Python, with the decoding and the node's
+checks, that costs the learner more CPU than the lock-step round trip itself. So one compiled
+call reads the observation's bytes, makes every check that ``wire.ObservationReader`` and the
+learner session make, runs the schema executor's ``plain_step`` (the same function the batch
+runner runs, on the learner's own ``PlainRun`` arrays and random block) and writes the action
+message. Where each value sits in the messages comes from their layouts (``observation_fields``,
+``ACTION_FIELDS``), handed to the compiled code in its state array.
 
 Whatever it is not sure of, it declines before changing anything, and the node's Python path
-takes over after ``take_back`` (an episode's start or end, a gap, a repeat, a message it does
-not accept, a NaN where the greedy choice reads, any other mode). Results are bit for bit those
-of the Python path (tested).
+takes over after ``take_back``: an episode's start or end, a gap, a repeat, a message it does
+not accept, and every step ``plain_step`` declines (a restore, a contingency that may fire, a
+budget overrun, a NaN where the greedy choice reads, ...). Results are bit for bit those of the
+Python path (tested).
 
-Random numbers: compiled code cannot draw from the learner's ``numpy`` Generator cheaply, so
-the lane draws blocks ahead (``Generator.random(n)`` gives the same numbers as ``n`` calls of
-``random()``) and, when it hands back, puts the generator where single draws would have left it
-(its state at the block's start, advanced by the numbers used: for PCG64 and PCG64DXSM,
-advance(n) is n draws; with another bit generator the lane stays off). Anything else that
-draws from the generator (a new Q table, the tree, a checkpoint of its state) sees the same
-stream.
-
-Like the node, this sees percepts only: the observation's bytes and pi.
+Like the node, this sees percepts only: the observation's bytes and the learner's own state.
 """
 
 from __future__ import annotations
@@ -33,34 +27,42 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from numpy.random import PCG64, PCG64DXSM
-
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-# (numba freezes _MAX_INT and _N_OBS into the cached kernel, and its cache watches this file
-# only: after changing those constants in messages.py, touch this file.)
-from .messages import _MAX_INT, _N_OBS, ACTION_FIELDS, observation_fields
+# (numba freezes _MAX_INT into the cached kernel, and its cache watches this file only: after
+# changing that constant in messages.py, touch this file.)
+from .messages import _MAX_INT, ACTION_FIELDS, observation_fields
 from .wire import direct_call, WireFormat
-from ..core.repair import ProspectiveLearner
+from ..core.draws import STEP_DRAWS
+from ..core.executor import DECLINED, plain_step
+from ..core.repair import I_N, PlainRun, ProspectiveLearner
+from ..core.world import Watch
 
 # Slots of the lane's int64 state array
-LAST_SEQ, EXP_EPISODE, EXP_STEP, S, A, WIDTH, HEIGHT, LEARN, POS, N_NEW, N_VALUES, \
-    OFFSET = range(12)
-VALUES = 16  # the observation's values, as their bits (23 slots)
-HEAD = 40  # then first_step[n_cells], first_bits[n_cells], visit order[n_cells]
-# Slots of the float64 array; the drawn-ahead random numbers follow
-ALPHA, GAMMA, EPSILON, ROW = 0, 1, 2, 3  # ROW..ROW+3: pi's row of the new cell, after the backup
-DRAWS = 8
-BLOCK = 4096  # random numbers drawn ahead at a time
+LAST_SEQ, EXP_EPISODE, EXP_STEP, WIDTH, HEIGHT, N_VALUES, OFFSET, WATCH_X, WATCH_Y, \
+    WATCH_BIT = range(10)
+# then where each observation field sits (observation_fields), and each action field
+OBS_AT = 10
+OBS_NAMES = ('seq', 'episode', 'step', 'stage', 'width', 'height', 'x', 'y', 'reward',
+             'episode_start', 'episode_end', 'reached_goal', 'bumped', 'watched', 'indicator_0')
+(O_SEQ, O_EPISODE, O_STEP, O_STAGE, O_WIDTH, O_HEIGHT, O_X, O_Y, O_REWARD, O_START, O_END,
+ O_GOAL, O_BUMPED, O_WATCHED, O_BITS) = range(OBS_AT, OBS_AT + len(OBS_NAMES))
+ACT_AT = OBS_AT + len(OBS_NAMES)
+ACT_NAMES = ('seq', 'episode', 'step', 'action', 'watch_x', 'watch_y', 'watch_bit')
+(A_SEQ, A_EPISODE, A_STEP, A_ACTION, A_WX, A_WY, A_WB) = range(ACT_AT, ACT_AT + len(ACT_NAMES))
+VALUES = ACT_AT + len(ACT_NAMES)  # the observation's values, as their bits
+MAX_VALUES = 32
+HEAD = VALUES + MAX_VALUES
 
-DECLINED, EMPTY = -1, -3
+EMPTY = -3  # the random block has no room for a choice
 
 
 @numba.njit(cache=True, nogil=True)
-def _plain_step(buf, pi, st, fl, out):  # pragma: no cover - compiled; tested through the node
+def _lane_step(buf, st, out, q, path, features, reject, armed, fire, zones, seen, start, ist,
+               fst, cells, prev, rewards, visits, draws, pos
+               ):  # pragma: no cover - compiled; tested through the node
     """One plain step from an observation's bytes: the action (0..3) written to ``out``, or
-    DECLINED / EMPTY, with nothing changed. A NaN in the row the greedy choice reads is
-    declined too: the Python path then makes the same step and raises."""
+    DECLINED / EMPTY, with nothing changed."""
     n = st[N_VALUES]
     off = st[OFFSET]
     # The little-endian doubles of buf (the message's bytes, read without numpy: np.frombuffer
@@ -75,95 +77,56 @@ def _plain_step(buf, pi, st, fl, out):  # pragma: no cover - compiled; tested th
     # What observation_from_values' fast path accepts: integral values (but the reward), in
     # range, flags and bits 0 or 1.
     for i in range(n):
-        if i != 8:
+        if i != st[O_REWARD]:
             x = v[i]
             if not (math.isfinite(x) and x == math.floor(x)):
                 return DECLINED
-    reward = v[8]
+    reward = v[st[O_REWARD]]
     if not -1e300 < reward < 1e300:
         return DECLINED
-    for i in range(6):  # seq, episode, step, stage, width, height
-        if v[i] < 0 or v[i] > _MAX_INT:
+    for slot in range(O_SEQ, O_HEIGHT + 1):  # seq, episode, step, stage, width, height
+        if v[st[slot]] < 0 or v[st[slot]] > _MAX_INT:
             return DECLINED
-    if not (0 <= v[6] < v[4] and 0 <= v[7] < v[5] and -1 <= v[13] <= 1):
+    x, y, watched = v[st[O_X]], v[st[O_Y]], v[st[O_WATCHED]]
+    if not (0 <= x < v[st[O_WIDTH]] and 0 <= y < v[st[O_HEIGHT]] and -1 <= watched <= 1):
         return DECLINED
-    for i in range(9, n):
-        if i != 13 and v[i] != 0 and v[i] != 1:
+    for slot in range(O_START, O_BUMPED + 1):
+        if v[st[slot]] != 0 and v[st[slot]] != 1:
             return DECLINED
-    # The node's checks: the next observation of the episode under way, not its end, this world.
-    seq, episode, step = np.int64(v[0]), np.int64(v[1]), np.int64(v[2])
+    bits = 0
+    for i in range(n - st[O_BITS]):
+        b = v[st[O_BITS] + i]
+        if b != 0 and b != 1:
+            return DECLINED
+        bits |= np.int64(b) << i
+    # The session's checks: the next observation of the episode under way, not its end, this
+    # world.
+    seq, episode, step = np.int64(v[st[O_SEQ]]), np.int64(v[st[O_EPISODE]]), \
+        np.int64(v[st[O_STEP]])
     if (seq != st[LAST_SEQ] + 1 or episode != st[EXP_EPISODE] or step != st[EXP_STEP]
-            or v[9] != 0 or v[10] != 0 or v[11] != 0
-            or np.int64(v[4]) != st[WIDTH] or np.int64(v[5]) != st[HEIGHT]):
+            or v[st[O_START]] != 0 or v[st[O_END]] != 0 or v[st[O_GOAL]] != 0
+            or np.int64(v[st[O_WIDTH]]) != st[WIDTH]
+            or np.int64(v[st[O_HEIGHT]]) != st[HEIGHT]):
         return DECLINED
-    pos = st[POS]
-    if pos + 2 > fl.size - DRAWS:
+    if pos[0] + 2 > draws.shape[0]:
         return EMPTY
-    # ProspectiveLearner.step for pi alone: the backup (q_update, non-terminal), the first visit
-    # (_record), the epsilon-greedy choice (epsilon_greedy). Decided first, written after.
-    cell = np.int64(v[7]) * st[WIDTH] + np.int64(v[6])
-    s, a = st[S], st[A]
-    backup = 0.0
-    if st[LEARN]:
-        best = pi[cell, 0]
-        for j in range(1, 4):  # max() of the row's values: the first largest
-            if pi[cell, j] > best:
-                best = pi[cell, j]
-        old = pi[s, a]
-        backup = old + fl[ALPHA] * ((reward + fl[GAMMA] * best) - old)
-    for j in range(4):
-        fl[ROW + j] = backup if st[LEARN] and s == cell and j == a else pi[cell, j]
-    u = fl[DRAWS + pos]
-    pos += 1
-    if u < fl[EPSILON]:
-        action = np.int64(fl[DRAWS + pos] * 4)
-        pos += 1
-    else:
-        best = fl[ROW]
-        for j in range(1, 4):
-            if fl[ROW + j] > best:
-                best = fl[ROW + j]
-        if best != best:
-            return DECLINED
-        ties = 0
-        action = -1
-        for j in range(4):
-            if fl[ROW + j] == best:
-                ties += 1
-                if action < 0:
-                    action = j
-        if ties > 1:
-            pick = np.int64(fl[DRAWS + pos] * ties)
-            pos += 1
-            for j in range(4):
-                if fl[ROW + j] == best:
-                    if pick == 0:
-                        action = j
-                        break
-                    pick -= 1
-    if st[LEARN]:
-        pi[s, a] = backup
-    n_cells = st[WIDTH] * st[HEIGHT]
-    if st[HEAD + cell] < 0:
-        bits = 0
-        for i in range(14, n):
-            bits |= np.int64(v[i]) << (i - 14)
-        st[HEAD + cell] = step
-        st[HEAD + n_cells + cell] = bits
-        st[HEAD + 2 * n_cells + st[N_NEW]] = cell
-        st[N_NEW] += 1
-    st[POS] = pos
-    st[S], st[A] = cell, action
+    cell = np.int64(y) * st[WIDTH] + np.int64(x)
+    action = plain_step(cell, bits, reward, np.int64(watched), step, q, path, features, reject,
+                        armed, fire, zones, seen, start, ist, fst, cells, prev, rewards, visits,
+                        (draws, pos))
+    if action < 0:
+        return DECLINED
     st[LAST_SEQ], st[EXP_EPISODE], st[EXP_STEP] = seq, episode, step + 1
-    out[0], out[1], out[2], out[3] = seq, episode, step, action
-    out[4] = out[5] = out[6] = -1
+    out[st[A_SEQ]], out[st[A_EPISODE]], out[st[A_STEP]], out[st[A_ACTION]] = (seq, episode, step,
+                                                                             action)
+    out[st[A_WX]], out[st[A_WY]], out[st[A_WB]] = st[WATCH_X], st[WATCH_Y], st[WATCH_BIT]
     return action
 
 
 @dataclass(frozen=True)
 class LaneState:
     """What the node takes back from the lane: the last observation it answered (its seq, the
-    (episode, step) expected next), that answer, how many steps it made, the cells it saw."""
+    (episode, step) expected next), that answer, how many steps it made, the cells it was in."""
 
     last_seq: int
     expect: tuple[int, int]
@@ -177,113 +140,104 @@ def warm_up() -> None:
     size does not change the compiled code."""
     lane = PlainStepLane(1, 1, 0)
     probe = WireFormat(Float64MultiArray, observation_fields(0)).encode(
-        (0,) * _N_OBS)  # width 0: declined
-    if _plain_step(probe, np.zeros((1, 4)), lane.st, lane.fl, lane.out) != DECLINED:
+        (0,) * len(observation_fields(0)))  # width 0: declined
+    run = _warm_run()
+    if lane._call(lane._step, probe, run) != DECLINED:
         raise RuntimeError('the compiled lane accepted an observation of a 0 x 0 world')
+
+
+def _warm_run() -> PlainRun:
+    i64 = np.zeros(1, dtype=np.int64)
+    i64_2 = np.zeros((1, 1), dtype=np.int64)
+    return PlainRun(q=np.zeros((1, 4)), path=np.zeros(1, dtype=np.uint8), features=i64_2,
+                    reject=i64, armed=i64.copy(), fire=i64.copy(),
+                    zones=np.zeros((1, 1), dtype=np.uint8), seen=i64_2.copy(), start=i64.copy(),
+                    ist=np.zeros(16, dtype=np.int64), fst=np.zeros(5), cells=i64.copy(),
+                    prev=i64_2.copy(), rewards=np.zeros(1), visits=i64_2.copy(),
+                    source=(np.zeros(2), np.zeros(1, dtype=np.int64)), contingencies=[])
 
 
 class PlainStepLane:
     """The compiled lane of one learner (its world's size and indicator count).
 
-    ``arm`` after an answer of the Python path when ``learner.plain_steps()`` allows it; then
-    ``step(msg)`` returns the action message to publish, or None, after which the caller must
-    ``take_back`` before its Python path looks at the message."""
+    ``arm`` after an answer of the Python path; it takes over when ``learner.plain_run()``
+    allows. Then ``step(msg)`` returns the action message to publish, or None, after which the
+    caller must ``take_back`` before its Python path looks at the message."""
 
-    def __init__(self, width: int, height: int, n_indicators: int, block: int | None = None):
-        obs = WireFormat(Float64MultiArray, observation_fields(n_indicators))
+    def __init__(self, width: int, height: int, n_indicators: int):
+        fields = observation_fields(n_indicators)
+        obs = WireFormat(Float64MultiArray, fields)
         act = WireFormat(Int32MultiArray, ACTION_FIELDS)
         if sys.byteorder != 'little' or obs.prefix[1] != 1 or act.prefix[1] != 1:
             raise RuntimeError('the compiled lane reads little-endian CDR on a little-endian '
                                'machine only')
+        if len(fields) > MAX_VALUES:
+            raise ValueError(f'{len(fields)} observation values; the lane reads {MAX_VALUES}')
         self.matches = obs.matches  # the observation layout of this indicator count
         self.n_cells = width * height
-        self.st = np.full(HEAD + 3 * self.n_cells, -1, dtype=np.int64)
-        self.st[WIDTH], self.st[HEIGHT] = width, height
-        self.st[N_VALUES], self.st[OFFSET] = _N_OBS + n_indicators, len(obs.prefix)
-        block = BLOCK if block is None else block
-        if block < 2:
-            raise ValueError(f'block {block}: a step may draw 2 random numbers')
-        self.block = block
-        self.fl = np.zeros(DRAWS + block)
+        self.st = np.full(HEAD, -1, dtype=np.int64)
+        st = self.st
+        st[WIDTH], st[HEIGHT] = width, height
+        st[N_VALUES], st[OFFSET] = len(fields), len(obs.prefix)
+        st[OBS_AT:ACT_AT] = [fields.index(name) if name in fields else len(fields)
+                             for name in OBS_NAMES]
+        st[ACT_AT:VALUES] = [ACTION_FIELDS.index(name) for name in ACT_NAMES]
         self.out_buf = bytearray(act.encode((0,) * len(ACTION_FIELDS)))
         self.out = np.frombuffer(self.out_buf, dtype=np.int32, count=len(ACTION_FIELDS),
                                  offset=len(act.prefix))
         self.armed = False
         self.learner: ProspectiveLearner | None = None
-        self.pi: np.ndarray | None = None
+        self.run: PlainRun | None = None
         self.steps = 0
-        self._rng_state: dict | None = None  # the generator's state at the block's start
-        self._step = direct_call(_plain_step)  # after warm_up(): its one signature
+        self._step = direct_call(_lane_step)  # after warm_up(): its one signature
 
-    def arm(self, learner: ProspectiveLearner, last_seq: int, expect: tuple[int, int]) -> bool:
-        """Take over the plain steps from here, if ``learner.plain_steps()`` allows; True if so."""
-        plain = learner.plain_steps()
-        pi = learner.pi
-        if (plain is None or pi.dtype != np.float64 or pi.shape != (self.n_cells, 4)
-                or not pi.flags.c_contiguous or not pi.flags.writeable
-                or type(learner.rng.bit_generator) not in (PCG64, PCG64DXSM)):
+    def arm(self, learner: ProspectiveLearner, last_seq: int, expect: tuple[int, int],
+            watch: Watch | None = None) -> bool:
+        """Take over the plain steps from here, if ``learner.plain_run()`` allows; True if so.
+        ``watch`` is the indicator the last answer keeps in view (it stays while steps are
+        plain)."""
+        run = learner.plain_run()
+        if run is None:
             return False
-        st, n = self.st, self.n_cells
+        q = run.q
+        if (q.dtype != np.float64 or q.shape != (self.n_cells, 4) or not q.flags.c_contiguous
+                or not q.flags.writeable):
+            learner.plain_run_done(run)  # nothing was done: hand it straight back
+            return False
+        st = self.st
         st[LAST_SEQ], (st[EXP_EPISODE], st[EXP_STEP]) = last_seq, expect
-        st[S], st[A], st[LEARN] = plain.s, plain.a, plain.learn
-        st[N_NEW] = 0
-        first = st[HEAD:HEAD + n]
-        first.fill(-1)
-        if plain.first_step:
-            cells = np.fromiter(plain.first_step.keys(), dtype=np.int64)
-            first[cells] = np.fromiter(plain.first_step.values(), dtype=np.int64)
-        qc = learner.qc
-        self.fl[ALPHA], self.fl[GAMMA], self.fl[EPSILON] = qc.alpha, qc.gamma, plain.epsilon
-        self.learner, self.pi = learner, learner.pi
-        self._draw_block()
+        st[WATCH_X], st[WATCH_Y], st[WATCH_BIT] = (-1, -1, -1) if watch is None else \
+            (watch.x, watch.y, watch.bit)
+        self.learner, self.run = learner, run
         self.steps = 0
         self.armed = True
         return True
 
+    def _call(self, fn, msg: bytes, run: PlainRun) -> int:
+        draws, pos = run.source
+        return fn(msg, self.st, self.out, run.q, run.path, run.features, run.reject, run.armed,
+                  run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
+                  run.prev, run.rewards, run.visits, draws, pos)
+
     def step(self, msg: bytes) -> bytes | None:
         if type(msg) is not bytes or not self.matches(msg):
             return None
-        code = self._step(msg, self.pi, self.st, self.fl, self.out)
+        code = self._call(self._step, msg, self.run)
         if code == EMPTY:
-            self._sync_rng()
-            self._draw_block()
-            code = self._step(msg, self.pi, self.st, self.fl, self.out)
+            self.learner._draws.ready(STEP_DRAWS)
+            code = self._call(self._step, msg, self.run)
         if code >= 0:
             self.steps += 1
             return bytes(self.out_buf)
         return None
 
     def take_back(self) -> LaneState:
-        """Hand the learner its state back (pi's last step, first visits, the generator where
-        single draws would have left it) and return the node's; the lane is then disarmed."""
-        st, n = self.st, self.n_cells
-        self._sync_rng()
-        order = st[HEAD + 2 * n:HEAD + 2 * n + st[N_NEW]].tolist()
-        first, bits = st[HEAD:HEAD + n], st[HEAD + n:HEAD + 2 * n]
-        visits = [(c, int(first[c]), int(bits[c])) for c in order]
-        self.learner.plain_steps_done(int(st[S]), int(st[A]), visits)
+        """Hand the learner its state back (``plain_run_done``) and return the node's; the lane
+        is then disarmed."""
+        run, st = self.run, self.st
+        visited = run.cells[:int(run.ist[I_N])].tolist()  # the cells it stepped into
+        self.learner.plain_run_done(run)
         self.armed = False
-        self.learner = self.pi = None
+        self.learner = self.run = None
         return LaneState(int(st[LAST_SEQ]), (int(st[EXP_EPISODE]), int(st[EXP_STEP])),
-                         bytes(self.out_buf), self.steps, order)
-
-    def _draw_block(self) -> None:
-        bg = self.learner.rng.bit_generator
-        self._rng_state = bg.state
-        self.fl[DRAWS:] = self.learner.rng.random(self.block)
-        self.st[POS] = 0
-
-    def _sync_rng(self) -> None:
-        """Put the generator where ``POS`` single draws from the block's start leave it."""
-        if self._rng_state is None:
-            return
-        bg = self.learner.rng.bit_generator
-        start = self._rng_state
-        bg.state = start
-        bg.advance(int(self.st[POS]))
-        # advance() forgets a buffered 32-bit half; single double draws would have kept it.
-        if 'has_uint32' in start:
-            now = bg.state
-            now['has_uint32'], now['uinteger'] = start['has_uint32'], start['uinteger']
-            bg.state = now
-        self._rng_state = None
+                         bytes(self.out_buf), self.steps, visited)

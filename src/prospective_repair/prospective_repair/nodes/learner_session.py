@@ -145,7 +145,7 @@ class LearnerSession:
         self.answered = True
         self.counts['actions'] += 1
         if self.lane is not None:  # (made at the first episode start, after `lane` was read)
-            self.lane.arm(self.learner, self.last_seq, self.expect)
+            self.lane.arm(self.learner, self.last_seq, self.expect, d.watch)
         return self.action_bytes
 
     def _take_back(self) -> None:
