@@ -80,9 +80,9 @@ PARAMS = [
           "episode's report) and at shutdown; 0 = only at shutdown", 0, None),
     Param('resume', False, 'start from checkpoint_path (or its .prev if it is truncated or '
           'corrupt); refuse to start (exit 2) if neither can be used'),
-    Param('compiled_steps', True, "answer pi's plain steps (the first context) with one "
-          'compiled call (learner_lane): the same results, a fraction of the CPU; false = the '
-          'Python path for every step'),
+    Param('compiled_steps', True, "answer the hybrid policy's plain steps (every stage) with "
+          'one compiled call (learner_lane): the same results, a fraction of the CPU; false = '
+          'the Python path for every step'),
     Param('lockstep_depth', LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
     Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
           'subscribe to action and learner_events before the first action goes out (until '
