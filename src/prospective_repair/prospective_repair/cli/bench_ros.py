@@ -10,6 +10,11 @@ run so that every number sees the same machine:
 - ``sim_learner``: ``gridworld_sim`` and ``learner`` as two processes on the paper map in the
   first, all-open context (the learner acquiring pi), no teacher (``wait_for_command`` false):
   agent steps per second, from the simulator's own clock after a 1,000-step warm-up.
+- ``later_stage``: the same two nodes and the ``teacher``, in the curriculum's last stage (every
+  door closed with probability 0.5, buttons live), the learner resumed from a checkpoint of a
+  batch trial that finished the curriculum (its contingencies arm, fire and restore): agent
+  steps per second the same way. Episode ends (the teacher's command, the statistics and the
+  learner's report) are part of it.
 
 Configurations (``--configs``): ``pinned`` puts both processes of a pair on one core
 (``--cpu``) and uses ``config/fastdds_profile.xml``, as ``run.sh`` does; ``os`` lets the OS place
@@ -268,6 +273,101 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
             os.close(fd)
 
 
+def later_stage_inputs(out: Path, map_file: str) -> tuple[Path, Path]:
+    """A learner checkpoint of a batch trial (seed 0, trial 0) that finished the map's
+    curriculum, and a curriculum of its last stage alone, for ``later_stage``."""
+    from ..core import paths
+    from ..core.checkpoint import save_checkpoint
+    from ..core.config import load_learning_config
+    from ..core.curriculum import load_curriculum, Teacher
+    from ..core.gridmap import load_map
+    from ..core.prospective import Executor, run_episode
+    from ..core.repair import ProspectiveLearner
+    from ..core.seeding import TrialStreams
+    from ..core.world import draw_indicators, GridWorld
+    gmap = load_map(map_file or paths.default_map())
+    cfg = load_learning_config(paths.default_learning_config())
+    cur = load_curriculum(paths.default_curriculum(), gmap)
+    streams = TrialStreams.make(0, 0)
+    world = GridWorld(gmap, draw_indicators(gmap, streams.layout,
+                                            cfg.world.indicators_per_cell), cfg.world)
+    learner = ProspectiveLearner(gmap.width, gmap.height, world.n_indicators, cfg,
+                                 streams.agent)
+    teacher = Teacher(cur, gmap.n_doors, streams.doors)
+    learner.set_stage(0)
+    executor = Executor(world)
+    seen = 0
+    while not teacher.finished and learner.episode < cur.total_episode_cap():
+        mask, live = teacher.episode_config()
+        _, steps, ok = run_episode(world, learner, mask, live, executor)
+        new = [e['event'] for e in learner.events[seen:]]
+        seen = len(learner.events)
+        if teacher.record(steps, ok, new):
+            learner.set_stage(teacher.stage_index)
+    ckpt = out / 'learner.ckpt'
+    save_checkpoint(learner, ckpt)
+    last = cur.stages[-1]  # (a derived curriculum ends with the random stage)
+    p_closed = 0.5 if last.p_closed is None else last.p_closed
+    curriculum = out / 'last_stage.yaml'
+    curriculum.write_text(f'name: bench_last_stage\nepisodes: 1000000\nstages:\n'
+                          f'  - {{name: {last.name}, p_closed: {p_closed}, '
+                          f'min_episodes: 1000000, max_episodes: 1000000}}\n', encoding='utf-8')
+    return ckpt, curriculum
+
+
+def later_stage(steps: int, timeout: float, map_file: str, cpu: int | None,
+                profile: str | None, compiled: bool = True) -> dict | None:
+    """gridworld_sim, learner (resumed) and teacher in the curriculum's last stage."""
+    from .domains import reserve_domain_id
+    domain, fd = reserve_domain_id()
+    env = ros_env(domain, profile)
+    pin = [] if cpu is None else ['-p', f'cpus:={cpu}']
+    if not compiled:
+        pin += ['-p', 'compiled_steps:=false']
+    maps = ['-p', f'map_file:={map_file}'] if map_file else []
+    procs = []
+    with tempfile.TemporaryDirectory(prefix='bench_ros_') as out:
+        logs = {name: Path(out) / f'{name}.log' for name in ('learner', 'teacher')}
+        try:
+            ckpt, curriculum = later_stage_inputs(Path(out), map_file)
+            node = [sys.executable, '-m']
+            with logs['learner'].open('w') as err:
+                procs.append(subprocess.Popen(
+                    [*node, 'prospective_repair.nodes.learner', '--ros-args', '-p',
+                     'log_period:=0.0', '-p', f'out_dir:={out}', '-p', f'checkpoint_path:={ckpt}',
+                     '-p', 'resume:=true', *pin], env=env, stdout=subprocess.DEVNULL,
+                    stderr=err))
+            with logs['teacher'].open('w') as err:
+                procs.append(subprocess.Popen(
+                    [*node, 'prospective_repair.nodes.teacher', '--ros-args', '-p',
+                     'log_period:=0.0', '-p', f'curriculum_file:={curriculum}', *maps],
+                    env=env, stdout=subprocess.DEVNULL, stderr=err))
+            sim = subprocess.Popen(
+                [*node, 'prospective_repair.nodes.gridworld_sim', '--ros-args',
+                 '-p', f'stop_after_steps:={steps}', '-p', f'out_dir:={out}',
+                 '-p', 'log_period:=0.0', *maps, *pin], env=env, stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE, text=True)
+            procs.append(sim)
+            _, err = sim.communicate(timeout=timeout)
+            stop(procs[:2])
+            path = Path(out) / 'sim.json'
+            if sim.returncode != 0 or not path.exists():
+                log(f'later_stage: gridworld_sim failed ({sim.returncode}): {err[-500:]}; '
+                    f'learner: {_tail(logs["learner"])}; teacher: {_tail(logs["teacher"])}')
+                return None
+            res = json.loads(path.read_text())
+            lpath = Path(out) / 'learner.json'
+            res['learner'] = json.loads(lpath.read_text()) if lpath.exists() else {}
+            return res
+        except subprocess.TimeoutExpired:
+            log(f'later_stage timed out; learner: {_tail(logs["learner"])}; teacher: '
+                f'{_tail(logs["teacher"])}')
+            return None
+        finally:
+            stop(procs)
+            os.close(fd)
+
+
 def _last_json(text: str) -> dict | None:
     lines = [ln for ln in text.splitlines() if ln.startswith('{')]
     return json.loads(lines[-1]) if lines else None
@@ -312,8 +412,22 @@ def measure_sim_learner(args, cpu: int | None, profile: str | None, compiled: bo
         'learner_main_thread': lrn.get('main_thread_cpu_us_per_observation_after_warmup')}
 
 
+def measure_later_stage(args, cpu: int | None, profile: str | None, compiled: bool = True):
+    """Agent steps per second and the CPU split in the last stage, or (None, None)."""
+    res = later_stage(WARMUP + args.steps, args.timeout, args.map, cpu, profile, compiled)
+    if res is None:
+        return None, None
+    lrn = res.get('learner') or {}
+    return res.get('steps_per_s_after_warmup'), {
+        'sim_process': res.get('cpu_us_per_step_after_warmup'),
+        'learner_process': lrn.get('cpu_us_per_observation_after_warmup'),
+        'learner_compiled_share': (lrn['compiled_steps'] / lrn['observations']
+                                   if lrn.get('observations') else None)}
+
+
 MEASURES = {'pingpong': (measure_pingpong, 'round trips'),
-            'sim_learner': (measure_sim_learner, 'steps')}
+            'sim_learner': (measure_sim_learner, 'steps'),
+            'later_stage': (measure_later_stage, 'steps')}
 CONFIGS = {  # name: (pinned to one core, with config/fastdds_profile.xml, compiled lanes)
     'pinned': (True, True, True),
     'os': (False, True, True),
@@ -387,6 +501,8 @@ def main(argv: list[str] | None = None) -> int:
     for c in configs:
         ping_m, stack_m = median(runs[c]['pingpong']), median(runs[c]['sim_learner'])
         ratio = None if not ping_m or stack_m is None else stack_m / ping_m
+        later_m = median(runs[c]['later_stage'])
+        later_ratio = None if not ping_m or later_m is None else later_m / ping_m
         ping_best, stack_best = best(runs[c]['pingpong']), best(runs[c]['sim_learner'])
         best_ratio = None if not ping_best or stack_best is None else stack_best / ping_best
         results[c] = {
@@ -397,6 +513,8 @@ def main(argv: list[str] | None = None) -> int:
             'pingpong_round_trips_per_s': sig(ping_m),
             'ratio_to_pingpong': sig(ratio, 3),
             'ratio_of_best_repeats': sig(best_ratio, 3),
+            'later_stage_steps_per_s': sig(later_m),
+            'later_stage_ratio_to_pingpong': sig(later_ratio, 3),
             'all': {k: [sig(x) for x in v] for k, v in runs[c].items()},
             'cpu_us_per_step': {k: _median_fields(cpu_us[c][k]) for k in cpu_us[c]},
             'failed_repeats': {k: sum(x is None for x in v) for k, v in runs[c].items()},
@@ -417,11 +535,14 @@ def main(argv: list[str] | None = None) -> int:
         'sim_learner_steps_per_s': head['sim_learner_steps_per_s'],
         'pingpong_round_trips_per_s': head['pingpong_round_trips_per_s'],
         'ratio_to_pingpong': head['ratio_to_pingpong'],
+        'later_stage_steps_per_s': head['later_stage_steps_per_s'],
+        'later_stage_ratio_to_pingpong': head['later_stage_ratio_to_pingpong'],
         'configs': results,
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
                  'way found); sim_learner: the paper map, all doors open, the learner acquiring '
-                 'pi, no teacher, the compiled lanes on (but in pinned_python_steps); each '
-                 'ratio is against the ping-pong of the same configuration (ratio_to_pingpong: '
+                 'pi, no teacher, the compiled lanes on (but in pinned_python_steps); '
+                 'later_stage: the three nodes in the curriculum\'s last stage, the learner '
+                 'resumed with its contingencies; each ratio is against the ping-pong of the same configuration (ratio_to_pingpong: '
                  'of the medians; ratio_of_best_repeats: of the fastest repeats, less moved by '
                  'other load on a shared machine); '
                  'cpu_us_per_step: CPU time per round trip (one agent step) of each '
