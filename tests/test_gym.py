@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from prospective_repair.core.flat import run_flat_reference, run_flat_trial
-from prospective_repair.core.gridmap import load_map, MapError, parse_map
+from prospective_repair.core.gridmap import load_map, MapError
 from prospective_repair.core.kernel import KernelWorld, run_episodes
 from prospective_repair.core.qlearning import init_q, QLearner
 from prospective_repair.core.seeding import TrialStreams

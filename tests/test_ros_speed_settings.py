@@ -240,7 +240,7 @@ def test_run_stack_refuses_a_cpu_it_may_not_use(tmp_path):
 # -- the Fast DDS profile -------------------------------------------------------------------------
 # A reliable writer in lock step with a reader in another process; prints how often the writer
 # process's Fast DDS event thread went to sleep and woke up (voluntary context switches).
-EVENT_WAKES = r'''
+EVENT_WAKES = r"""
 import os, sys, time
 import rclpy
 from rclpy.node import Node
@@ -283,7 +283,7 @@ executor.add_node(node)
 runtime.spin_until(executor, done)
 if role == 'send':
     print('event thread wake-ups', done.result())
-'''
+"""
 
 
 def _event_wakes(domain: int, profile: Path | None, n: int = 1000) -> tuple[int, str]:

@@ -399,7 +399,9 @@ class RunBags:
 
 def part_path(first: Path, part: int) -> Path:
     """``NAME.mcap`` for part 0, ``NAME.partN.mcap`` for part N."""
-    return first if part == 0 else first.with_name(f'{first.stem}{PART_SUFFIX}{part}{first.suffix}')
+    if part == 0:
+        return first
+    return first.with_name(f'{first.stem}{PART_SUFFIX}{part}{first.suffix}')
 
 
 def faults_path(first: Path) -> Path:

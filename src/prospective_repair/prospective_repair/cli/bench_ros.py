@@ -426,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
                  'other load on a shared machine); '
                  'cpu_us_per_step: CPU time per round trip (one agent step) of each '
                  'process (all its threads) and of its main thread alone (the Python callbacks '
-                 'and what they call; the rest is the middleware\'s threads)',
+                 "and what they call; the rest is the middleware's threads)",
         'targets': TARGETS,
         'met': head['met'],
         'wall_s': round(time.perf_counter() - t0, 1),

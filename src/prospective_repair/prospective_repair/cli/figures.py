@@ -41,8 +41,9 @@ def results_table(runs: dict[str, Path]) -> str:
         ep = cv['episodes']
         lines.append(
             f"| {method} | {s['trials']} | {s['episodes']} | {never(ep['median'])} "
-            f"({never(ep['q25'])}-{never(ep['q75'])}) | {never(cv['agent_steps']['median'], '.3g')}"
-            f" | {cv['converged_trials']}/{cv['trials']} | {s['episodes_to_convergence']} | "
+            f"({never(ep['q25'])}-{never(ep['q75'])}) | "
+            f"{never(cv['agent_steps']['median'], '.3g')} | "
+            f"{cv['converged_trials']}/{cv['trials']} | {s['episodes_to_convergence']} | "
             f"{s['final_mean_reward']:.3f} | {f(g['success_rate'], '.3f')} | "
             f"{f(g['mean_steps_over_optimum'], '.3f')} | {f(e['success_rate'], '.3f')} | "
             f"{f(e['mean_steps_over_optimum'], '.3f')} | {s['agent_steps']:.3g} | "

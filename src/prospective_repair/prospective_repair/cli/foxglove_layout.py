@@ -37,7 +37,7 @@ SCRIPT_CURVE = '/foxglove_script/learning_curve'
 
 # The user script that turns a bag's /episode_stats (std_msgs/String, JSON) into a learning
 # curve point, the same fields as foxglove_view's /learning_curve.
-LEARNING_CURVE_SCRIPT = f'''\
+LEARNING_CURVE_SCRIPT = f"""\
 // prospective_repair: the learning curve of a recorded bag.
 // /episode_stats is a std_msgs/String holding one JSON object per episode; a plot cannot read
 // inside a string, so this script publishes its numbers as {SCRIPT_CURVE}.
@@ -71,7 +71,7 @@ export default function script(event: Input<"/episode_stats">): Output | undefin
     stage_name: s.stage_name ?? String(s.stage),
   }};
 }}
-'''
+"""
 
 
 def build_layout(width: int, height: int) -> fl.Layout:

@@ -89,7 +89,7 @@ class RepairConfig:
     measure_last: int = _spec(2, 1, None, 'last sub-episodes averaged to measure a candidate')
     subgoal_reward: float = _spec(1.0, None, None, "R': reward for restoring the percept")
     known_visits: int = _spec(
-        10, 1, None, "a policy knows its way from a cell that this many of its successful "
+        10, 1, None, 'a policy knows its way from a cell that this many of its successful '
         'activations passed; pi_g retraces its steps after restoring until its parent does '
         '(SPEC P3)')
     replay_sweeps: int = _spec(3, 0, None,
@@ -101,7 +101,7 @@ class RepairConfig:
         10, 1, None, "after the first context, every this many episodes pi' runs greedily (a "
         'check; exploration resumes once an activation runs over its budget): exploration can '
         'hide a failure, such as a door the robot closes itself and reopens only by chance')
-    check_failures: int = _spec(2, 1, None, "failed checks of a policy in a row that start its "
+    check_failures: int = _spec(2, 1, None, 'failed checks of a policy in a row that start its '
                                             'repair')
     ablation_tests: int = _spec(
         2, 0, None, 'checks in which a new contingency is held back where it would fire: if its '

@@ -4,10 +4,10 @@ and the teacher node.
 A curriculum is a list of stages; each fixes how an episode's doors start and whether buttons
 work. A curriculum file may list its stages or say ``stages: from_map``: then the teacher derives
 them from the map (``derive_stages``): the first context, one stage per door in teaching order,
-then the random stage. The teacher advances when the learner's performance in the stage has settled (the last
-window's success rate is high, its mean steps no longer improve on the window before, and their
-spread is small) or the stage's episode cap is hit. The last stage runs until the experiment's
-episode budget is spent.
+then the random stage. The teacher advances when the learner's performance in the stage has
+settled (the last window's success rate is high, its mean steps no longer improve on the window
+before, and their spread is small) or the stage's episode cap is hit. The last stage runs until
+the experiment's episode budget is spent.
 """
 
 from __future__ import annotations

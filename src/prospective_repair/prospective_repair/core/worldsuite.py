@@ -113,7 +113,7 @@ def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command:
         '- *on path*: doors that cut the all-open shortest path (closed alone, the way that',
         '  presses no button is longer); the others close side rooms, guard buttons or sit on',
         '  parallel routes.',
-        "- *depth*: the deepest door lesson. 0: every door that matters cuts the path; 1: a path",
+        '- *depth*: the deepest door lesson. 0: every door that matters cuts the path; 1: a path',
         "  door's button lies behind another door (that door matters only once the path door is",
         "  closed); 2: that door's button lies behind a third.",
         '- *buttons*: off-path (no button on or next to any shortest all-open path), near-path',
