@@ -1,7 +1,8 @@
 """Lint (issue 11): ``ruff check`` with the repository's pyproject.toml (pep8 at 99 columns and
 pyflakes, as ament_flake8, and single quotes, as ament's flake8-quotes) finds nothing in the
-Python files of src/, tests/ and launch_scripts/; and that pyproject.toml configures tools only,
-so pip and colcon still build src/prospective_repair from its own setup.py."""
+Python files of src/, tests/ and launch_scripts/, nor a missing type hint in core/, cli/, bag/
+and gym/; and pyproject.toml configures tools only, so pip and colcon still build
+src/prospective_repair from its own setup.py."""
 
 from __future__ import annotations
 
@@ -37,6 +38,8 @@ def test_the_lint_rules_are_the_agreed_ones():
     assert ruff_conf['line-length'] == 99
     assert {'E', 'W', 'F', 'Q'} <= set(ruff_conf['lint']['select'])
     assert ruff_conf['lint']['flake8-quotes']['inline-quotes'] == 'single'
+    # type hints on parameters and public functions' returns in core/, cli/, bag/ and gym/
+    assert {'ANN001', 'ANN201'} <= set(ruff_conf['lint']['select'])
 
 
 def test_the_excluded_files_exist():

@@ -168,7 +168,7 @@ def _read_json_topics(bag: Bag, by_episode: dict, events: list, seen_reports: se
     return status
 
 
-def _number(v) -> bool:
+def _number(v: object) -> bool:
     return isinstance(v, (int, float)) and (not isinstance(v, float) or math.isfinite(v))
 
 

@@ -24,6 +24,7 @@ The observation and action fields are read from the CDR bytes by the label of th
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 import json
 import struct
@@ -39,7 +40,7 @@ FAULT_SLACK_BEFORE_NS = 2_000_000_000
 FAULT_SLACK_AFTER_NS = 30_000_000_000
 
 
-def ranges(numbers) -> list[list[int]]:
+def ranges(numbers: Iterable[int]) -> list[list[int]]:
     """Sorted integers as ``[first, last]`` runs."""
     out: list[list[int]] = []
     for n in sorted(numbers):
@@ -61,7 +62,7 @@ class _MultiArray:
     """The values of a serialized ``Float64MultiArray`` / ``Int32MultiArray`` by field name
     (the label of its one layout dimension), read with ``struct`` only."""
 
-    def __init__(self, typecode: str, fields: tuple[str, ...]):
+    def __init__(self, typecode: str, fields: tuple[str, ...]) -> None:
         self.typecode, self.size = typecode, (8 if typecode == 'd' else 4)
         self.fields = fields
         self._layouts: dict[bytes, tuple[int, struct.Struct, tuple[int, ...]] | None] = {}

@@ -21,6 +21,7 @@ import argparse
 import importlib
 import sys
 import time
+from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
@@ -61,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def msg_class(type_name: str):
+def msg_class(type_name: str) -> type:
     """The installed Python class of ``pkg/msg/Type``; BagError when it is not installed."""
     package, kind, name = type_name.split('/')
     try:
@@ -101,7 +102,7 @@ def select_topics(bag: Bag, names: list[str] | None) -> list[Topic]:
 class BagPlayer(Node):
     """Publishers for the chosen topics of a bag, and the playing loop."""
 
-    def __init__(self, bag: Bag, topics: list[Topic], depth: int, **kwargs):
+    def __init__(self, bag: Bag, topics: list[Topic], depth: int, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.bag = bag
         self.pubs = {}

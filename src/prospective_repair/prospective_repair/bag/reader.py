@@ -24,6 +24,7 @@ import io
 import os
 from pathlib import Path
 import struct
+from typing import BinaryIO
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -199,7 +200,7 @@ def open_bag(path: str | os.PathLike) -> Bag:
 
 
 # -- finished bags: the summary section ----------------------------------------------------------
-def _read_summary(fh, bag: Bag) -> bool:
+def _read_summary(fh: BinaryIO, bag: Bag) -> bool:
     """Fill ``bag`` from the summary section; False when the file has none (not finished)."""
     if bag.size < 2 * len(MAGIC) + 30:
         return False
@@ -230,12 +231,13 @@ def _read_summary(fh, bag: Bag) -> bool:
 
 # -- unfinished bags: record by record up to the last complete one -------------------------------
 class _Truncated(Exception):
-    def __init__(self, offset: int, reason: str):
+    def __init__(self, offset: int, reason: str) -> None:
         super().__init__(reason)
         self.offset, self.reason = offset, reason
 
 
-def _records(fh, end: int, start: int | None = None) -> Iterator[tuple[int, int, object]]:
+def _records(fh: BinaryIO, end: int,
+             start: int | None = None) -> Iterator[tuple[int, int, object]]:
     """``(offset, end offset, record)`` of the data section from ``start`` (default: after the
     magic) to ``end``; a chunk's records come before the chunk itself, and a record not needed
     here (an index) comes as None. Stops at the DataEnd record; raises _Truncated at the first
@@ -282,7 +284,7 @@ def _parse(opcode: int, body: bytes):
     return None if parser is None else parser(stream)  # indexes are not needed here
 
 
-def _scan(fh, bag: Bag) -> None:
+def _scan(fh: BinaryIO, bag: Bag) -> None:
     """One pass over an unfinished bag: channels, schemas, counts, metadata, the last complete
     record."""
     counts: dict[int, int] = {}

@@ -146,7 +146,7 @@ def type_hash(type_name: str) -> str:
 _PLAIN = re.compile(r'^[A-Za-z0-9_/.][A-Za-z0-9_/.\-]*$')
 
 
-def _scalar(v) -> str:
+def _scalar(v: object) -> str:
     if v is None:
         return '~'
     if isinstance(v, bool):
@@ -159,7 +159,7 @@ def _scalar(v) -> str:
     return json.dumps(s)
 
 
-def _yaml_lines(obj, indent: int) -> list[str]:
+def _yaml_lines(obj: object, indent: int) -> list[str]:
     pad = ' ' * indent
     lines: list[str] = []
     if isinstance(obj, Mapping):
@@ -187,7 +187,7 @@ def _yaml_lines(obj, indent: int) -> list[str]:
     return lines
 
 
-def to_yaml(obj) -> str:
+def to_yaml(obj: object) -> str:
     """Block-style YAML in yaml-cpp's layout (what ``YAML::Dump`` gives rosbag2), no final
     newline. Empty lists are ``[]``, empty mappings and None ``~``."""
     if isinstance(obj, (list, tuple)) and not obj:
@@ -196,8 +196,9 @@ def to_yaml(obj) -> str:
 
 
 def qos_profile(history: str = 'unknown', depth: int = 0, reliability: str = 'reliable',
-                durability: str = 'volatile', deadline=None, lifespan=None,
-                liveliness: str = 'automatic', liveliness_lease_duration=None,
+                durability: str = 'volatile', deadline: Mapping[str, int] | None = None,
+                lifespan: Mapping[str, int] | None = None, liveliness: str = 'automatic',
+                liveliness_lease_duration: Mapping[str, int] | None = None,
                 avoid_ros_namespace_conventions: bool = False) -> dict:
     """One offered QoS profile as rosbag2 records it (policies as rmw's strings; durations as
     ``{'sec', 'nsec'}``, infinite by default). What discovery reports of a publisher is history
@@ -219,11 +220,11 @@ class _FileSink:
     """A file written with ``os.write`` and no user-space buffer: what the mcap writer hands
     over is in the kernel at once and survives the process being killed."""
 
-    def __init__(self, fd: int):
+    def __init__(self, fd: int) -> None:
         self.fd = fd
         self.pos = 0
 
-    def write(self, data) -> int:
+    def write(self, data: bytes | bytearray | memoryview) -> int:
         view = memoryview(data)
         while view:
             n = os.write(self.fd, view)
@@ -261,7 +262,7 @@ class BagWriter:
 
     def __init__(self, path: str | os.PathLike, chunk_size: int = DEFAULT_CHUNK_SIZE,
                  compression: str = 'zstd', overwrite: bool = False,
-                 ros_distro: str = ROS_DISTRO):
+                 ros_distro: str = ROS_DISTRO) -> None:
         if compression not in COMPRESSIONS:
             raise BagError(f'compression {compression!r}: expected one of '
                            f'{", ".join(COMPRESSIONS)}')
@@ -435,5 +436,5 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

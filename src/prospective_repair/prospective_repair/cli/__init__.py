@@ -8,6 +8,7 @@ import os
 import select
 import signal
 import sys
+from typing import Any
 
 EXIT_STDOUT_CLOSED = 128 + signal.SIGPIPE  # 141, what a program killed by SIGPIPE reports
 
@@ -30,7 +31,7 @@ def quiet_on_closed_stdout(main: Callable[..., int]) -> Callable[..., int]:
     BrokenPipeError that is not stdout's (a worker's pipe) is raised as before."""
 
     @functools.wraps(main)
-    def wrapper(*args, **kwargs) -> int:
+    def wrapper(*args: Any, **kwargs: Any) -> int:
         try:
             code = main(*args, **kwargs)
             sys.stdout.flush()

@@ -26,6 +26,7 @@ issue 4 and whether the ``pinned`` configuration meets them); progress goes to s
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import json
 import os
 from pathlib import Path
@@ -60,7 +61,7 @@ def ros_env(domain: int, profile: str | None) -> dict[str, str]:
     return env
 
 
-def on_cpu(cpu: int | None):
+def on_cpu(cpu: int | None) -> Callable[[], None] | None:
     """A ``preexec_fn`` that pins the child (and every thread it starts) to ``cpu``."""
     if cpu is None:
         return None
@@ -129,7 +130,7 @@ def run_role(role: str, count: int, raw: bool) -> int:
         if role == 'ping':
             pub = node.create_publisher(Float64MultiArray, 'observation', qos)
 
-            def on_action(msg) -> None:
+            def on_action(msg: Int32MultiArray | bytes) -> None:
                 n = state['n'] = state['n'] + 1
                 if n == WARMUP:
                     state['t0'] = time.perf_counter()
@@ -151,7 +152,7 @@ def run_role(role: str, count: int, raw: bool) -> int:
         else:
             pub = node.create_publisher(Int32MultiArray, 'action', qos)
 
-            def on_observation(msg) -> None:
+            def on_observation(msg: Float64MultiArray | bytes) -> None:
                 n = state['n'] = state['n'] + 1
                 if raw:
                     values = obs_wire.decode(msg) or multiarray_values(
@@ -288,7 +289,8 @@ def sig(x: float | None, digits: int = 4) -> float | None:
     return None if x is None else float(f'{x:.{digits}g}')
 
 
-def measure_pingpong(args, cpu: int | None, profile: str | None, compiled: bool = True):
+def measure_pingpong(args: argparse.Namespace, cpu: int | None, profile: str | None,
+                     compiled: bool = True) -> tuple[float | None, dict | None]:
     """Round trips per second and the CPU split (us per round trip), or (None, None)."""
     res = pingpong(args.steps, args.timeout, cpu, profile)
     if res is None:
@@ -299,7 +301,8 @@ def measure_pingpong(args, cpu: int | None, profile: str | None, compiled: bool 
         'pong_process': pong.get('cpu_us'), 'pong_main_thread': pong.get('main_thread_cpu_us')}
 
 
-def measure_sim_learner(args, cpu: int | None, profile: str | None, compiled: bool = True):
+def measure_sim_learner(args: argparse.Namespace, cpu: int | None, profile: str | None,
+                        compiled: bool = True) -> tuple[float | None, dict | None]:
     """Agent steps per second and the CPU split (us per step), or (None, None)."""
     res = sim_learner(WARMUP + args.steps, args.timeout, args.map, cpu, profile, compiled)
     if res is None:

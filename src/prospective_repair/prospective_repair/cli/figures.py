@@ -33,10 +33,10 @@ def results_table(runs: dict[str, Path]) -> str:
         g, e = s['final_evaluation']['greedy'], s['final_evaluation']['epsilon']
         cv = s['convergence']
 
-        def f(v, fmt):
+        def f(v: float | None, fmt: str) -> str:
             return 'n/a' if v is None else format(v, fmt)
 
-        def never(v, fmt=','):
+        def never(v: float | None, fmt: str = ',') -> str:
             return 'never' if v is None else format(v, fmt)
         ep = cv['episodes']
         lines.append(

@@ -58,7 +58,7 @@ class FoxgloveProbe:
     """Connects to ``url``, subscribes to every channel, decodes every message. Use ``run``
     (blocking, for ``seconds``) or ``start`` / ``stop`` (a background thread)."""
 
-    def __init__(self, url: str, keep: int = 0):
+    def __init__(self, url: str, keep: int = 0) -> None:
         self.url = url
         self.keep = keep
         self.channels: dict[int, ChannelLog] = {}
@@ -110,7 +110,7 @@ class FoxgloveProbe:
             self.connected.set()
 
     # -- the protocol -------------------------------------------------------------------------
-    async def _on_text(self, ws, msg: dict) -> None:
+    async def _on_text(self, ws: websockets.ClientConnection, msg: dict) -> None:
         op = msg.get('op')
         if op == 'serverInfo':
             self.server_info = msg

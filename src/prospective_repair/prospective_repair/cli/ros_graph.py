@@ -55,7 +55,8 @@ def draw(png: Path) -> None:
     ax.axis('off')
     topic_xy = {t: (4.5, 9.6 - i * 1.0) for i, t in enumerate(_TOPIC_ORDER)}
 
-    def arrow(a, b, color, style='-', rad=0.0, lw=1.0):
+    def arrow(a: tuple[float, float], b: tuple[float, float], color: str, style: str = '-',
+              rad: float = 0.0, lw: float = 1.0) -> None:
         ax.annotate('', xy=b, xytext=a, arrowprops=dict(
             arrowstyle='-|>', color=color, lw=lw, ls=style, shrinkA=2, shrinkB=2,
             connectionstyle=f'arc3,rad={rad}', mutation_scale=9))

@@ -159,7 +159,7 @@ def _load_summary(folder: Path) -> dict | None:
         raise ConfigError(f'{path}: cannot read: {exc}') from None
 
 
-def _fmt(v, spec: str = ',') -> str:
+def _fmt(v: float | None, spec: str = ',') -> str:
     return 'never' if v is None else format(v, spec)
 
 

@@ -135,7 +135,7 @@ class DoorLesson:
     extra_steps: int  # steps it adds in its context, its own button unused (-1: no way)
 
 
-def door_lessons(gmap: GridMap, optimum=None) -> list[DoorLesson]:
+def door_lessons(gmap: GridMap, optimum: np.ndarray | None = None) -> list[DoorLesson]:
     """The teacher's view of the map (the teacher may know the map; the learner never does):
     for every door, the context in which closing it first costs the robot something.
 

@@ -22,7 +22,7 @@ class DrawBlock:
     """``source`` is what compiled code reads, ``(draws, pos)``; call ``ready()`` before each
     choice (or ``ready(n)`` before ``n`` of them) and ``generator()`` for any other use."""
 
-    def __init__(self, rng: np.random.Generator, block: int = BLOCK):
+    def __init__(self, rng: np.random.Generator, block: int = BLOCK) -> None:
         if block < STEP_DRAWS:
             raise ValueError(f'block {block}: a choice may draw {STEP_DRAWS} numbers')
         self._rng = rng

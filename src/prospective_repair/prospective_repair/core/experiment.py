@@ -9,6 +9,7 @@ in ``methods``, which this module follows without asking which method it runs.
 from __future__ import annotations
 
 import multiprocessing as mp
+from multiprocessing.queues import SimpleQueue
 import os
 import sys
 import time
@@ -54,7 +55,7 @@ class ExperimentResult:
 _progress_queue = None
 
 
-def _init_worker(queue) -> None:
+def _init_worker(queue: SimpleQueue) -> None:
     global _progress_queue
     _progress_queue = queue
 
@@ -70,7 +71,7 @@ def _run_trial(args: tuple) -> tuple[int, dict]:
 class Progress:
     """A one-line progress bar on stderr: trials done and episodes done."""
 
-    def __init__(self, trials: int, episodes: int, label: str, enabled: bool = True):
+    def __init__(self, trials: int, episodes: int, label: str, enabled: bool = True) -> None:
         self.trials, self.total = trials, trials * episodes
         self.label, self.enabled = label, enabled
         self.done_trials = self.done_episodes = 0

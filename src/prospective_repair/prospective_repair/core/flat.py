@@ -18,7 +18,7 @@ from .gridmap import GridMap
 from .kernel import KernelWorld, run_episodes
 from .qlearning import QLearner, init_q
 from .seeding import TrialStreams, random_door_masks
-from .world import GridWorld, draw_indicators, pack_bits
+from .world import GridWorld, Percept, draw_indicators, pack_bits
 
 FLAT_ENCODING = {'flat-paper': 'indicators', 'flat-full': 'doors'}
 CHUNK_EPISODES = 500
@@ -75,12 +75,12 @@ def run_flat_reference(method: str, gmap: GridMap, cfg: LearningConfig, seed: in
     if method == 'flat-paper':
         stride = 1 << n_ind
 
-        def state(p):
+        def state(p: Percept) -> int:
             return gmap.cell(p.x, p.y) * stride + pack_bits(p.indicators)
     else:
         stride = 1 << gmap.n_doors
 
-        def state(p):
+        def state(p: Percept) -> int:
             return gmap.cell(p.x, p.y) * stride + world.hidden_state().closed_mask
     agent = QLearner(gmap.n_cells * stride, cfg.q_learning, streams.agent)
     masks = random_door_masks(streams.doors, episodes, gmap.n_doors)

@@ -12,6 +12,7 @@ index is ``y * width + x``; the fast kernels work on flat indices and lookup tab
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -209,7 +210,7 @@ def _reachable(gmap: GridMap, src: int, dst: int) -> bool:
     return False
 
 
-def door_mask(door_labels: tuple[str, ...], doors) -> int:
+def door_mask(door_labels: tuple[str, ...], doors: Iterable[int | str]) -> int:
     """The mask (bit k: door index k) of ``doors``, given by their digits (ints or strings).
     ValueError names an unknown door or one listed twice."""
     mask = 0

@@ -8,6 +8,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use('Agg')
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -15,13 +17,13 @@ from .measures import band95  # noqa: E402
 from .results import atomic_write  # noqa: E402
 
 
-def _save(fig, png: Path) -> None:
+def _save(fig: Figure, png: Path) -> None:
     fig.tight_layout()
     atomic_write(Path(png), lambda p: fig.savefig(p, dpi=110, format='png'))
     plt.close(fig)
 
 
-def plot_curve(ax, reward: np.ndarray, label: str, color: str | None = None) -> None:
+def plot_curve(ax: Axes, reward: np.ndarray, label: str, color: str | None = None) -> None:
     """Mean reward per episode over trials with its 95% band (trials on axis 0)."""
     mean, half = band95(np.asarray(reward, dtype=np.float64))
     x = np.arange(1, len(mean) + 1)

@@ -9,6 +9,8 @@ exact (tested against the Python step), and their traces are handed to the learn
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -43,7 +45,7 @@ def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int, button
 class FastAcquire:
     """Episodes of the first context in the compiled kernel, on the learner's own pi and rng."""
 
-    def __init__(self, gmap: GridMap, indicators: np.ndarray, cfg: LearningConfig):
+    def __init__(self, gmap: GridMap, indicators: np.ndarray, cfg: LearningConfig) -> None:
         self.kw = KernelWorld.build(gmap, indicators, 'xy')
         self.ind_table = obs_table(gmap, indicators, 'indicators')[0]
         self.cfg = cfg
@@ -140,7 +142,22 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
     return result
 
 
-def summarize_details(exp, result) -> dict:
+class RunSpec(Protocol):
+    """What ``summarize_details`` reads of an ``experiment.Experiment`` (not imported: the
+    dependencies run experiment -> methods -> prospective)."""
+
+    episodes: int
+    extra: dict
+
+
+class RunResult(Protocol):
+    """What ``summarize_details`` and ``write_details`` read of an ``ExperimentResult``."""
+
+    experiment: RunSpec
+    trials: list[dict]
+
+
+def summarize_details(exp: RunSpec, result: RunResult) -> dict:
     """The prospective entries of summary.json: stages, dips, contingencies, convergence."""
     stages = [s.name for s in exp.extra['curriculum'].stages]
     per_stage = []
@@ -202,7 +219,7 @@ def find_dips(reward: np.ndarray, stage_starts: list[list[int]], stages: list[st
             for i, d in sorted(depths.items()) if len(d) >= n / 2]
 
 
-def write_details(result, out) -> None:
+def write_details(result: RunResult, out: Path) -> None:
     """Beside curves.npz: ``repairs.json`` (every trial's decisions and events) and
     ``schema_trial0.npz`` (trial 0's pi, each pi_g and its indicator layout) for the figures."""
     trials = []

@@ -12,10 +12,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use('Agg')
+from matplotlib.axes import Axes  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .gridmap import ACTION_DELTAS, BUTTON_CHARS, DOOR_CHARS, load_map  # noqa: E402
+from .gridmap import ACTION_DELTAS, BUTTON_CHARS, DOOR_CHARS, GridMap, load_map  # noqa: E402
 from .plots import _save, learning_curve  # noqa: E402
 
 
@@ -41,7 +42,7 @@ def figure4(out: Path, png: Path) -> None:
                    stage_starts=marks)
 
 
-def _draw_map(ax, gmap) -> None:
+def _draw_map(ax: Axes, gmap: GridMap) -> None:
     img = np.ones((gmap.height, gmap.width, 3))
     for y, row in enumerate(gmap.rows):
         for x, ch in enumerate(row):
@@ -60,7 +61,8 @@ def _draw_map(ax, gmap) -> None:
     ax.set_yticks([])
 
 
-def greedy_path(gmap, q: np.ndarray, start: int, goal: int, limit: int = 500) -> list[int]:
+def greedy_path(gmap: GridMap, q: np.ndarray, start: int, goal: int,
+                limit: int = 500) -> list[int]:
     """pi's greedy route with every door open (ties: lowest action), for drawing only."""
     path, cell, seen = [start], start, {start}
     for _ in range(limit):

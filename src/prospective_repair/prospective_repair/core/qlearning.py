@@ -63,7 +63,7 @@ def q_raise(q: np.ndarray, s: int, a: int, r: float, s2: int, terminal: bool,
 class QLearner:
     """A Q-table and its exploration stream; ``act`` then ``learn`` once per step."""
 
-    def __init__(self, n_states: int, cfg: QConfig, rng: np.random.Generator):
+    def __init__(self, n_states: int, cfg: QConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
         self.q = init_q(n_states, cfg, rng)

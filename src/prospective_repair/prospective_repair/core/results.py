@@ -65,7 +65,7 @@ def write_text(path: PathLike, text: str) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text, encoding='utf-8'))
 
 
-def write_json(path: PathLike, data, allow_nan: bool = False) -> Path:
+def write_json(path: PathLike, data: object, allow_nan: bool = False) -> Path:
     """``data`` as indented JSON, atomically. NaN is refused by default: it is not JSON, and
     a reader in another language would fail on it."""
     return write_text(path, json.dumps(data, indent=1, allow_nan=allow_nan) + '\n')

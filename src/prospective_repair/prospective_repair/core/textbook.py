@@ -22,7 +22,7 @@ class TextbookGridEnv:
     or ``'doors'`` (the cell and every door bit, the ``flat-full`` state)."""
 
     def __init__(self, gmap: GridMap, world: WorldConfig, encoding: str = 'doors',
-                 buttons_live: bool = True):
+                 buttons_live: bool = True) -> None:
         if encoding not in ('xy', 'doors'):
             raise ValueError(f'textbook encoding must be xy or doors, not {encoding!r}')
         self.grid = [list(row) for row in gmap.rows]
@@ -82,7 +82,7 @@ class TextbookGridEnv:
 class TextbookQLearner:
     """Epsilon-greedy tabular Q-learning on a numpy table."""
 
-    def __init__(self, n_states: int, cfg: QConfig, rng: np.random.Generator):
+    def __init__(self, n_states: int, cfg: QConfig, rng: np.random.Generator) -> None:
         self.q = cfg.q_init_scale * rng.random((n_states, N_ACTIONS))
         self.alpha, self.gamma, self.epsilon = cfg.alpha, cfg.gamma, cfg.epsilon
         self.rng = rng

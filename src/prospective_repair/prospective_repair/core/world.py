@@ -88,7 +88,7 @@ _BITS_CACHE_MAX = 100_000  # (cell, door mask) -> indicator bits entries kept by
 class GridWorld:
     """One trial's world. ``reset`` starts an episode with a door configuration; ``step`` moves."""
 
-    def __init__(self, gmap: GridMap, indicator_doors: np.ndarray, cfg: WorldConfig):
+    def __init__(self, gmap: GridMap, indicator_doors: np.ndarray, cfg: WorldConfig) -> None:
         self.map = gmap
         self.indicator_doors = indicator_doors
         self.cfg = cfg

@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from itertools import combinations
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -61,7 +62,7 @@ class GenerationError(ValueError):
     """No candidate world passed the checks within ``tries``; the message names the parameters."""
 
 
-def _doc(default, doc: str):
+def _doc(default: object, doc: str) -> Any:
     return field(default=default, metadata={'doc': doc})
 
 

@@ -68,7 +68,7 @@ class GridWorldEnv(gymnasium.Env):
 
     def __init__(self, map: str | Path | GridMap | None = None,  # noqa: A002 - make()'s name
                  learning_config: str | Path | None = None, step_cap: int | None = None,
-                 trial: int = 0, render_mode: str | None = None):
+                 trial: int = 0, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata['render_modes']:
             raise ValueError(f'render_mode {render_mode!r} is not one of '
                              f'{", ".join(self.metadata["render_modes"])} (or None)')
@@ -124,7 +124,7 @@ class GridWorldEnv(gymnasium.Env):
         self._percept = self.world.reset(closed, live)
         return self._observation(self._percept), self._info(self._percept)
 
-    def step(self, action) -> tuple[dict, float, bool, bool, dict]:
+    def step(self, action: int | np.integer) -> tuple[dict, float, bool, bool, dict]:
         if self.world is None:
             raise RuntimeError('step() before reset(): call reset() first')
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)) \
@@ -137,7 +137,7 @@ class GridWorldEnv(gymnasium.Env):
         return (self._observation(p), float(p.reward), bool(p.reached_goal), bool(truncated),
                 self._info(p))
 
-    def render(self):
+    def render(self) -> str | np.ndarray | None:
         if self.render_mode is None:
             gymnasium.logger.warn('render() without a render_mode: make the environment with '
                                   "render_mode='ansi' or 'rgb_array'")
