@@ -1,6 +1,7 @@
-"""``prospective-analyze ... | head`` and the other command lines: when the reader of stdout
-goes away, each stops quietly with exit code 141 (128 + SIGPIPE) instead of a traceback or
-"cannot write None: Broken pipe"; a BrokenPipeError that is not stdout's is still raised."""
+"""``cli/__init__.py``'s ``quiet_on_closed_stdout`` on ``prospective-analyze ... | head`` and the
+other command lines: when the reader of stdout goes away, each stops quietly with exit code 141
+(128 + SIGPIPE) instead of a traceback or "cannot write None: Broken pipe"; a BrokenPipeError
+that is not stdout's is still raised."""
 
 from __future__ import annotations
 
