@@ -33,16 +33,17 @@ def results_table(runs: dict[str, Path]) -> str:
         g, e = s['final_evaluation']['greedy'], s['final_evaluation']['epsilon']
         cv = s['convergence']
 
-        def f(v, fmt):
+        def f(v: float | None, fmt: str) -> str:
             return 'n/a' if v is None else format(v, fmt)
 
-        def never(v, fmt=','):
+        def never(v: float | None, fmt: str = ',') -> str:
             return 'never' if v is None else format(v, fmt)
         ep = cv['episodes']
         lines.append(
             f"| {method} | {s['trials']} | {s['episodes']} | {never(ep['median'])} "
-            f"({never(ep['q25'])}-{never(ep['q75'])}) | {never(cv['agent_steps']['median'], '.3g')}"
-            f" | {cv['converged_trials']}/{cv['trials']} | {s['episodes_to_convergence']} | "
+            f"({never(ep['q25'])}-{never(ep['q75'])}) | "
+            f"{never(cv['agent_steps']['median'], '.3g')} | "
+            f"{cv['converged_trials']}/{cv['trials']} | {s['episodes_to_convergence']} | "
             f"{s['final_mean_reward']:.3f} | {f(g['success_rate'], '.3f')} | "
             f"{f(g['mean_steps_over_optimum'], '.3f')} | {f(e['success_rate'], '.3f')} | "
             f"{f(e['mean_steps_over_optimum'], '.3f')} | {s['agent_steps']:.3g} | "
