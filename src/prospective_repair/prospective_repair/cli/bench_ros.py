@@ -415,7 +415,8 @@ def measure_sim_learner(args: argparse.Namespace, cpu: int | None, profile: str 
         'learner_main_thread': lrn.get('main_thread_cpu_us_per_observation_after_warmup')}
 
 
-def measure_later_stage(args, cpu: int | None, profile: str | None, compiled: bool = True):
+def measure_later_stage(args: argparse.Namespace, cpu: int | None, profile: str | None,
+                        compiled: bool = True) -> tuple[float | None, dict | None]:
     """Agent steps per second and the CPU split in the last stage, or (None, None)."""
     res = later_stage(WARMUP + args.steps, args.timeout, args.map, cpu, profile, compiled)
     if res is None:
@@ -544,8 +545,9 @@ def main(argv: list[str] | None = None) -> int:
         'notes': 'pingpong: pre-serialized bytes both ways, as the nodes publish (the fastest '
                  'way found); sim_learner: the paper map, all doors open, the learner acquiring '
                  'pi, no teacher, the compiled lanes on (but in pinned_python_steps); '
-                 'later_stage: the three nodes in the curriculum\'s last stage, the learner '
-                 'resumed with its contingencies; each ratio is against the ping-pong of the same configuration (ratio_to_pingpong: '
+                 "later_stage: the three nodes in the curriculum's last stage, the learner "
+                 'resumed with its contingencies; each ratio is against the ping-pong of the '
+                 'same configuration (ratio_to_pingpong: '
                  'of the medians; ratio_of_best_repeats: of the fastest repeats, less moved by '
                  'other load on a shared machine); '
                  'cpu_us_per_step: CPU time per round trip (one agent step) of each '

@@ -32,9 +32,13 @@ W_CELL, W_MASK, W_LIVE, W_STEP = range(4)
 
 
 @numba.njit(cache=True, nogil=True)
-def run_plain(move, door_of, button_of, ind_doors, goal, step_cap, step_reward, ret, wst,
-              watch_cell, watch_bit, q, path, features, reject, armed, fire, zones, seen, start,
-              ist, fst, cells, prev, rewards, visits, src):  # pragma: no cover - compiled
+def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
+              ind_doors: np.ndarray, goal: int, step_cap: int, step_reward: float, ret: float,
+              wst: np.ndarray, watch_cell: int, watch_bit: int, q: np.ndarray, path: np.ndarray,
+              features: np.ndarray, reject: np.ndarray, armed: np.ndarray, fire: np.ndarray,
+              zones: np.ndarray, seen: np.ndarray, start: np.ndarray, ist: np.ndarray,
+              fst: np.ndarray, cells: np.ndarray, prev: np.ndarray, rewards: np.ndarray,
+              visits: np.ndarray, src: tuple) -> float:  # pragma: no cover - compiled
     """World steps and the learner's plain steps (``executor.plain_step``) until one is
     declined (or the random block runs low); returns ``ret`` plus their rewards, added one by
     one. The world's state is ``wst`` (W_* slots); the learner sees only the percepts."""
@@ -62,7 +66,7 @@ class Executor:
     as it can, from the decision the learner last returned, and returns the decision to act on
     next and the rewards' sum; the step after that is the learner's Python step."""
 
-    def __init__(self, world: GridWorld):
+    def __init__(self, world: GridWorld) -> None:
         gmap = world.map
         self.world = world
         self.move = np.ascontiguousarray(gmap.move, dtype=np.int64).ravel()
