@@ -20,7 +20,6 @@ percepts only.
 from __future__ import annotations
 
 import numba
-import numpy as np
 
 from .repair import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
                      I_ARMED_REPAIR, I_CHECK_BUDGET, I_HELD_REJECT, I_HELD_REJECTING,
