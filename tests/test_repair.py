@@ -1,4 +1,4 @@
-"""Prospective repair (Algorithm 1, ``core/repair.py``) step by step on small maps: the classifier
+"""Prospective repair (Algorithm 1, ``core/repair/``) step by step on small maps: the classifier
 g on a synthetic data set D, a contingency's arming, zone and firing on hand-fed percepts, a
 compensatory policy reaching its button, contingencies composing and nesting, and the learner
 seeing percepts only."""
@@ -731,30 +731,37 @@ def test_nested_door_with_the_derived_curriculum(cfg, seed):
 
 # --- the learner sees percepts only (SPEC section 2) --------------------------------------------
 
-REPAIR_SOURCE = Path(repair.__file__)
+# The learner is the package core/repair/: every module of it is held to the same rules.
+REPAIR_SOURCES = sorted(Path(repair.__file__).parent.glob('*.py'))
 HIDDEN_NAMES = {'GridWorld', 'HiddenState', 'hidden_state', 'GridMap', 'door_of', 'button_of',
                 'door_cells', 'button_cells', 'closed_mask', 'indicator_doors', 'read_indicator',
                 'optimal_steps'}
 
 
 def test_repair_module_imports_only_percepts_from_the_world():
-    tree = ast.parse(REPAIR_SOURCE.read_text(encoding='utf-8'))
-    local = {}
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            for alias in node.names:
-                assert 'prospective_repair' not in alias.name, alias.name
-                assert alias.name != 'rclpy'
-        elif isinstance(node, ast.ImportFrom):
-            module = node.module or ''
-            assert not module.startswith('prospective_repair'), 'use relative imports'
-            if node.level:
-                local.setdefault(module, set()).update(a.name for a in node.names)
+    own = {path.stem for path in REPAIR_SOURCES}
+    assert {'__init__', 'learner', 'hybrid', 'classifier'} <= own
+    local = {}  # core module -> names the package imports from it
+    for path in REPAIR_SOURCES:
+        tree = ast.parse(path.read_text(encoding='utf-8'))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    assert 'prospective_repair' not in alias.name, (path.name, alias.name)
+                    assert alias.name != 'rclpy'
+            elif isinstance(node, ast.ImportFrom):
+                module = node.module or ''
+                assert not module.startswith('prospective_repair'), 'use relative imports'
+                if node.level == 1:
+                    assert module in own, (path.name, module)  # a module of the package
+                elif node.level:
+                    assert node.level == 2, (path.name, module)
+                    local.setdefault(module, set()).update(a.name for a in node.names)
+        used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+        used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+        assert not used & HIDDEN_NAMES, path.name
     assert local['world'] == {'Percept', 'Watch'}
     assert set(local) <= {'config', 'draws', 'qlearning', 'rules', 'world'}
-    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
-    used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
-    assert not used & HIDDEN_NAMES
 
 
 def reachable_objects(root, limit=200_000):

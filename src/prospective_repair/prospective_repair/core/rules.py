@@ -2,7 +2,7 @@
 backup, and the indicator bits a cell shows.
 
 Every caller uses these functions: the flat kernel (``kernel.py``), the schema executor
-(``executor.py``), ``world.GridWorld.step``, the learner's Python steps (``repair.py``) and the
+(``executor.py``), ``world.GridWorld.step``, the learner's Python steps (``repair/``) and the
 nodes' compiled lanes. Inside compiled code they are inlined; from Python each is one call.
 
 Random numbers come from a *source*: a ``numpy.random.Generator`` (batch loops, one call per

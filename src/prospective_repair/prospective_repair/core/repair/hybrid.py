@@ -1,0 +1,407 @@
+"""The hybrid policy pi': executing the schema's tree, one percept at a time.
+
+During an episode the running policies form a stack of frames (``_Frame``): pi at the bottom,
+the policy that acts on top. Each step pi' arms every contingency whose feature it reads at the
+rejecting value (and disarms it on an accepting one), fires an armed contingency in its zone on
+top of the stack (``_maybe_fire``), and lets the policy on top choose (``_decide``). A pi_g whose
+percept is restored (R' paid) retraces its way to where its parent knows its way and hands
+control back (``_restored``, ``_returned``); pi then keeps that indicator in view and fires the
+contingency again if it is lost (SPEC P9).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..rules import choose_py, NAN_ROW, replay_py
+from ..world import Percept, Watch
+from .schema import EpisodeTrace, EXECUTE, PI
+
+if TYPE_CHECKING:
+    from .classifier import Candidate
+    from .schema import Contingency, Policy
+
+
+@dataclass(slots=True)
+class Decision:
+    """What the learner sends the world: an action and, while a contingency runs, the indicator
+    it keeps in view. (Built once per step: not frozen, which costs about 1 us more.)"""
+
+    action: int
+    watch: Watch | None = None
+
+
+@dataclass
+class _Frame:
+    """One activation of a policy in the current episode (the stack of the hybrid policy)."""
+
+    contingency: Contingency | None  # None: pi
+    watch: Watch | None
+    start: int  # episode step at which it took control
+    segment: int = 0  # own steps since it took control or a child handed it back
+    own: int = 0  # own steps in all
+    after: Contingency | None = None  # the child whose restore began the current segment
+    interrupted: bool = False  # a child ran during this activation
+    failed: bool = False
+    greedy_failure: bool = False  # it ran over its budget while pi' ran greedily (a check)
+    candidate: Candidate | None = None
+    explored: bool = False  # (pi_g in a repair) it acted epsilon-greedily in this activation
+    phase: int = 0  # pi_g: 0 on its way to restore its percept, 1 on its way back
+    route: list[int] = field(default_factory=list)  # phase 1: the cells still to retrace
+    monitor: tuple[Contingency, Watch] | None = None  # pi: the last restored child, kept in view
+    path: list[tuple[int, int]] = field(default_factory=list)
+    cells: list[int] = field(default_factory=list)  # pi_g: the cells of its way there
+    transitions: list[tuple[int, int, float, int]] = field(default_factory=list)
+    first_step: dict[int, int] = field(default_factory=dict)
+    first_bits: dict[int, int] = field(default_factory=dict)
+    mirrored: int = 0  # first visits copied into the episode's ``seen`` row (plain_run)
+
+    @property
+    def key(self) -> int:
+        return PI if self.contingency is None else self.contingency.index
+
+
+@dataclass
+class _EpisodeState:
+    s: int = -1
+    a: int = -1
+    stack: list[_Frame] = field(default_factory=list)  # pi at the bottom, the acting one on top
+    armed: dict[int, Watch] = field(default_factory=dict)  # contingency index -> arming watch
+    fired: bool = False
+    fired_repair: bool = False  # the contingency being learned took over in this episode
+    armed_repair: bool = False  # ... or at least its percept rejected
+    fire_step: int = -1  # where it took over, counted from its parent's start
+    measured: bool = False
+    designated: int = 0
+    probe: bool = False  # first context: pi runs greedily without learning (P7)
+    check: bool = False  # later: pi' runs greedily until an activation fails (a check)
+    check_over: bool = False
+    held_back: Contingency | None = None  # the contingency this check tests by holding back
+    held_watch: Watch | None = None  # its percept, kept in view while pi acts
+    held_rejecting: bool = False  # ... and still rejecting, always in view, since held back
+    fired_set: set[int] = field(default_factory=set)  # contingencies that fired
+    # plain_run: row i mirrors stack[i]'s first visits while ``owners[i]`` is that frame
+    seen: np.ndarray | None = None
+    owners: list = field(default_factory=list)
+
+    @property
+    def first_step(self) -> dict[int, int]:
+        """The episode's first visits (pi's activation is the episode): cell -> step."""
+        return self.stack[0].first_step
+
+    @property
+    def first_bits(self) -> dict[int, int]:
+        return self.stack[0].first_bits
+
+
+class HybridPolicy:
+    """pi' as part of the learner (``learner.ProspectiveLearner``): the stack of the episode
+    under way (``_ep``), which policy acts, arming, firing and handing back. Judging a finished
+    activation (``_judge``, step 3) and the repair in progress (``_repair``, steps 5-8) are the
+    learner's."""
+
+    # -- pi': which policy acts -------------------------------------------------------------------
+    def _decide(self, p: Percept) -> Decision:
+        ep = self._ep
+        cell = p.y * self.width + p.x
+        self._arm(p, cell)
+        self._maybe_fire(p, cell)
+        top = ep.stack[-1]
+        while top.phase == 1 and not _adjacent(cell, top.route[0], self.width):
+            self._returned(p)  # a child moved it off its way back: hand over here
+            top = ep.stack[-1]
+        c = top.contingency
+        if top.phase == 1:
+            a = _move_towards(cell, top.route[0], self.width)
+        else:
+            q = self.pi if c is None else c.q
+            draws = self._draws
+            draws.ready()
+            a = choose_py(q, cell, self._epsilon(top), *draws.source)
+            if a == NAN_ROW:
+                raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
+        ep.s, ep.a = cell, a
+        if c is not None:
+            ep.held_rejecting = False  # the held-back percept is out of view: no verdict
+            return Decision(a, top.watch)
+        if ep.held_back is not None:
+            return Decision(a, ep.held_watch)  # keep the held-back percept in view
+        return Decision(a, None if top.monitor is None else top.monitor[1])
+
+    def _epsilon(self, frame: _Frame) -> float:
+        return self._exploration(frame)[0]
+
+    def _exploration(self, frame: _Frame) -> tuple[float, float]:
+        """Exploration of the acting policy, and its own steps up to which that holds. During a
+        repair the failing policy runs greedily up to the trigger, and pi_g greedily once a
+        restore is known (falling back to exploring when a run gets long), so that a
+        candidate's cost is what the greedy hybrid policy will pay there (P2); everything else
+        explores as usual."""
+        ep = self._ep
+        if ep.probe or (ep.check and not ep.check_over):
+            return 0.0, math.inf
+        rs = self._repair
+        if rs is not None:
+            if frame.key == rs.parent and not ep.fired_repair and not rs.explore_parent:
+                return 0.0, math.inf
+            if frame.contingency is rs.contingency:
+                if rs.measuring and not frame.explored and frame.own <= rs.limit:
+                    return 0.0, rs.limit
+                frame.explored = True
+        return self.epsilon, math.inf
+
+    # -- arming and firing ------------------------------------------------------------------------
+    def _arm(self, p: Percept, cell: int) -> None:
+        """Arm every contingency that reads a feature of its at the rejecting value here; disarm
+        it on an accepting reading."""
+        ep = self._ep
+        armed = ep.armed
+        for c in self._all_contingencies():
+            bit = c.features.get(cell)
+            if bit is not None:
+                if p.indicators[bit] == c.reject_value:
+                    armed[c.index] = Watch(p.x, p.y, bit)
+                else:
+                    armed.pop(c.index, None)
+        rs = self._repair
+        if rs is not None and rs.contingency.index in armed:
+            ep.armed_repair = True
+
+    def _maybe_fire(self, p: Percept, cell: int) -> None:
+        """Fire a contingency when it is armed in its zone (P9): first one of the policy in
+        control, then an older one of a policy it serves (a compensatory path that crosses a
+        door pi already has a contingency for reuses it); either may then fire on top of it."""
+        ep = self._ep
+        while True:
+            top = ep.stack[-1]
+            mon = top.monitor
+            if (mon is not None and ep.held_back is None
+                    and p.watched == mon[0].reject_value):
+                # The percept it restored was lost again (a step back onto the button, P9).
+                top.monitor = None
+                self._push(mon[0], mon[1], p, cell)
+                continue
+            fire = None
+            for c in self._fireable(ep.stack):
+                if c.index in ep.armed and cell in self._zone(c) and not self._hold_back(c):
+                    fire = c
+                    break
+            if fire is None:
+                return
+            self._push(fire, ep.armed[fire.index], p, cell)
+
+    def _hold_back(self, c: Contingency) -> bool:
+        """In a check, hold back a contingency that is still on trial where it would fire (once
+        per episode, one contingency): does its policy reach its goal without it?"""
+        ep = self._ep
+        if ep.held_back is not None:
+            return ep.held_back is c
+        if (ep.check and not ep.check_over and self.learning and self.mode == EXECUTE
+                and c.last_check_ok and c.needed == 0 and len(ep.stack) == 1
+                and c.not_needed < self.rc.ablation_tests and c.index not in ep.fired_set):
+            ep.held_back = c
+            ep.held_watch = ep.armed[c.index]
+            ep.held_rejecting = True
+            return True
+        return False
+
+    def _fireable(self, stack: list[_Frame]) -> list[Contingency]:
+        """The contingencies that may take over from the top of ``stack``: its policy's own,
+        then, from the policy below it down to pi, theirs that were learned before the one on
+        top (its pi_g was learned with their percepts accepting, so their doors may lie on its
+        way). None that is running already."""
+        top = stack[-1]
+        running = {f.key for f in stack}
+        out = [c for c in self._children(top.key) if c.index not in running]
+        if top.contingency is not None:
+            below = top.contingency.index
+            for frame in reversed(stack[:-1]):
+                out += [c for c in self._children(frame.key)
+                        if c.index not in running and c.index < below]
+        return out
+
+    def _push(self, c: Contingency, watch: Watch, p: Percept, cell: int) -> None:
+        ep = self._ep
+        parent = ep.stack[-1]
+        frame = _Frame(c, watch, p.step)
+        frame.cells.append(cell)
+        frame.first_step[cell] = 0
+        frame.first_bits[cell] = parent.first_bits.get(cell, 0)
+        rs = self._repair
+        if rs is not None and c is rs.contingency and not ep.fired_repair:
+            # The first firing measures the designated candidate; a re-fire (the monitor's, at
+            # the button) is part of the same run, not another measure.
+            frame.candidate = rs.candidates[ep.designated]
+            ep.fired_repair = True
+            ep.fire_step = p.step - parent.start
+            if self.learning:
+                rs.greedy_path(parent.first_step)
+        self._end_segment(parent, goal=False)
+        c.activations += 1
+        parent.monitor = None
+        parent.interrupted = True
+        ep.stack.append(frame)
+        ep.fired = True
+        ep.fired_set.add(c.index)
+
+    def _end_segment(self, frame: _Frame, goal: bool) -> None:
+        """A segment of an activation ends: it reached its goal or handed control to a child.
+        A return from a child's restore all the way to the goal is that child's return cost."""
+        if goal and frame.after is not None and not frame.failed and self.judging:
+            frame.after.returns.append(frame.segment)
+        frame.segment = 0
+        frame.after = None
+
+    def _handlers(self, key: int) -> list[Contingency]:
+        """The contingencies that may fire while policy ``key`` is in control (``_fireable``
+        with every ancestor of it running)."""
+        chain = [key]
+        while chain[-1] != PI:
+            chain.append(self.contingencies[chain[-1]].parent)
+        live = [c for c in self.contingencies if not c.retired]
+        out = [c for c in live if c.parent == key]
+        if key != PI:
+            out += [c for c in live if c.parent in chain[1:] and c.index < key]
+        return out
+
+    def _all_contingencies(self) -> list[Contingency]:
+        live = [c for c in self.contingencies if not c.retired]
+        if self._repair is not None:
+            live.append(self._repair.contingency)
+        return live
+
+    def _children(self, key: int) -> list[Contingency]:
+        return [c for c in self._all_contingencies() if c.parent == key]
+
+    def _zone(self, c: Contingency) -> frozenset[int]:
+        if self._repair is not None and c is self._repair.contingency:
+            return self._repair.zones[self._ep.designated]
+        return c.zone
+
+    def _policy(self, frame: _Frame) -> Policy:
+        return self.root if frame.contingency is None else frame.contingency.policy
+
+    # -- a restore (R' paid), and handing back ----------------------------------------------------
+    def _restored(self, p: Percept, cell: int) -> None:
+        """The watched percept of the acting contingency is restored: R' was paid. Replay the
+        way there backwards so the value of restoring reaches its start; then pi_g heads back
+        to where its parent knows its way (its second half), unless it is there already."""
+        ep = self._ep
+        frame = ep.stack[-1]
+        c = frame.contingency
+        self._replay(c, c.q, frame.transitions)
+        frame.transitions = []
+        rs = self._repair
+        if frame.candidate is not None and not ep.measured and self.learning:
+            cand = frame.candidate
+            cand.last_path = frame.path
+            if rs.restored_at(p.x, p.y, cand):
+                if rs.measuring and not frame.explored:
+                    cand.restore_steps.append(p.step - ep.stack[-2].start)
+                    cand.fire_steps.append(ep.fire_step)
+            else:
+                c.features.pop(cand.y * self.width + cand.x, None)
+            ep.measured = True
+        parent = self._policy(ep.stack[-2])
+        route = _retrace(frame.cells, parent.knows)
+        if parent.knows(cell) or not route:
+            self._returned(p)
+        else:
+            frame.phase, frame.route = 1, route
+
+    def _returned(self, p: Percept) -> None:
+        """pi_g is done (its percept restored, and where its parent knows its way): judge the
+        activation and hand control back to the policy it interrupted."""
+        ep = self._ep
+        frame = ep.stack.pop()
+        c = frame.contingency
+        parent = ep.stack[-1]
+        rs = self._repair
+        if frame.candidate is not None and self.learning:
+            frame.candidate.lengths.append(frame.own)  # there and back
+        if rs is not None and c is rs.contingency and self.learning:
+            rs.activations.append(self._trace(frame, True))
+        self._judge(frame, success=True)
+        ep.armed.pop(c.index, None)
+        parent.segment = 0  # the parent's clock starts again where it takes over
+        parent.after = c
+        if parent.contingency is None:
+            parent.monitor = (c, frame.watch)  # keep the restored indicator in view
+
+    def _replay(self, c: Contingency, q: np.ndarray,
+                transitions: list[tuple[int, int, float, int]]) -> None:
+        """Replay a successful sub-episode backwards ``replay_sweeps`` times at
+        ``replay_alpha``, so the value of reaching its end reaches its start."""
+        if self.learning and self.rc.replay_sweeps and transitions:
+            s, a, r, s2 = (np.array(column) for column in zip(*transitions))
+            replay_py(q, self._mask(c.policy.path), s, a, r.astype(np.float64), s2,
+                      self.rc.replay_sweeps, self.rc.replay_alpha, self.qc.gamma)
+
+    # -- what the running activations keep --------------------------------------------------------
+    def _record(self, p: Percept, cell: int) -> None:
+        """Note the cell's indicator bits on the first visit of every running activation."""
+        bits = -1
+        for frame in self._ep.stack:
+            if cell not in frame.first_step:
+                if bits < 0:
+                    bits = 0
+                    for i, b in enumerate(p.indicators):
+                        bits |= b << i
+                frame.first_step[cell] = p.step - frame.start
+                frame.first_bits[cell] = bits
+
+    def _trace(self, frame: _Frame, success: bool) -> EpisodeTrace:
+        ep = self._ep
+        greedy = frame.greedy_failure or (ep.check and not ep.check_over)
+        return EpisodeTrace(frame.own, success, frame.failed or not success, frame.first_step,
+                            frame.first_bits, greedy)
+
+    def _mask(self, cells: frozenset) -> np.ndarray:
+        """uint8[cell], 1 in ``cells`` (cached while that set lives)."""
+        hit = self._masks.get(id(cells))
+        if hit is not None and hit[0] is cells:
+            return hit[1]
+        mask = np.zeros(self.n_cells, dtype=np.uint8)
+        if cells:
+            mask[np.fromiter(cells, dtype=np.int64, count=len(cells))] = 1
+        if len(self._masks) > 256:
+            self._masks.clear()
+        self._masks[id(cells)] = (cells, mask)
+        return mask
+
+
+def _retrace(cells: list[int], known) -> list[int]:
+    """The way back along ``cells`` (a walk, last cell = here), loops cut out, as far as the
+    first cell for which ``known(cell)``: pi_g's second half retraces its way there."""
+    if not cells:
+        return []
+    here = cells[-1]
+    back: list[int] = []
+    seen: dict[int, int] = {here: -1}
+    for cell in reversed(cells[:-1]):
+        if cell == (back[-1] if back else here):
+            continue  # a bump: the robot stayed
+        if cell in seen:  # a loop: cut it
+            del back[seen[cell] + 1:]
+            seen = {here: -1, **{c: i for i, c in enumerate(back)}}
+            continue
+        seen[cell] = len(back)
+        back.append(cell)
+        if known(cell):
+            return back
+    return []
+
+
+def _adjacent(cell: int, other: int, width: int) -> bool:
+    d = abs(other - cell)
+    return d == width or (d == 1 and min(cell, other) % width != width - 1)
+
+
+def _move_towards(cell: int, nxt: int, width: int) -> int:
+    """The action from ``cell`` to the adjacent cell ``nxt``."""
+    d = nxt - cell
+    return 1 if d == width else 0 if d == -width else 3 if d == 1 else 2

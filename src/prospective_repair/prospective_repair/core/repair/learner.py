@@ -1,0 +1,446 @@
+"""The learner of Algorithm 1 (``ProspectiveLearner``), its steps in the paper's order.
+
+Steps 1-2 (``set_stage``, ``absorb``): pi is learned with Q-learning in the first context and
+frozen at the first change of context. Step 3 (``start_episode``, ``step``, ``_judge``,
+``_outcome``): the hybrid policy pi' (``hybrid.HybridPolicy``) is executed and every activation
+of every policy judged; a policy that fails repeatedly has its repair started at the episode's
+end. Steps 4-5 (``_start_repair``): its data set D (``classifier.DataSet``), the percept g
+(``classifier.find_percept``), the candidate triggers, and a new pi_g for the subgoal MDP whose
+reward R' is ``compensatory.subgoal_reward``. Steps 6-8 run inside the episodes that follow
+(``compensatory.TriggerSearch``). Step 9 (``_merge``): pi_g joins the schema
+(``merge.choose_trigger``, ``merge.merge_contingency``), and step 3 goes on.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict
+
+import numpy as np
+
+from ..config import LearningConfig
+from ..draws import DrawBlock
+from ..qlearning import init_q
+from ..rules import backup_py
+from ..world import Percept, Watch
+from .classifier import candidate_triggers, DataSet, find_percept
+from .compensatory import percept_restored, subgoal_reward, TriggerSearch
+from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy
+from .merge import choose_trigger, merge_contingency
+from .plain import PlainRuns
+from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy,
+                     REPAIR, RepairRecord)
+
+
+class ProspectiveLearner(HybridPolicy, PlainRuns):
+    """The robot of Algorithm 1. Call ``set_stage`` when the teacher changes the context, then per
+    episode ``start_episode(percept)`` and ``step(percept)`` until it returns None."""
+
+    # -- the learner's state ----------------------------------------------------------------------
+    def __init__(self, width: int, height: int, n_indicators: int, cfg: LearningConfig,
+                 rng: np.random.Generator):
+        self.width, self.height, self.n_indicators = width, height, n_indicators
+        self.cfg, self.qc, self.rc = cfg, cfg.q_learning, cfg.repair
+        self.rng = rng  # its per-step choices read self._draws, a block of the same stream
+        self.n_cells = width * height
+        self.root = Policy(init_q(self.n_cells, self.qc, rng), self.rc)  # pi
+        self.pi_frozen: np.ndarray | None = None
+        self.contingencies: list[Contingency] = []
+        self.repairs: list[RepairRecord] = []
+        self.events: list[dict] = []
+        self.mode = ACQUIRE
+        self.stage = 0
+        self.episode = -1
+        self.learning = True
+        self.acquired = False  # a greedy probe of pi reached the goal
+        self.epsilon = self.qc.epsilon
+        self._streak = 0
+        self._last_probe = -10**9
+        self._last_check = -10**9
+        self._repair: TriggerSearch | None = None  # steps 6-8 under way
+        self._pending: tuple[Policy, int] | None = None  # a repair to start when the episode ends
+        self._ep: _EpisodeState | None = None
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The learner's generator, where its draws so far leave it (``draws.DrawBlock``)."""
+        return self._draws.generator()
+
+    @rng.setter
+    def rng(self, rng: np.random.Generator) -> None:
+        self._draws = DrawBlock(rng)
+        self._masks: dict[int, tuple] = {}  # plain_run's cached arrays
+
+    @property
+    def pi(self) -> np.ndarray:
+        """The general policy pi's Q-table, (x, y) -> action values."""
+        return self.root.q
+
+    # -- steps 1-2: learn pi in the first context -----------------------------------------------
+    def set_stage(self, index: int) -> None:
+        """The teacher changed the context. Only the fact of a change is used: after the first
+        context, pi is frozen (step 2 is done) and the schema is executed (step 3)."""
+        self.stage = index
+        if index > 0 and self.mode == ACQUIRE:
+            self.mode = EXECUTE
+            self.pi_frozen = self.pi.copy()  # pi as step 2 left it (the paper's Figure 5)
+            self.root.path = common_path(self.root.snapshot)
+
+            base = self.root.baseline
+            mean = float(np.mean(base)) if base else None
+            # pi's budget stays what it cost in the context it was learned in: episodes made
+            # longer by doors pi knows nothing of must not raise it (P8, P11).
+            self.root.frozen_budget = math.inf if mean is None else self.rc.budget_for(mean)
+            self._event('general_policy_frozen', baseline_steps=mean)
+
+    def begin_episode(self) -> bool:
+        """Count a new episode; True if it is a greedy probe of pi (P7): in the first context,
+        once ``probe_after`` episodes in a row succeeded, every ``probe_every``-th episode runs
+        pi greedily without learning, to tell the teacher whether pi itself reaches the goal."""
+        self.episode += 1
+        probe = (self.mode == ACQUIRE and self.learning and not self.acquired
+                 and self._streak >= self.rc.probe_after
+                 and self.episode - self._last_probe >= self.rc.probe_every)
+        if probe:
+            self._last_probe = self.episode
+        return probe
+
+    def absorb(self, trace: EpisodeTrace, probe: bool = False) -> None:
+        """Bookkeeping at the end of a first-context episode (also used for the episodes the
+        fast kernel runs): the greedy probes (P7), and pi's successes for D and its budget."""
+        if self.mode != ACQUIRE:
+            raise RuntimeError('absorb() is for episodes of the first context')
+        if probe:
+            self._event('greedy_probe', success=trace.success, steps=trace.steps)
+            if trace.success:
+                self.acquired = True
+                self._event('general_policy_acquired', greedy_steps=trace.steps)
+        elif trace.success:
+            self._streak += 1
+            self.root.snapshot.append(trace)
+            self.root.baseline.append(trace.steps)
+            self.root.passed(trace)
+        else:
+            self._streak = 0
+
+    # -- step 3: execute pi' and judge its activations ------------------------------------------
+    def start_episode(self, p: Percept) -> Decision:
+        self._ep = ep = _EpisodeState(probe=self.begin_episode())
+        if (self.judging and self._repair is None
+                and self.episode - self._last_check >= self.rc.check_every):
+            ep.check = True  # pi' runs greedily: do exploration's successes hide a failure?
+            self._last_check = self.episode
+        ep.stack.append(_Frame(None, None, 0))
+        if self.mode == REPAIR:
+            ep.designated = self._repair.next_designated()
+        self._record(p, p.y * self.width + p.x)
+        return self._decide(p)
+
+    def step(self, p: Percept) -> Decision | None:
+        """Learn from the last transition, then decide; None once the episode has ended."""
+        ep = self._ep
+        cell = p.y * self.width + p.x
+        acting = ep.stack[-1]
+        acting.own += 1
+        acting.segment += 1
+        c = acting.contingency
+        for frame in ep.stack:
+            if frame.contingency is not None and frame.phase == 0:
+                frame.cells.append(cell)  # the way there, a nested child's steps included
+        if c is None and ep.held_back is not None and p.watched != ep.held_back.reject_value:
+            ep.held_rejecting = False  # its percept was restored without it: no verdict
+        if c is None:
+            # pi learns freely in the first context, and later where it has hardly been (the
+            # way back from a button, P3). On its own path it then only learns what raises its
+            # values: a door it knows nothing of may be shut, and must not lower them (P10).
+            if self.learning and not ep.probe:
+                self._backup(self.root, self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal)
+        elif acting.phase == 0:
+            restored = percept_restored(p, c)
+            r = subgoal_reward(p, restored, self.rc)  # R' (step 5)
+            if self.learning:
+                self._backup(c.policy, c.q, ep.s, ep.a, r, cell, restored or p.reached_goal)
+                acting.transitions.append((ep.s, ep.a, r, cell))
+            acting.path.append((p.x, p.y))
+            if restored:
+                self._restored(p, cell)
+        else:
+            if p.watched == c.reject_value:
+                acting.phase, acting.route = 0, []  # its button was pressed again (P9)
+            elif cell != acting.route[0]:
+                self._returned(p)  # blocked on the way back: hand over here
+            else:
+                acting.route.pop(0)
+                if not acting.route or self._policy(ep.stack[-2]).knows(cell):
+                    self._returned(p)  # back where its parent knows its way
+        self._record(p, cell)
+        if p.episode_end:
+            self._end_episode(p)
+            return None
+        top = ep.stack[-1]
+        held = self.learning and ep.held_back is not None
+        if not top.failed and (self.judging or held) and top.segment > self._budget(top):
+            top.failed = True
+            if ep.check and not ep.check_over:
+                top.greedy_failure = True
+                ep.check_over = True  # the check failed: explore again from here
+        return self._decide(p)
+
+    def _backup(self, policy: Policy, q: np.ndarray, s: int, a: int, r: float, s2: int,
+                terminal: bool, qc=None) -> None:
+        """A Q-learning backup of one of the schema's policies. While a policy is being
+        learned (pi in the first context, pi_g during its repair) it learns freely; once it is
+        part of the schema it learns freely only off its path: on it, a door it knows nothing of
+        may be shut and must not lower what it knows, so it keeps only what raises its values
+        (SPEC P10; elsewhere, say on the way back from a button, it learns as usual, P3)."""
+        qc = self.qc if qc is None else qc
+        backup_py(q, s, a, r, s2, terminal, qc.alpha, qc.gamma,
+                  bool(policy.path) and s in policy.path)
+
+    def _budget(self, frame: _Frame) -> float:
+        """Own steps the current segment of an activation may take: its policy's budget, or,
+        after a child restored its percept, what the returns from that child cost."""
+        if frame.after is None:
+            return self._policy(frame).budget()
+        if not frame.after.returns:
+            return math.inf
+        return self.rc.budget_for(float(np.mean(frame.after.returns)))
+
+    @property
+    def judging(self) -> bool:
+        """Activations are judged (step 3) while the schema is executed and learning is on (not
+        in a check that holds a contingency back: its failures are the test's)."""
+        return (self.mode == EXECUTE and self.learning
+                and (self._ep is None or self._ep.held_back is None))
+
+    def failure_budget(self) -> float:
+        """pi's own steps after which an episode counts as a failure (SPEC P8)."""
+        return self.root.budget()
+
+    # -- step 3: a finished activation judged; a policy that fails repeatedly -------------------
+    def _judge(self, frame: _Frame, success: bool) -> None:
+        """Record a finished activation of a policy (success: it reached its goal)."""
+        if success:
+            self._end_segment(frame, goal=True)
+        if not self.judging:
+            return
+        c = frame.contingency
+        if c is not None:
+            self._vote(c, frame.watch, success)
+        self._outcome(self._policy(frame), self._trace(frame, success),
+                      PI if c is None else c.index, baseline=not frame.interrupted)
+
+    def _vote(self, c: Contingency, watch: Watch, restored: bool) -> None:
+        """The feature that armed an activation restored it, or not; one that has armed
+        ``feature_strikes`` failed activations and never a restore shows another door."""
+        cell = watch.y * self.width + watch.x
+        votes = c.votes.setdefault(cell, [0, 0])
+        votes[0 if restored else 1] += 1
+        trigger = c.trigger[1] * self.width + c.trigger[0]
+        if (not restored and votes[0] == 0 and votes[1] >= self.rc.feature_strikes
+                and cell != trigger and cell in c.features):
+            del c.features[cell]
+            self._event('feature_dropped', contingency=c.index, x=watch.x, y=watch.y,
+                        bit=watch.bit)
+
+    def _outcome(self, policy: Policy, trace: EpisodeTrace, key: int,
+                 baseline: bool = True) -> None:
+        policy.outcomes.append(trace.failed)
+        if trace.greedy:
+            policy.checks.append(trace.failed)
+        if trace.success:
+            policy.passed(trace)
+        if not trace.failed:
+            policy.recent.append(trace)
+            if baseline and policy.frozen_budget is None:
+                policy.baseline.append(trace.steps)
+            return
+        policy.failures.append(trace)
+        policy.failure_episodes.append(self.episode)
+        del policy.failures[:-self.rc.failure_memory]
+        del policy.failure_episodes[:-self.rc.failure_memory]
+        budget = policy.budget()
+        self._event('failure', policy=key, steps=trace.steps,
+                    budget=budget if budget < math.inf else None, greedy=trace.greedy,
+                    recent_failures=int(sum(policy.outcomes)))
+        if key != PI:
+            self._event('contingency_failed', contingency=key, steps=trace.steps)
+        if policy.failing() and self._repair is None and self._pending is None:
+            # Again after every further failure until g is found; at the episode's end, so that
+            # a repair never starts in the middle of one.
+            self._pending = (policy, key)
+
+    def _end_episode(self, p: Percept) -> None:
+        self._close_episode(p)
+        if self._pending is not None:
+            policy, key = self._pending
+            self._pending = None
+            if self._repair is None:
+                self._start_repair(policy, key)
+
+    def _close_episode(self, p: Percept) -> None:
+        """The episode's end: during a repair it is one more episode of steps 6-8 (and may end
+        them with step 9); in the first context it is bookkeeping for pi; later, step 3 judges
+        every activation still running."""
+        ep = self._ep
+        if not self.learning:
+            return
+        if self._repair is not None:
+            rs = self._repair
+            for frame in ep.stack:  # an activation cut off by the episode's end
+                if frame.candidate is not None:
+                    frame.candidate.lengths.append(frame.own)
+                    ep.measured = True
+            rs.episode_done(ep.fired_repair, ep.armed_repair)  # steps 6-8: stay, widen, stop
+            if rs.done():
+                self._merge()  # step 9
+            return
+        if self.mode == ACQUIRE:
+            root = ep.stack[0]
+            self.absorb(EpisodeTrace(p.step, p.reached_goal, not p.reached_goal,
+                                     root.first_step, root.first_bits), probe=ep.probe)
+            return
+        if ep.check:
+            self._check_done(p)
+            if ep.held_back is not None:
+                return  # the test's episode: no verdicts on the policies
+        # At the goal pi succeeded (unless it ran over its budget on the way), and a
+        # contingency still running was not needed. Otherwise every activation still running
+        # was cut off: the one in control failed; one waiting under it failed only if it had
+        # run over its own budget before (else: no verdict).
+        top = ep.stack[-1]
+        for frame in ep.stack:
+            if p.reached_goal:
+                if frame.contingency is None:
+                    self._judge(frame, success=True)
+            elif frame is top or frame.failed:
+                frame.failed = True
+                self._judge(frame, success=False)
+
+    def _check_done(self, p: Percept) -> None:
+        """A check ended: it passed if the goal was reached with no activation over its budget.
+        A contingency held back in it was needed if the check failed."""
+        ep = self._ep
+        ok = p.reached_goal and not ep.check_over
+        c = ep.held_back
+        if c is not None:
+            # Not needed: the goal was reached greedily while its percept kept rejecting (its
+            # door stayed shut). If the percept was restored without it (pi pressed the button
+            # on its way) or went out of view, the test says nothing.
+            if ok and ep.held_rejecting:
+                c.not_needed += 1
+                if c.not_needed >= self.rc.ablation_tests:
+                    c.retired = True
+                    self._event('contingency_removed', contingency=c.index,
+                                tests=c.not_needed)
+            elif not ok:
+                c.needed += 1
+            return
+        for i in ep.fired_set:
+            if i < len(self.contingencies):
+                self.contingencies[i].last_check_ok = ok
+
+    # -- steps 4-5: the percept g that predicts the failure, and the subgoal MDP ----------------
+    def _start_repair(self, policy: Policy, key: int) -> None:
+        """Steps 4-5 for a policy that failed repeatedly: its data set D (its successes and
+        recent failures), the percept g and the candidate triggers, and a new pi_g for the
+        subgoal MDP; steps 6-8 then run in the episodes that follow (``TriggerSearch``)."""
+        record = RepairRecord(index=len(self.repairs), policy=key,
+                              failure_episodes=list(policy.failure_episodes),
+                              tree_episode=self.episode)
+        # Percepts a contingency of this policy already watches are handled: a repeated failure
+        # there is not theirs (a second contingency on them would never fire).
+        handled = {(cell, bit) for c in self._handlers(key) for cell, bit in c.features.items()}
+        handled |= policy.futile
+        d = DataSet.of([*policy.snapshot, *policy.recent], policy.failures, self.n_indicators,
+                       self.rc, exclude=handled)
+        g = find_percept(d, self.width, self.rc, self.rng)
+        greedy = [t for t in policy.failures if t.greedy]
+        if g is None and greedy:
+            # Exploration's successes may hide the cause (they recovered by chance): D of the
+            # greedy runs alone, against the context the policy was learned in.
+            d = DataSet.of([*policy.snapshot, *(t for t in policy.recent if t.greedy)], greedy,
+                           self.n_indicators, self.rc, exclude=handled)
+            g = find_percept(d, self.width, self.rc, self.rng)
+        if g is None:
+            if key != PI and greedy and policy.path:
+                # A compensatory policy failing greedily with no percept to blame has learned a
+                # wrong way (values it may only raise on its path): it learns freely again.
+                policy.path = frozenset()
+                self._event('policy_relearns', policy=key)
+            # Keep the failures: D grows until some percept separates it (step 3 goes on).
+            self._event('no_percept_found', policy=key, failures=len(policy.failures))
+            return
+        self.repairs.append(record)
+        policy.failures, policy.failure_episodes = [], []
+        policy.outcomes.clear()
+        policy.checks.clear()
+        record.tree, record.candidates = g, candidate_triggers(d, g, self.width, self.rc)
+        self._event('tree_learned', repair=record.index, policy=key, **asdict(record.tree),
+                    candidates=len(record.candidates))
+        # Step 5: the subgoal MDP has pi's states and actions and pays R' where g accepts again
+        # (``subgoal_reward``); pi_g, a new Q table on them, watches every candidate's percept.
+        features: dict[int, int] = {}
+        for c in record.candidates:
+            features.setdefault(c.y * self.width + c.x, c.bit)
+        pi_g = Contingency(index=len(self.contingencies), parent=key,
+                           reject_value=g.reject_value, features=features, zone=frozenset(),
+                           trigger=(g.x, g.y, g.bit),
+                           policy=Policy(init_q(self.n_cells, self.qc, self.rng), self.rc))
+        self._repair = TriggerSearch(record, pi_g, d.places(), self.width, self.rc,
+                                     good_enough=policy.budget(), parent=key)
+        record.schedule = self._repair.schedule
+        self.mode = REPAIR
+
+    # -- step 9: choose the trigger, merge pi_g into the failing policy -------------------------
+    def _merge(self) -> None:
+        """Keep the trigger whose measured path is shortest and merge pi_g as a contingency of
+        the policy that failed; without any restore, give the repair up. Back to step 3."""
+        rs = self._repair
+        record = rs.record
+        self._repair = None
+        self.mode = EXECUTE
+        best = choose_trigger(record.candidates, self.rc)
+        if best is None:
+            record.abandoned = True
+            # No candidate of this percept could be repaired: the failing policy's later trees
+            # leave them out (a door its pi_g could not open from there).
+            failing = (self.root if record.policy == PI
+                       else self.contingencies[record.policy].policy)
+            failing.futile |= {(c.y * self.width + c.x, c.bit) for c in record.candidates}
+            self._event('repair_abandoned', repair=record.index, policy=record.policy,
+                        episodes=rs.episodes)
+            return
+        record.chosen = best
+        record.merged_episode = self.episode + 1
+        c = rs.contingency
+        merge_contingency(c, rs, best, self.rc)
+        self.contingencies.append(c)
+        self._event('contingency_added', repair=record.index, contingency=c.index,
+                    parent=c.parent, trigger=list(c.trigger), measured_steps=c.measured_steps,
+                    measured_length=c.measured_length, zone_cells=len(c.zone))
+
+    def _event(self, kind: str, **data) -> None:
+        self.events.append({'event': kind, 'episode': self.episode, **data})
+
+    # -- evaluation -----------------------------------------------------------------------------
+    def frozen(self, rng: np.random.Generator, epsilon: float) -> ProspectiveLearner:
+        """A copy that executes the current hybrid policy pi' without learning."""
+        twin = copy.copy(self)
+        twin.rng, twin.epsilon, twin.learning = rng, epsilon, False
+        twin.events, twin._ep = [], None
+        twin.mode = EXECUTE if self.mode == REPAIR else self.mode
+        twin._repair = twin._pending = None
+        twin.contingencies = [copy.copy(c) for c in self.contingencies]
+        return twin
+
+    def summary(self) -> dict:
+        return {'mode': self.mode, 'contingencies': [
+            {'index': c.index, 'parent': c.parent, 'trigger': list(c.trigger),
+             'reject_value': c.reject_value, 'measured_steps': c.measured_steps,
+             'measured_length': c.measured_length, 'zone_cells': len(c.zone),
+             'features': len(c.features), 'activations': c.activations,
+             'held_back': {'needed': c.needed, 'not_needed': c.not_needed},
+             'retired': c.retired}
+            for c in self.contingencies], 'repairs': [r.to_dict() for r in self.repairs]}

@@ -1,0 +1,243 @@
+"""The plain steps of pi', for compiled callers: the state the compiled executor
+(``core/executor.py``) and the learner node's lane need to make the hybrid policy's plain steps
+themselves, and taking back what they did. A plain step is one in which the acting policy backs
+up, notes first visits, arms contingencies and chooses, and nothing else happens; the Python
+step (``learner.ProspectiveLearner.step``) is the reference they equal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from itertools import islice
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..world import Watch
+from .schema import ACQUIRE
+
+if TYPE_CHECKING:
+    from .hybrid import _EpisodeState
+    from .schema import Contingency
+
+
+@dataclass(frozen=True)
+class PlainSteps:
+    """``ProspectiveLearner.plain_steps``: pi's last (state, action), whether pi backs up and the
+    epsilon of its choice, and the episode's first visits so far (cell -> step)."""
+
+    s: int
+    a: int
+    learn: bool
+    epsilon: float
+    first_step: dict[int, int]
+
+
+@dataclass(eq=False)
+class PlainRun:
+    """``ProspectiveLearner.plain_run``: the state the compiled executor (``executor.py``) needs
+    to make the hybrid policy's plain steps, as arrays it updates in place, and what it logs
+    for ``plain_run_done``. A plain step is one in which the acting policy (pi, or a pi_g on
+    its way to restore its percept) backs up, notes first visits, arms contingencies and
+    chooses, and nothing else happens: no restore, no firing, no budget overrun, no episode
+    end, no change of exploration. The executor declines any other step, changing nothing."""
+
+    q: np.ndarray  # the acting policy's Q table
+    path: np.ndarray  # uint8[cell]: its path, where it learns raise-only (P10)
+    features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
+    reject: np.ndarray  # int64[contingency]: the reading it rejects
+    armed: np.ndarray  # int64[contingency]: cell * 16 + bit of its arming watch, or -1
+    fire: np.ndarray  # int64[k]: the contingencies that may take over, in order (_fireable)
+    zones: np.ndarray  # uint8[k, cell]: their zones
+    seen: np.ndarray  # int64[frame, cell]: the running activations' first visits (-1: none)
+    start: np.ndarray  # int64[frame]: the episode step at which each took control
+    ist: np.ndarray  # int64 slots (I_*)
+    fst: np.ndarray  # float64 slots (F_*)
+    cells: np.ndarray  # log: the cell of each plain step made
+    prev: np.ndarray  # log: int64[step, 2], the (state, action) it backed up
+    rewards: np.ndarray  # log: the reward of each step
+    visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
+    source: tuple  # the learner's random numbers (draws.DrawBlock.source)
+    contingencies: list  # the Contingency of each row of ``features``
+
+
+# PlainRun.ist slots
+(I_S, I_A, I_OWN, I_SEG, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
+ I_MON_REJECT, I_HELD_REJECT, I_HELD_REJECTING, I_REPAIR, I_ARMED_REPAIR, I_N, I_NV) = range(16)
+# PlainRun.fst slots
+F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
+PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
+
+
+class PlainRuns:
+    """The plain-step interface of the learner (``learner.ProspectiveLearner``), on the state
+    of its hybrid policy (``hybrid.HybridPolicy``)."""
+
+    # -- plain steps, for a compiled caller ----------------------------------------------------
+    def plain_steps(self) -> PlainSteps | None:
+        """What the next steps need while they are plain Q-learning steps of pi: the first
+        context, mid-episode, no contingency anywhere. Then ``step`` only backs up pi (unless
+        learning is off or this is a greedy probe), records a cell's first visit and draws pi's
+        epsilon-greedy action, so a caller may make those steps itself (the learner node's
+        compiled lane) and hand the result back with ``plain_steps_done``. None otherwise."""
+        ep = self._ep
+        if (self.mode != ACQUIRE or ep is None or ep.s < 0 or self.contingencies
+                or self._repair is not None or len(ep.stack) != 1
+                or ep.stack[0].monitor is not None):
+            return None
+        return PlainSteps(s=ep.s, a=ep.a, learn=self.learning and not ep.probe,
+                          epsilon=0.0 if ep.probe else self.epsilon,
+                          first_step=ep.stack[0].first_step)
+
+    def plain_steps_done(self, s: int, a: int, first_visits: list[tuple[int, int, int]]) -> None:
+        """Take back the state after plain steps made by a caller: the last (state, action),
+        and the cells first visited meanwhile, in visit order, as (cell, step, packed bits)."""
+        ep = self._ep
+        ep.s, ep.a = s, a
+        frame = ep.stack[0]
+        for cell, step, bits in first_visits:
+            frame.first_step[cell] = step
+            frame.first_bits[cell] = bits
+
+    # -- plain runs, for the compiled executor -----------------------------------------------
+    def plain_run(self) -> PlainRun | None:
+        """The state for the compiled executor's plain steps from here (``PlainRun``), or None
+        when the next step cannot be one (no episode under way, or pi_g on its way back).
+        Hand it back with ``plain_run_done`` before anything else steps the learner."""
+        ep = self._ep
+        if ep is None or ep.s < 0 or ep.stack[-1].phase != 0:
+            return None
+        top = ep.stack[-1]
+        c = top.contingency
+        policy = self._policy(top)
+        ist = np.full(16, -1, dtype=np.int64)
+        fst = np.zeros(5)
+        ist[I_S], ist[I_A], ist[I_OWN], ist[I_SEG] = ep.s, ep.a, top.own, top.segment
+        ist[I_ACTING_G] = c is not None
+        ist[I_TOP_REJECT] = -1 if c is None else c.reject_value
+        ist[I_LEARN] = self.learning and (c is not None or not ep.probe)
+        held = self.learning and ep.held_back is not None
+        ist[I_CHECK_BUDGET] = not top.failed and (self.judging or held)
+        fst[F_BUDGET] = self._budget(top) if ist[I_CHECK_BUDGET] else math.inf
+        fst[F_EPSILON], fst[F_LIMIT] = self._exploration(top)
+        ist[I_LIMITED] = fst[F_LIMIT] < math.inf
+        if c is None and top.monitor is not None and ep.held_back is None:
+            ist[I_MON_REJECT] = top.monitor[0].reject_value
+        if c is None and ep.held_back is not None:
+            ist[I_HELD_REJECT] = ep.held_back.reject_value
+        ist[I_HELD_REJECTING] = ep.held_rejecting
+        ist[I_ARMED_REPAIR] = ep.armed_repair
+        ist[I_N] = ist[I_NV] = 0
+        fst[F_ALPHA], fst[F_GAMMA] = self.qc.alpha, self.qc.gamma
+        conts = self._all_contingencies()
+        rows = {id(k): i for i, k in enumerate(conts)}
+        rs = self._repair
+        if rs is not None:
+            ist[I_REPAIR] = rows[id(rs.contingency)]
+        armed = np.full(len(conts), -1, dtype=np.int64)
+        for i, k in enumerate(conts):
+            w = ep.armed.get(k.index)
+            if w is not None:
+                armed[i] = (w.y * self.width + w.x) * 16 + w.bit
+        fire = [k for k in self._fireable(ep.stack) if k is not ep.held_back]
+        logs = self._masks.get(-2)
+        if logs is None:  # the logs, made once and reused
+            logs = self._masks[-2] = (np.empty(PLAIN_LOG, dtype=np.int64),
+                                      np.empty((PLAIN_LOG, 2), dtype=np.int64),
+                                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
+        return PlainRun(
+            q=policy.q, path=self._mask(policy.path),
+            features=self._features(conts),
+            reject=np.array([k.reject_value for k in conts], dtype=np.int64),
+            armed=armed, fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
+            zones=self._zones([self._zone(k) for k in fire]),
+            seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
+            ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
+            source=self._draws.source, contingencies=conts)
+
+    def plain_run_done(self, run: PlainRun) -> None:
+        """Take back what the executor did in ``run``: the steps it made, in order."""
+        ep = self._ep
+        ist = run.ist
+        n, nv = int(ist[I_N]), int(ist[I_NV])
+        top = ep.stack[-1]
+        ep.s, ep.a = int(ist[I_S]), int(ist[I_A])
+        ep.held_rejecting = bool(ist[I_HELD_REJECTING])
+        ep.armed_repair = bool(ist[I_ARMED_REPAIR])
+        for i, k in enumerate(run.contingencies):
+            v = int(run.armed[i])
+            if v < 0:
+                ep.armed.pop(k.index, None)
+            else:
+                cell, bit = divmod(v, 16)
+                w = Watch(cell % self.width, cell // self.width, bit)
+                if ep.armed.get(k.index) != w:
+                    ep.armed[k.index] = w
+        if n == 0:
+            return
+        top.own, top.segment = int(ist[I_OWN]), int(ist[I_SEG])
+        cells = run.cells[:n].tolist()
+        for frame in ep.stack:
+            if frame.contingency is not None and frame.phase == 0:
+                frame.cells.extend(cells)  # the way there, a nested child's steps included
+        if top.contingency is not None:
+            w = self.width
+            top.path.extend((cell % w, cell // w) for cell in cells)
+            if self.learning:
+                prev = run.prev[:n].tolist()
+                top.transitions.extend((s, a, r, s2) for (s, a), r, s2
+                                       in zip(prev, run.rewards[:n].tolist(), cells))
+        for f, cell, step, bits in run.visits[:nv].tolist():
+            frame = ep.stack[f]
+            frame.first_step[cell] = step
+            frame.first_bits[cell] = bits
+            frame.mirrored += 1
+
+    def _mirror(self, ep: _EpisodeState) -> np.ndarray:
+        """The running activations' first visits as rows of ``ep.seen`` (brought up to date)."""
+        depth = len(ep.stack)
+        if ep.seen is None or ep.seen.shape[0] < depth:
+            rows = max(depth, 4 if ep.seen is None else 2 * ep.seen.shape[0])
+            ep.seen = np.full((rows, self.n_cells), -1, dtype=np.int64)
+            ep.owners = []
+        del ep.owners[depth:]
+        for i, frame in enumerate(ep.stack):
+            row = ep.seen[i]
+            if i >= len(ep.owners) or ep.owners[i] is not frame:
+                row.fill(-1)
+                frame.mirrored = 0
+                if i < len(ep.owners):
+                    del ep.owners[i:]
+                ep.owners.append(frame)
+            if frame.mirrored < len(frame.first_step):
+                for cell in islice(frame.first_step, frame.mirrored, None):
+                    row[cell] = frame.first_step[cell]
+                frame.mirrored = len(frame.first_step)
+        return ep.seen[:depth]
+
+    def _zones(self, zones: list[frozenset]) -> np.ndarray:
+        """uint8[k, cell]: the masks of ``zones`` stacked (cached while they are the same)."""
+        hit = self._masks.get(-3)
+        if (hit is not None and len(hit[0]) == len(zones)
+                and all(a is b for a, b in zip(hit[0], zones))):
+            return hit[1]
+        out = (np.stack([self._mask(z) for z in zones]) if zones
+               else np.zeros((0, self.n_cells), dtype=np.uint8))
+        self._masks[-3] = (list(zones), out)
+        return out
+
+    def _features(self, conts: list[Contingency]) -> np.ndarray:
+        """int64[contingency, cell]: the bit that arms it there, or -1 (cached until one
+        changes: features are only ever dropped)."""
+        lens = [len(k.features) for k in conts]
+        hit = self._masks.get(-1)
+        if (hit is not None and hit[1] == lens and len(hit[0]) == len(conts)
+                and all(a is b for a, b in zip(hit[0], conts))):
+            return hit[2]
+        out = np.full((len(conts), self.n_cells), -1, dtype=np.int64)
+        for i, k in enumerate(conts):
+            for cell, bit in k.features.items():
+                out[i, cell] = bit
+        self._masks[-1] = (list(conts), lens, out)
+        return out
