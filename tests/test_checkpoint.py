@@ -114,6 +114,41 @@ def test_restored_learner_goes_on_exactly_like_the_original(mid_repair, tmp_path
     assert original.rng.bit_generator.state == restored.rng.bit_generator.state
 
 
+# Where the classes of a learner state lived when the learner was one module, core/repair.py:
+# checkpoints written then name them so.
+OLD_NAMES = {'Policy': 'Policy', 'Contingency': 'Contingency', 'RepairRecord': 'RepairRecord',
+             'Candidate': 'Candidate', 'TreeResult': 'TreeResult',
+             'EpisodeTrace': 'EpisodeTrace', 'TriggerSearch': '_RepairState'}
+
+
+def test_a_checkpoint_naming_the_classes_as_core_repair_py_did_loads(mid_repair, tmp_path):
+    """Written with every class named ``prospective_repair.core.repair.<old name>`` (as before
+    the learner became the package core/repair/), a checkpoint loads and goes on like the
+    original."""
+    c, world, learner, e = mid_repair
+    objects = [learner.root, learner.repairs[-1], learner.repairs[-1].candidates[0],
+               learner.repairs[-1].tree, learner.root.snapshot[0], learner._repair,
+               learner._repair.contingency]
+    classes = {type(o) for o in objects}
+    assert {k.__name__ for k in classes} == set(OLD_NAMES)
+    original, world_a = copy.deepcopy(learner), copy.deepcopy(world)
+    now = {k: (k.__module__, k.__qualname__) for k in classes}
+    try:
+        for k in classes:
+            k.__module__, k.__qualname__ = 'prospective_repair.core.repair', OLD_NAMES[k.__name__]
+        path = save_checkpoint(original, tmp_path / 'old.ckpt')
+    finally:
+        for k, (module, qualname) in now.items():
+            k.__module__, k.__qualname__ = module, qualname
+    payload = path.read_bytes()
+    assert b'core.repair.schema' not in payload and b'_RepairState' in payload
+    restored = load_checkpoint(path, c, stream(SEED, 0, AGENT), fallback=False).learner
+    assert {type(o).__module__ for o in (restored.root, restored._repair)} == {
+        'prospective_repair.core.repair.schema', 'prospective_repair.core.repair.compensatory'}
+    assert run(world_a, original, e, e + 100) == run(copy.deepcopy(world), restored, e, e + 100)
+    assert original.events == restored.events
+
+
 def test_checkpoint_before_the_first_context_change(cfg, tmp_path):
     """A learner still acquiring pi: the stage change after the restore freezes pi as in the
     original."""

@@ -182,6 +182,29 @@ def test_tree_picks_the_cell_and_bit_that_carry_the_signal(reject_value):
     assert set(order) == {A, *NOISE}
 
 
+def test_d_is_a_data_set_and_step_4_finds_g_on_it():
+    """D as an object: a row per activation (successes first), a column per (cell, bit) of the
+    cells seen in the failures and some success, NaN where a cell was not passed; step 4 on it
+    (``find_percept``, then ``candidate_triggers``) is what ``fit_classifier`` returns."""
+    rng = np.random.default_rng(3)
+    successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)
+    unseen = 4 * W + 1
+    successes[0].first_bits[unseen], successes[0].first_step[unseen] = 5, 4  # in one success
+    rc = RepairConfig()
+    d = repair.DataSet.of(successes, failures, N_IND, rc)
+    assert d.cells == sorted({A, *NOISE})  # ``unseen`` was in no failure: not a feature
+    assert d.X.shape == (52, len(d.cells) * N_IND) and d.y.tolist() == [1] * 40 + [0] * 12
+    j = d.column(A, 1)
+    assert d.X[:40, j].tolist() == [0.0] * 40 and d.X[40:, j].tolist() == [1.0] * 12
+    g = repair.find_percept(d, W, rc, np.random.default_rng(0))
+    tree, candidates, order = fit_classifier(successes, failures, W, N_IND, rc,
+                                             np.random.default_rng(0))
+    assert g == tree
+    assert repair.candidate_triggers(d, g, W, rc) == candidates
+    assert d.places() == order
+    assert repair.find_percept(repair.DataSet.of(successes, [], N_IND, rc), W, rc, rng) is None
+
+
 def test_candidates_are_every_feature_with_the_same_signal_in_path_order():
     rng = np.random.default_rng(7)
     # Three cells carry the signal on different bits; first visits at steps ~9, ~2 and ~5.
@@ -256,6 +279,19 @@ def percept(x, y, bits, step, watched=-1, end=False, goal=False) -> Percept:
     return Percept(x=x, y=y, indicators=tuple(bits), reward=0.0 if step == 0 else -0.01,
                    episode_start=step == 0, episode_end=end, reached_goal=goal, bumped=False,
                    watched=watched, episode=0, step=step)
+
+
+def test_r_prime_is_paid_when_the_watched_indicator_reads_what_g_accepts(cfg):
+    """Step 5: the subgoal MDP's reward is the world's, plus ``subgoal_reward`` on the step
+    where the watched indicator reads other than the rejecting value (not while it is out of
+    view)."""
+    c = Contingency(index=0, parent=PI, reject_value=1, features={}, zone=frozenset(),
+                    trigger=(0, 0, 0), policy=Policy(np.zeros((40, 4)), cfg.repair))
+    rc = dataclasses.replace(cfg.repair, subgoal_reward=2.5)
+    for watched, restored in ((1, False), (-1, False), (0, True)):
+        p = percept(1, 1, [0], 3, watched=watched)
+        assert repair.percept_restored(p, c) is restored
+        assert repair.subgoal_reward(p, restored, rc) == p.reward + (2.5 if restored else 0.0)
 
 
 def hand_built(cfg, contingencies: list[dict], n_indicators=1, width=8, height=5):
