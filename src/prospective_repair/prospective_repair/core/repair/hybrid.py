@@ -67,6 +67,9 @@ class _Frame:
 
 @dataclass
 class _EpisodeState:
+    """The episode under way: the stack of pi', what is armed, and what the checks, probes and
+    the repair in progress note of it."""
+
     s: int = -1
     a: int = -1
     stack: list[_Frame] = field(default_factory=list)  # pi at the bottom, the acting one on top
@@ -106,6 +109,8 @@ class HybridPolicy:
 
     # -- pi': which policy acts -------------------------------------------------------------------
     def _decide(self, p: Percept) -> Decision:
+        """pi' on a percept: arm and fire contingencies, then the policy on top of the stack
+        chooses (pi_g on its way back retraces its cells instead)."""
         ep = self._ep
         cell = p.y * self.width + p.x
         self._arm(p, cell)

@@ -126,6 +126,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
 
     # -- step 3: execute pi' and judge its activations ------------------------------------------
     def start_episode(self, p: Percept) -> Decision:
+        """An episode starts with pi alone on the stack of pi' (a greedy check of pi' when one
+        is due); returns the first decision."""
         self._ep = ep = _EpisodeState(probe=self.begin_episode())
         if (self.judging and self._repair is None
                 and self.episode - self._last_check >= self.rc.check_every):
@@ -138,7 +140,9 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         return self._decide(p)
 
     def step(self, p: Percept) -> Decision | None:
-        """Learn from the last transition, then decide; None once the episode has ended."""
+        """Learn from the last transition (pi from the world's reward, a pi_g on its way to its
+        percept from R'), judge the acting policy's budget, then decide; None once the episode
+        has ended."""
         ep = self._ep
         cell = p.y * self.width + p.x
         acting = ep.stack[-1]
