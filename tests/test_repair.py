@@ -1,4 +1,4 @@
-"""Prospective repair (Algorithm 1, ``core/repair.py``) step by step on small maps: the classifier
+"""Prospective repair (Algorithm 1, ``core/repair/``) step by step on small maps: the classifier
 g on a synthetic data set D, a contingency's arming, zone and firing on hand-fed percepts, a
 compensatory policy reaching its button, contingencies composing and nesting, and the learner
 seeing percepts only."""
@@ -182,6 +182,29 @@ def test_tree_picks_the_cell_and_bit_that_carry_the_signal(reject_value):
     assert set(order) == {A, *NOISE}
 
 
+def test_d_is_a_data_set_and_step_4_finds_g_on_it():
+    """D as an object: a row per activation (successes first), a column per (cell, bit) of the
+    cells seen in the failures and some success, NaN where a cell was not passed; step 4 on it
+    (``find_percept``, then ``candidate_triggers``) is what ``fit_classifier`` returns."""
+    rng = np.random.default_rng(3)
+    successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)
+    unseen = 4 * W + 1
+    successes[0].first_bits[unseen], successes[0].first_step[unseen] = 5, 4  # in one success
+    rc = RepairConfig()
+    d = repair.DataSet.of(successes, failures, N_IND, rc)
+    assert d.cells == sorted({A, *NOISE})  # ``unseen`` was in no failure: not a feature
+    assert d.X.shape == (52, len(d.cells) * N_IND) and d.y.tolist() == [1] * 40 + [0] * 12
+    j = d.column(A, 1)
+    assert d.X[:40, j].tolist() == [0.0] * 40 and d.X[40:, j].tolist() == [1.0] * 12
+    g = repair.find_percept(d, W, rc, np.random.default_rng(0))
+    tree, candidates, order = fit_classifier(successes, failures, W, N_IND, rc,
+                                             np.random.default_rng(0))
+    assert g == tree
+    assert repair.candidate_triggers(d, g, W, rc) == candidates
+    assert d.places() == order
+    assert repair.find_percept(repair.DataSet.of(successes, [], N_IND, rc), W, rc, rng) is None
+
+
 def test_candidates_are_every_feature_with_the_same_signal_in_path_order():
     rng = np.random.default_rng(7)
     # Three cells carry the signal on different bits; first visits at steps ~9, ~2 and ~5.
@@ -256,6 +279,19 @@ def percept(x, y, bits, step, watched=-1, end=False, goal=False) -> Percept:
     return Percept(x=x, y=y, indicators=tuple(bits), reward=0.0 if step == 0 else -0.01,
                    episode_start=step == 0, episode_end=end, reached_goal=goal, bumped=False,
                    watched=watched, episode=0, step=step)
+
+
+def test_r_prime_is_paid_when_the_watched_indicator_reads_what_g_accepts(cfg):
+    """Step 5: the subgoal MDP's reward is the world's, plus ``subgoal_reward`` on the step
+    where the watched indicator reads other than the rejecting value (not while it is out of
+    view)."""
+    c = Contingency(index=0, parent=PI, reject_value=1, features={}, zone=frozenset(),
+                    trigger=(0, 0, 0), policy=Policy(np.zeros((40, 4)), cfg.repair))
+    rc = dataclasses.replace(cfg.repair, subgoal_reward=2.5)
+    for watched, restored in ((1, False), (-1, False), (0, True)):
+        p = percept(1, 1, [0], 3, watched=watched)
+        assert repair.percept_restored(p, c) is restored
+        assert repair.subgoal_reward(p, restored, rc) == p.reward + (2.5 if restored else 0.0)
 
 
 def hand_built(cfg, contingencies: list[dict], n_indicators=1, width=8, height=5):
@@ -731,30 +767,37 @@ def test_nested_door_with_the_derived_curriculum(cfg, seed):
 
 # --- the learner sees percepts only (SPEC section 2) --------------------------------------------
 
-REPAIR_SOURCE = Path(repair.__file__)
+# The learner is the package core/repair/: every module of it is held to the same rules.
+REPAIR_SOURCES = sorted(Path(repair.__file__).parent.glob('*.py'))
 HIDDEN_NAMES = {'GridWorld', 'HiddenState', 'hidden_state', 'GridMap', 'door_of', 'button_of',
                 'door_cells', 'button_cells', 'closed_mask', 'indicator_doors', 'read_indicator',
                 'optimal_steps'}
 
 
 def test_repair_module_imports_only_percepts_from_the_world():
-    tree = ast.parse(REPAIR_SOURCE.read_text(encoding='utf-8'))
-    local = {}
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            for alias in node.names:
-                assert 'prospective_repair' not in alias.name, alias.name
-                assert alias.name != 'rclpy'
-        elif isinstance(node, ast.ImportFrom):
-            module = node.module or ''
-            assert not module.startswith('prospective_repair'), 'use relative imports'
-            if node.level:
-                local.setdefault(module, set()).update(a.name for a in node.names)
+    own = {path.stem for path in REPAIR_SOURCES}
+    assert {'__init__', 'learner', 'hybrid', 'classifier'} <= own
+    local = {}  # core module -> names the package imports from it
+    for path in REPAIR_SOURCES:
+        tree = ast.parse(path.read_text(encoding='utf-8'))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    assert 'prospective_repair' not in alias.name, (path.name, alias.name)
+                    assert alias.name != 'rclpy'
+            elif isinstance(node, ast.ImportFrom):
+                module = node.module or ''
+                assert not module.startswith('prospective_repair'), 'use relative imports'
+                if node.level == 1:
+                    assert module in own, (path.name, module)  # a module of the package
+                elif node.level:
+                    assert node.level == 2, (path.name, module)
+                    local.setdefault(module, set()).update(a.name for a in node.names)
+        used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+        used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+        assert not used & HIDDEN_NAMES, path.name
     assert local['world'] == {'Percept', 'Watch'}
     assert set(local) <= {'config', 'draws', 'qlearning', 'rules', 'world'}
-    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
-    used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
-    assert not used & HIDDEN_NAMES
 
 
 def test_executor_module_sees_percepts_only():
