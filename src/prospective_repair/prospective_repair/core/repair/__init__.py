@@ -52,7 +52,7 @@ written before the split pickled (``core.repair.Policy``, ``core.repair._RepairS
 from .classifier import (association, Candidate, candidate_triggers, DataSet, find_percept,
                          fit_classifier, TreeResult)
 from .compensatory import percept_restored, subgoal_reward, TriggerSearch
-from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy
+from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy  # noqa: F401 (old paths)
 from .learner import ProspectiveLearner
 from .merge import choose_trigger, merge_contingency
 from .plain import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,

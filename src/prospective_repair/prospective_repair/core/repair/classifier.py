@@ -17,6 +17,7 @@ import numpy as np
 from scipy.stats import fisher_exact
 from sklearn.tree import DecisionTreeClassifier
 
+from ..config import RepairConfig
 from .schema import EpisodeTrace
 
 
@@ -37,7 +38,8 @@ class DataSet:
 
     @classmethod
     def of(cls, successes: list[EpisodeTrace], failures: list[EpisodeTrace], n_indicators: int,
-           rc, exclude: set[tuple[int, int]] | frozenset = frozenset()) -> DataSet:
+           rc: RepairConfig, exclude: set[tuple[int, int]] | frozenset = frozenset()
+           ) -> DataSet:
         """D of these activations. ``exclude`` holds (cell, bit) features not to use."""
         rows = [*successes, *failures]
         y = np.array([1] * len(successes) + [0] * len(failures))
@@ -113,7 +115,8 @@ def association(x: np.ndarray, y: np.ndarray, reject_value: int) -> tuple[float,
     return rise, float(fisher_exact([[a, b], [c, d]], alternative='greater')[1])
 
 
-def find_percept(d: DataSet, width: int, rc, rng: np.random.Generator) -> TreeResult | None:
+def find_percept(d: DataSet, width: int, rc: RepairConfig, rng: np.random.Generator
+                 ) -> TreeResult | None:
     """Step 4: the percept g that separates success from failure in D, or None (D then grows
     until one does).
 
@@ -171,7 +174,8 @@ class Candidate:
         return float(np.mean(self.restore_steps[-last:]))
 
 
-def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc) -> list[Candidate]:
+def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
+                       ) -> list[Candidate]:
     """The states where g rejects: every feature along the policy that reads like g (the same
     door, as far as D can tell) and raises the failure rate too, in path order."""
     X, y = d.X, d.y
@@ -198,7 +202,7 @@ def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc) -> list[Candid
 
 
 def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], width: int,
-                   n_indicators: int, rc, rng: np.random.Generator,
+                   n_indicators: int, rc: RepairConfig, rng: np.random.Generator,
                    exclude: set[tuple[int, int]] | frozenset = frozenset()
                    ) -> tuple[TreeResult, list[Candidate], dict[int, float]] | None:
     """Step 4 on the data set D of these activations: g, the candidate triggers in path order,

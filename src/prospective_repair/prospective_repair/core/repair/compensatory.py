@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from ..config import RepairConfig
 from .schema import PI
 
 if TYPE_CHECKING:
@@ -27,7 +28,7 @@ def percept_restored(p: Percept, c: Contingency) -> bool:
     return p.watched >= 0 and p.watched != c.reject_value
 
 
-def subgoal_reward(p: Percept, restored: bool, rc) -> float:
+def subgoal_reward(p: Percept, restored: bool, rc: RepairConfig) -> float:
     """Step 5's R': the world's reward, plus ``subgoal_reward`` on the step that restores the
     watched indicator (then the sub-episode ends)."""
     return p.reward + (rc.subgoal_reward if restored else 0.0)
@@ -47,7 +48,8 @@ class TriggerSearch:
     pi_g running (and as many in which the failing context did not occur)."""
 
     def __init__(self, record: RepairRecord, contingency: Contingency, order: dict[int, float],
-                 width: int, rc, good_enough: float = math.inf, parent: int = PI):
+                 width: int, rc: RepairConfig, good_enough: float = math.inf,
+                 parent: int = PI) -> None:
         self.record, self.contingency, self.rc = record, contingency, rc
         self.good_enough = good_enough
         # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on.

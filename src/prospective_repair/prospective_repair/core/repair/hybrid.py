@@ -12,6 +12,7 @@ contingency again if it is lost (SPEC P9).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -379,7 +380,7 @@ class HybridPolicy:
         return mask
 
 
-def _retrace(cells: list[int], known) -> list[int]:
+def _retrace(cells: list[int], known: Callable[[int], bool]) -> list[int]:
     """The way back along ``cells`` (a walk, last cell = here), loops cut out, as far as the
     first cell for which ``known(cell)``: pi_g's second half retraces its way there."""
     if not cells:

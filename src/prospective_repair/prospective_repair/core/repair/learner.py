@@ -19,7 +19,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..config import LearningConfig
+from ..config import LearningConfig, QConfig
 from ..draws import DrawBlock
 from ..qlearning import init_q
 from ..rules import backup_py
@@ -39,7 +39,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
 
     # -- the learner's state ----------------------------------------------------------------------
     def __init__(self, width: int, height: int, n_indicators: int, cfg: LearningConfig,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator) -> None:
         self.width, self.height, self.n_indicators = width, height, n_indicators
         self.cfg, self.qc, self.rc = cfg, cfg.q_learning, cfg.repair
         self.rng = rng  # its per-step choices read self._draws, a block of the same stream
@@ -192,7 +192,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         return self._decide(p)
 
     def _backup(self, policy: Policy, q: np.ndarray, s: int, a: int, r: float, s2: int,
-                terminal: bool, qc=None) -> None:
+                terminal: bool, qc: QConfig | None = None) -> None:
         """A Q-learning backup of one of the schema's policies. While a policy is being
         learned (pi in the first context, pi_g during its repair) it learns freely; once it is
         part of the schema it learns freely only off its path: on it, a door it knows nothing of
@@ -425,7 +425,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                     parent=c.parent, trigger=list(c.trigger), measured_steps=c.measured_steps,
                     measured_length=c.measured_length, zone_cells=len(c.zone))
 
-    def _event(self, kind: str, **data) -> None:
+    def _event(self, kind: str, **data: object) -> None:
         self.events.append({'event': kind, 'episode': self.episode, **data})
 
     # -- evaluation -----------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..config import RepairConfig
 from .schema import common_path
 
 if TYPE_CHECKING:
@@ -17,7 +18,7 @@ if TYPE_CHECKING:
     from .schema import Contingency
 
 
-def choose_trigger(candidates: list[Candidate], rc) -> int | None:
+def choose_trigger(candidates: list[Candidate], rc: RepairConfig) -> int | None:
     """The index of the trigger to keep: the cheapest measured one, or a later one along the
     failing policy that costs hardly more; None if no candidate ever restored the percept."""
     last = rc.measure_last
@@ -33,7 +34,8 @@ def choose_trigger(candidates: list[Candidate], rc) -> int | None:
                                     candidates[i].order))
 
 
-def merge_contingency(c: Contingency, search: TriggerSearch, best: int, rc) -> None:
+def merge_contingency(c: Contingency, search: TriggerSearch, best: int,
+                      rc: RepairConfig) -> None:
     """Make the searched pi_g ``c`` a contingency triggered from candidate ``best``: its zone,
     its trigger, what it measured, and its own context as a policy of the schema."""
     last = rc.measure_last

@@ -10,6 +10,7 @@ the objects a checkpoint saves (``core.checkpoint``), so their fields are its fo
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
@@ -71,7 +72,7 @@ class Policy:
     checks: deque = field(default=None)  # outcomes of its greedy activations: True = failed
     futile: set = field(default_factory=set)  # (cell, bit) of repairs given up: not tried again
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         rc = self.rc
         self.baseline = deque(maxlen=rc.baseline_window)
         self.outcomes = deque(maxlen=rc.failure_window)
@@ -164,7 +165,7 @@ class RepairRecord:
         return d
 
 
-def common_path(traces) -> frozenset[int]:
+def common_path(traces: Iterable[EpisodeTrace]) -> frozenset[int]:
     """The cells at least half of ``traces`` passed: a policy's path (P10)."""
     counts: dict[int, int] = {}
     for t in traces:
