@@ -803,7 +803,7 @@ def test_repair_module_imports_only_percepts_from_the_world():
 def test_executor_module_sees_percepts_only():
     """The learner's compiled step (core/executor.py, also run by the learner node's lane)
     imports only the learner's state layout and the step rules, and names nothing hidden."""
-    source = REPAIR_SOURCE.with_name('executor.py').read_text(encoding='utf-8')
+    source = Path(repair.__file__).parents[1].joinpath('executor.py').read_text(encoding='utf-8')
     tree = ast.parse(source)
     local = set()
     for node in ast.walk(tree):
