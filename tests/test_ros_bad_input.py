@@ -250,8 +250,8 @@ def test_teacher_ignores_bad_stats_and_event_reports(ros, map_file, tmp_path):
     stats_pub = fake.create_publisher(String, 'episode_stats', qos.REPORT_QOS)
     events_pub = fake.create_publisher(String, 'learner_events', qos.EVENTS_QOS)
     ros.spin_until(lambda: len(commands) == 1)
-    got_stats = lambda: teacher.counts['stats']  # noqa: E731
-    got_report = lambda: teacher.counts['reports']  # noqa: E731
+    got_stats = lambda: teacher.session.counts['stats']  # noqa: E731
+    got_report = lambda: teacher.session.counts['reports']  # noqa: E731
     rng = random.Random(3)
     bad_stats = bad_reports = 0
     while bad_stats + bad_reports < N_BAD:
@@ -290,10 +290,10 @@ def test_teacher_ignores_bad_stats_and_event_reports(ros, map_file, tmp_path):
             send(ros, stats_pub, String(data=text), got_stats)
     assert teacher.bad.counts['episode_stats'] == bad_stats
     assert teacher.bad.counts['learner_events'] == bad_reports
-    assert teacher.expected == len(commands) - 1  # one command per good episode
+    assert teacher.session.expected == len(commands) - 1  # one command per good episode
     assert [c.episode for c in commands] == list(range(len(commands)))
-    assert np.all(teacher.reward[:teacher.expected] == 0.91)
-    assert teacher.counts['events'] == len(range(0, teacher.expected, 3))
+    assert np.all(teacher.session.reward[:teacher.session.expected] == 0.91)
+    assert teacher.session.counts['events'] == len(range(0, teacher.session.expected, 3))
     assert rclpy.ok(context=ros.context) and not teacher.done.done()
 
 
@@ -310,17 +310,17 @@ def test_teacher_waits_for_both_reports_of_an_episode(ros, map_file, tmp_path):
     ros.spin_until(lambda: stats_pub.get_subscription_count() > 0
                    and events_pub.get_subscription_count() > 0)
     stats = {'episode': 0, 'stage': 0, 'steps': 10, 'reward': 0.91, 'success': True}
-    send(ros, stats_pub, reports.json_msg(stats), lambda: teacher.counts['stats'])
-    assert teacher.expected == 0
+    send(ros, stats_pub, reports.json_msg(stats), lambda: teacher.session.counts['stats'])
+    assert teacher.session.expected == 0
     send(ros, events_pub, reports.json_msg({'episode': 1, 'events': []}),
-         lambda: teacher.counts['reports'])
-    assert teacher.expected == 0  # a report for a later episode is kept, not used
+         lambda: teacher.session.counts['reports'])
+    assert teacher.session.expected == 0  # a report for a later episode is kept, not used
     send(ros, events_pub, reports.json_msg({'episode': 0, 'events': []}),
-         lambda: teacher.counts['reports'])
-    assert teacher.expected == 1
+         lambda: teacher.session.counts['reports'])
+    assert teacher.session.expected == 1
     send(ros, stats_pub, reports.json_msg({**stats, 'episode': 1}),
-         lambda: teacher.counts['stats'])
-    assert teacher.expected == 2
+         lambda: teacher.session.counts['stats'])
+    assert teacher.session.expected == 2
 
 
 def test_teacher_goes_on_when_a_learner_report_never_comes(ros, map_file, tmp_path):
@@ -338,10 +338,10 @@ def test_teacher_goes_on_when_a_learner_report_never_comes(ros, map_file, tmp_pa
     ros.spin_until(lambda: stats_pub.get_subscription_count() > 0 and commands)
     stats = {'episode': 0, 'stage': 0, 'steps': 10, 'reward': 0.91, 'success': True}
     for _ in range(3):  # the simulator re-sends its statistics while it waits
-        send(ros, stats_pub, reports.json_msg(stats), lambda: teacher.counts['stats'])
-        assert teacher.expected == 0
-    ros.spin_until(lambda: teacher.expected == 1, timeout=5.0)
-    assert teacher.counts['missing_reports'] == 1
+        send(ros, stats_pub, reports.json_msg(stats), lambda: teacher.session.counts['stats'])
+        assert teacher.session.expected == 0
+    ros.spin_until(lambda: teacher.session.expected == 1, timeout=5.0)
+    assert teacher.session.counts['missing_reports'] == 1
     ros.spin_until(lambda: commands[-1].data[0] == 1, timeout=5.0)  # episode 1's command
 
 

@@ -236,18 +236,19 @@ def test_in_process_stack_matches_batch_run(ros, small_inputs, compiled):
     cur = load_curriculum(small_inputs['curriculum'], gmap)
     ref = run_prospective_trial('prospective', gmap, cfg, seed, 0, cur.episodes,
                                 curriculum=cur, evaluate=False)
-    assert np.array_equal(teacher.reward, ref['reward'])
-    assert np.array_equal(teacher.steps, ref['steps'])
-    assert np.array_equal(teacher.stage, ref['stage'])
-    assert teacher.teacher.stage_starts == ref['details']['stage_starts']
-    assert len(teacher.teacher.stage_starts) == len(cur.stages), 'the curriculum must finish'
+    assert np.array_equal(teacher.session.reward, ref['reward'])
+    assert np.array_equal(teacher.session.steps, ref['steps'])
+    assert np.array_equal(teacher.session.stage, ref['stage'])
+    starts = teacher.session.teacher.stage_starts
+    assert starts == ref['details']['stage_starts']
+    assert len(starts) == len(cur.stages), 'the curriculum must finish'
     assert learner.learner.events == ref['details']['events']
     assert learner.session.counts['gaps'] == learner.session.counts['duplicates'] == 0
     assert learner.session.counts['observations'] == sim.session.counts['steps'] + cur.episodes
     assert sim.session.counts['steps'] == int(ref['steps'].sum()) == \
         learner.session.counts['actions']
     assert not sim.bad.counts and not learner.bad.counts and not teacher.bad.counts
-    kinds = {e['event'] for e in teacher.events}
+    kinds = {e['event'] for e in teacher.session.events}
     assert {'tree_learned', 'contingency_added'} <= kinds
     result = json.loads((small_inputs['out'] / 'teacher.json').read_text())
     assert result['reward'] == ref['reward'].tolist()
@@ -334,10 +335,10 @@ def test_learner_waits_for_a_missing_simulator(ros):
 def test_teacher_waits_for_a_missing_simulator(ros, small_inputs):
     teacher = ros.add(TeacherNode(context=ros.context, parameter_overrides=params(
         map_file=str(small_inputs['map']), curriculum_file=str(small_inputs['curriculum']))))
-    teacher.t_stats -= 10.0  # as if nothing had come for 10 s
+    teacher.session.t_stats -= 10.0  # as if nothing had come for 10 s
     ros.spin_for(0.7)
-    assert not teacher.done.done() and teacher.expected == 0
-    assert teacher.t_wait_log > teacher.t0  # it logged that it waits
+    assert not teacher.done.done() and teacher.session.expected == 0
+    assert teacher.t_wait_log > teacher.session.t0  # it logged that it waits
 
 
 def test_hand_command_applies_at_the_next_episode_start(ros, small_inputs):

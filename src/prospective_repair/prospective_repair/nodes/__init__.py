@@ -6,5 +6,7 @@ validating decoders), ``wire`` (those messages serialized by hand, and the compi
 direct calls), ``reports`` (the JSON messages and result files), ``qos`` (the topics' QoS
 profiles), ``params`` (typed parameters and ``--help``), ``cpus`` (thread pinning),
 ``runtime`` (the Jazzy ``main``, spinning, waits, bad-input logging) and ``markers`` (the map
-frame of RViz/Foxglove markers). Each node module has a Jazzy-style ``main``.
+frame of RViz/Foxglove markers). The lock step of the simulator, the learner and the teacher is
+in ``sim_session``, ``learner_session`` and ``teacher_session``, without rclpy, which the nodes
+feed and whose answers they publish. Each node module has a Jazzy-style ``main``.
 """
