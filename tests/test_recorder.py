@@ -216,9 +216,9 @@ def test_recorder_says_ready_once_the_named_topics_have_publishers(tmp_path):
                                   QOS_OF['observation'])
             ros.spin_until(lambda: rec.subs[0].get_publisher_count() > 0, 10, 'the match')
             ros.spin_for(0.5)
-            assert [s.topic_name for s in rec.waiting_for] == ['/observation', '/action']
+            assert rec.session.waiting_for == ['/observation', '/action']
             fake.create_publisher(CLASSES[PROJECT_TOPICS['action']], 'action', QOS_OF['action'])
-            ros.spin_until(lambda: not rec.waiting_for, 10, "the recorder's ready line")
+            ros.spin_until(lambda: not rec.session.waiting_for, 10, "the recorder's ready line")
             with pytest.raises(ConfigError, match="ready_topics: 'map' is not a recorded topic"):
                 Recorder(context=ros.context, parameter_overrides=[
                     Parameter('output', value=str(tmp_path / 's.mcap')),
@@ -435,7 +435,8 @@ def test_a_stalled_disk_does_not_stop_the_taking(tmp_path, monkeypatch):
                 stack.pubs[topic].publish(data)
                 ros.executor.spin_once(timeout_sec=0.0005)
             # Every message is taken from the middleware while the disk has written few.
-            ros.spin_until(lambda: rec.taken == len(run), 20, 'the recorder to take everything')
+            ros.spin_until(lambda: rec.session.taken == len(run), 20,
+                           'the recorder to take everything')
             assert rec.writer.message_count < len(run) and rec.out.queued_bytes > 0
             stalled['on'] = False
             ros.spin_until(lambda: rec.writer.message_count == len(run), 30,
@@ -509,7 +510,7 @@ def test_a_publisher_with_an_incompatible_qos_is_reported(tmp_path):
             node = ros.add(rclpy.create_node('best_effort', context=ros.context))
             node.create_publisher(String, 'episode_stats', QoSProfile(
                 depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-            ros.spin_until(lambda: rec.incompatible['/episode_stats'] > 0, 10,
+            ros.spin_until(lambda: rec.session.incompatible['/episode_stats'] > 0, 10,
                            'the incompatible-QoS report')
             rec.request_stop('the test')
             ros.spin_until(rec.done.done, 5, 'the recorder to drain')

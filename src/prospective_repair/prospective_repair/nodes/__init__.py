@@ -8,5 +8,6 @@ profiles), ``params`` (typed parameters and ``--help``), ``cpus`` (thread pinnin
 ``runtime`` (the Jazzy ``main``, spinning, waits, bad-input logging) and ``markers`` (the map
 frame of RViz/Foxglove markers). The lock step of the simulator, the learner and the teacher is
 in ``sim_session``, ``learner_session`` and ``teacher_session``, without rclpy, which the nodes
-feed and whose answers they publish. Each node module has a Jazzy-style ``main``.
+feed and whose answers they publish; what the recorder decides is in ``recorder_session``.
+Each node module has a Jazzy-style ``main``.
 """

@@ -1,7 +1,7 @@
 """The QoS profiles of the project's topics, and why each is what it is.
 
-The recorder subscribes with the durability of these profiles (``recorder.TOPIC_QOS``), so a
-topic's profile here is also what a bag of it says was offered.
+The recorder subscribes with the durability of these profiles (``TOPIC_QOS``,
+``recorder_qos``), so a topic's profile here is also what a bag of it says was offered.
 """
 
 from __future__ import annotations
@@ -50,3 +50,23 @@ REPORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# The durability each topic's publishers offer: a subscription asking for transient local would
+# not match a volatile publisher, one asking for volatile would miss what a latched publisher
+# sent before it joined.
+TOPIC_QOS = {
+    'observation': LOCKSTEP_QOS, 'action': LOCKSTEP_QOS,
+    'command': LATCHED_QOS, 'episode_stats': REPORT_QOS,
+    'learner_events': EVENTS_QOS, 'curriculum_status': LATCHED_QOS,
+    'map': LATCHED_QOS, 'world_markers': LATCHED_QOS,
+    'policy_markers': LATCHED_QOS,
+}
+
+
+def recorder_qos(topic: str, depth: int) -> QoSProfile:
+    """The recorder's subscription to ``topic`` (relative name): reliable, KEEP_ALL (``depth``
+    0: it never drops a message it has not handed over) or KEEP_LAST ``depth``, and of the
+    durability of the topic's publishers."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST if depth else HistoryPolicy.KEEP_ALL,
+                      depth=depth or 1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=TOPIC_QOS[topic].durability)
