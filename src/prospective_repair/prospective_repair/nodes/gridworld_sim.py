@@ -11,23 +11,11 @@ second, so that a viewer (``foxglove_view``) never adds a reader to the lock ste
 
 The indicator layout comes from the trial's layout stream (``seeding.LAYOUT``), exactly as in
 ``core.prospective.run_prospective_trial``, so a run with the same seed is the same run.
-If the learner stops answering, the last observation is re-sent every ``resend_timeout``
-seconds (the learner answers a repeat with its cached action); if the teacher's command does not
-come, the last ``episode_stats`` is re-sent. Both waits are logged.
 
-The lock step itself (sequence numbers, repeats, the command queue) is
-``sim_session.SimSession``; this node gives it what arrives and publishes what it returns.
-With ``compiled_steps`` (the default), the steps that do not end an episode are made by
-``sim_lane.WorldStepLane``, one compiled call from the action's bytes to the observation's, with
-the same checks and results as the Python path, which takes the world back for everything else.
-
-With ``state_file`` set, the simulator keeps its place in that small file (``SimState``: the
-``seq`` and episode of the observation it is about to publish, and whether that episode's
-statistics are out), written through a shared memory map before each observation goes out, so
-it survives a SIGKILL at any moment. Started again with ``resume:=true``, it goes on from there:
-the next observation is ``seq + 1`` (the run's sequence has no gap and no repeat) and the
-episode that was cut restarts from step 0 with its command, which the teacher's latched history
-still holds. The cut episode's steps are repeated; ``sim.json: resumed`` says which.
+The lock step itself (sequence numbers, repeats, the re-sent observation or statistics after
+``resend_timeout``, the command queue, the compiled lane of ``compiled_steps``, the place kept
+in ``state_file`` for ``resume:=true``) is ``sim_session.SimSession``; this node gives it what
+arrives, publishes what it returns and logs the waits. Parameters: ``gridworld_sim_params``.
 """
 
 from __future__ import annotations
@@ -41,12 +29,11 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
-from .cpus import CPUS_PARAM, pin_threads
+from .cpus import pin_threads
+from .gridworld_sim_params import all_params, DESCRIPTION, NODE_NAME, PARAMS, WORLD_SECTIONS
 from .messages import observation_fields
-from .params import (declare_learning_config, declare_params, LEARNING_CONFIG_PARAM,
-                     learning_params, load_base_learning_config, Param)
-from .qos import (LATCHED_QOS, LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, lockstep_pub_qos,
-                  LOCKSTEP_QOS, REPORT_QOS)
+from .params import declare_learning_config, declare_params
+from .qos import LATCHED_QOS, lockstep_pub_qos, LOCKSTEP_QOS, REPORT_QOS
 from .reports import json_msg, write_json
 from .runtime import BadInputLog, run_node, SubscriberWait, wait_acked
 from .sim_lane import warm_up
@@ -59,64 +46,6 @@ from ..core.curriculum import load_curriculum
 from ..core.gridmap import GridMap, load_map, MapError
 from ..core.seeding import LAYOUT, stream
 from ..core.world import draw_indicators, GridWorld
-
-NODE_NAME = 'gridworld_sim'
-DESCRIPTION = ('The grid-world simulator: publishes percepts on observation, one per action, '
-               'and applies the curriculum command at each episode start.')
-
-PARAMS = [
-    Param('map_file', '', "map text file; '' = the shipped paper map"),
-    Param('curriculum_file', '',
-          "curriculum YAML; names the stages and bounds a command's stage index; '' = any "
-          'stage index >= 0 is accepted'),
-    Param('seed', 0, 'root seed; the indicator layout is its trial stream LAYOUT', 0, None),
-    Param('trial', 0, 'trial index of the seed streams', 0, None),
-    Param('wait_for_command', True,
-          'true: each episode waits for its command (the teacher); false: episodes start with '
-          'the last command, at first all doors open'),
-    Param('buttons_live', False, 'whether buttons work before any command (wait_for_command '
-          'false)'),
-    Param('resend_timeout', 1.0, 'seconds without an answer before the last observation (or '
-          'episode_stats) is re-sent', 0.01, None, read_only=False),
-    Param('marker_rate', 10.0, 'world_markers per second at most (0 = never)', 0.0, None,
-          read_only=False),
-    Param('observation_sample_rate', 10.0, 'copies of the observation on '
-          'observation_sample_topic per second at most (0 = never): for viewers such as '
-          'foxglove_view, which then need not read the lock step', 0.0, None, read_only=False),
-    Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
-          read_only=False),
-    Param('stop_after_steps', 0, 'exit after this many agent steps (0 = never; for benches)',
-          0, None),
-    Param('out_dir', '', "folder for sim.json (counters, speed) at exit; '' = none"),
-    Param('frame_id', 'map', 'frame of the map and the markers'),
-    Param('observation_topic', 'observation', 'percepts out (Float64MultiArray)'),
-    Param('action_topic', 'action', 'actions in (Int32MultiArray)'),
-    Param('command_topic', 'command', 'curriculum commands in (Int32MultiArray)'),
-    Param('stats_topic', 'episode_stats', 'per-episode statistics out (String, JSON)'),
-    Param('map_topic', 'map', 'the map out (OccupancyGrid, latched)'),
-    Param('markers_topic', 'world_markers', 'doors, buttons, robot out (MarkerArray)'),
-    Param('observation_sample_topic', 'observation_sampled',
-          'observations out, at most observation_sample_rate a second (Float64MultiArray)'),
-    Param('compiled_steps', True, 'make the world steps that do not end an episode in one '
-          'compiled call (sim_lane): the same results, a fraction of the CPU; false = the '
-          'Python path for every step'),
-    Param('lockstep_depth', LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
-    Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
-          'subscribe to observation and episode_stats before the first observation goes out, '
-          "so that it misses none (run_stack.sh sets it when it records); '' = no wait"),
-    Param('state_file', '', "file where the simulator keeps its place (seq, episode) for a "
-          "restart with resume; '' = none"),
-    Param('resume', False, 'go on from state_file: the next seq, the cut episode restarted '
-          'from step 0 with its command (refuse to start if the file is unusable)'),
-    CPUS_PARAM,
-]
-WORLD_SECTIONS = ('world',)
-
-
-def all_params() -> list[Param]:
-    base = load_base_learning_config('')
-    return [*PARAMS, LEARNING_CONFIG_PARAM, *learning_params(base, WORLD_SECTIONS)]
-
 
 class GridworldSim(Node):
     """The simulator node: parameters, topics and timers around a ``SimSession``. ``done``
@@ -168,28 +97,11 @@ class GridworldSim(Node):
                                                     self._on_command, LATCHED_QOS)
         self.subscriber_wait = SubscriberWait(self, prm['wait_for_subscriber'],
                                               (self.obs_pub, self.stats_pub))
-        self.resumed: dict | None = None
-        if prm['resume']:
-            if not prm['state_file']:
-                raise ConfigError('resume is true but state_file is empty')
-            r = self.resumed = {'state_file': prm['state_file'],
-                                **self.session.resume(*SimState.read(prm['state_file']))}
-        self.sim_state: SimState | None = None
-        if prm['state_file']:
-            try:
-                self.sim_state = SimState(prm['state_file'])
-            except OSError as exc:
-                raise ConfigError(f'state_file {prm["state_file"]}: {exc.strerror}') from None
-            self.sim_state.start()
+        self.sim_state, self.resumed = SimState.open(prm['state_file'], prm['resume'],
+                                                     self.session)
         self.t_waiting_log = 0.0
         self.t_log, self.log_steps = time.monotonic(), 0
         self.t_markers = self.t_sample = 0.0
-        if self.resumed is not None:
-            self.get_logger().warning(
-                f'resumed from {r["state_file"]}: the last observation was seq {r["last_seq"]}; '
-                f'episode {r["episode"]} starts '
-                + ('again from step 0 (it was cut)' if r['cut_episode'] else 'next')
-                + f', at seq {r["last_seq"] + 1}')
         self.map_pub.publish(occupancy_grid(self.gmap, prm['frame_id'],
                                             self.get_clock().now().to_msg()))
         self.timer = self.create_timer(0.05, self._tick)

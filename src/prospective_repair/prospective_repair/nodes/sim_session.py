@@ -13,6 +13,19 @@ protocol's bookkeeping:
   stale; without ``wait_for_command`` an episode starts with the last command;
 - resuming (``SimState``, ``resume``): the next observation is ``seq + 1`` and the episode that
   was cut starts again.
+
+With ``compiled`` (the node's ``compiled_steps``, the default), the steps that do not end an
+episode are made by ``sim_lane.WorldStepLane``, one compiled call from the action's bytes to the
+observation's, with the same checks and results as the Python path, which takes the world back
+for everything else.
+
+With a ``state_file``, the simulator keeps its place in that small file (``SimState``: the
+``seq`` and episode of the observation it is about to publish, and whether that episode's
+statistics are out), written through a shared memory map before each observation goes out, so
+it survives a SIGKILL at any moment. Started again with ``resume:=true``, it goes on from there:
+the next observation is ``seq + 1`` (the run's sequence has no gap and no repeat) and the
+episode that was cut restarts from step 0 with its command, which the teacher's latched history
+still holds. The cut episode's steps are repeated; ``sim.json: resumed`` says which.
 """
 
 from __future__ import annotations
@@ -70,6 +83,31 @@ class SimState:
             raise ConfigError(f'state_file {path}: damaged (seq {seq}, episode {episode}, '
                               f'stats flag {out})')
         return int(seq), int(episode), out == 1.0
+
+    @classmethod
+    def open(cls, path: str, resume: bool, session: SimSession) -> tuple[SimState | None,
+                                                                         dict | None]:
+        """The node's ``state_file`` (None for '') and, with ``resume``, where ``session`` goes
+        on from (logged); ConfigError if the file is unusable."""
+        resumed = None
+        if resume:
+            if not path:
+                raise ConfigError('resume is true but state_file is empty')
+            r = resumed = {'state_file': path, **session.resume(*cls.read(path))}
+        state = None
+        if path:
+            try:
+                state = cls(path)
+            except OSError as exc:
+                raise ConfigError(f'state_file {path}: {exc.strerror}') from None
+            state.start()
+        if resumed is not None:
+            session.log.warning(
+                f'resumed from {r["state_file"]}: the last observation was seq {r["last_seq"]}; '
+                f'episode {r["episode"]} starts '
+                + ('again from step 0 (it was cut)' if r['cut_episode'] else 'next')
+                + f', at seq {r["last_seq"] + 1}')
+        return state, resumed
 
     def start(self) -> None:
         self.mm[0:8] = self.MAGIC
