@@ -25,7 +25,8 @@ contingencies, stage, RNG state, ...) is saved atomically every ``checkpoint_eve
 after that episode's report, and at shutdown; the file it replaces is kept as
 ``<checkpoint_path>.prev``. With ``resume:=true`` the node starts from the checkpoint (or, if
 that one is truncated or corrupt, from the ``.prev`` one, with a warning); if neither can be
-used it refuses to start with one line saying why and exits with code 2.
+used it refuses to start with one line saying why and exits with code 2. Parameters:
+``learner_params``.
 """
 
 from __future__ import annotations
@@ -39,64 +40,19 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
-from .cpus import CPUS_PARAM, pin_threads
+from .cpus import pin_threads
 from .learner_lane import warm_up
+from .learner_params import all_params, DESCRIPTION, LEARNING_SECTIONS, NODE_NAME, PARAMS
 from .learner_session import LearnerSession
 from .markers import policy_markers
-from .params import (declare_learning_config, declare_params, LEARNING_CONFIG_PARAM,
-                     learning_params, load_base_learning_config, Param)
-from .qos import (EVENTS_QOS, LATCHED_QOS, LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC,
-                  lockstep_pub_qos, LOCKSTEP_QOS)
+from .params import declare_learning_config, declare_params
+from .qos import EVENTS_QOS, LATCHED_QOS, lockstep_pub_qos, LOCKSTEP_QOS
 from .reports import json_msg, write_json
 from .runtime import BadInputLog, run_node, SubscriberWait, wait_acked
 from ..core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..core.config import ConfigError
 from ..core.results import atomic_write
 from ..core.seeding import AGENT, stream
-
-NODE_NAME = 'learner'
-DESCRIPTION = ('The prospective-repair learner: answers each observation (percepts only) with '
-               'an action, and publishes its events and policy.')
-
-PARAMS = [
-    Param('seed', 0, 'root seed; Q initialisation and exploration use its trial stream AGENT',
-          0, None),
-    Param('trial', 0, 'trial index of the seed streams', 0, None),
-    Param('out_dir', '', "folder for learner.json and learner_policy.npz at exit; '' = none"),
-    Param('policy_marker_period', 2.0, 'seconds between policy_markers (0 = never)', 0.0, None,
-          read_only=False),
-    Param('log_period', 10.0, 'seconds between progress lines (0 = none)', 0.0, None,
-          read_only=False),
-    Param('idle_log_period', 5.0, 'log "waiting for the simulator" after this many seconds '
-          'without an observation', 0.1, None, read_only=False),
-    Param('frame_id', 'map', 'frame of the policy markers'),
-    Param('observation_topic', 'observation', 'percepts in (Float64MultiArray)'),
-    Param('action_topic', 'action', 'actions out (Int32MultiArray)'),
-    Param('events_topic', 'learner_events', 'events out (String, JSON)'),
-    Param('policy_topic', 'policy_markers', 'pi and contingencies out (MarkerArray, latched)'),
-    Param('checkpoint_path', '', "learner checkpoint file, saved atomically (the one it "
-          "replaces kept as <file>.prev); '' = no checkpoints"),
-    Param('checkpoint_every', 0, 'save the checkpoint every this many episodes (after the '
-          "episode's report) and at shutdown; 0 = only at shutdown", 0, None),
-    Param('resume', False, 'start from checkpoint_path (or its .prev if it is truncated or '
-          'corrupt); refuse to start (exit 2) if neither can be used'),
-    Param('compiled_steps', True, "answer pi's plain steps (the first context) with one "
-          'compiled call (learner_lane): the same results, a fraction of the CPU; false = the '
-          'Python path for every step'),
-    Param('lockstep_depth', LOCKSTEP_DEPTH, LOCKSTEP_DEPTH_PARAM_DOC, 1, 10 ** 7),
-    Param('wait_for_subscriber', '', "a node (e.g. recorder_tap, the recorder's) that must "
-          'subscribe to action and learner_events before the first action goes out (until '
-          "then observations are left unanswered; the simulator re-sends them); '' = no wait"),
-    CPUS_PARAM,
-]
-LEARNING_SECTIONS = ('world', 'q_learning', 'repair')
-
-
-def all_params() -> list[Param]:
-    base = load_base_learning_config('')
-    return [*PARAMS, LEARNING_CONFIG_PARAM,
-            *learning_params(base, LEARNING_SECTIONS)]
-
 
 class LearnerNode(Node):
     """The learner node: parameters, topics and timers around a ``LearnerSession``. It runs
