@@ -24,7 +24,7 @@ from prospective_repair.cli.foxglove_probe import FoxgloveProbe
 from prospective_repair.cli.ros_graph import draw, GRAPH
 from prospective_repair.core.gridmap import load_map
 from prospective_repair.nodes.messages import BadMessage
-from prospective_repair.nodes.foxglove_view import learning_curve_point
+from prospective_repair.nodes.reports import learning_curve_point
 
 from conftest import PYTHON, REPO_ROOT, SHORT_CURRICULUM
 from test_ros_multiprocess import (alive, domain, procs, script_env, SCRIPTS,  # noqa: F401

@@ -9,5 +9,6 @@ profiles), ``params`` (typed parameters and ``--help``), ``cpus`` (thread pinnin
 frame of RViz/Foxglove markers). The lock step of the simulator, the learner and the teacher is
 in ``sim_session``, ``learner_session`` and ``teacher_session``, without rclpy, which the nodes
 feed and whose answers they publish; what the recorder decides is in ``recorder_session``.
-Each node module has a Jazzy-style ``main``.
+Each node's parameters are declared from one list, ``<node>_params`` (also its ``--help``), and
+each node module has a Jazzy-style ``main``.
 """

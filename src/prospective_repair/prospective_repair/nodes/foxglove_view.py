@@ -26,6 +26,7 @@ only to low-rate topics; ``launch_scripts/bench_foxglove.sh`` measures what it c
 step.
 
 A port in use or a bad parameter stops the node at start with one line naming it (exit 2).
+Parameters: ``foxglove_view_params``; the learning curve's message: ``reports``.
 """
 
 from __future__ import annotations
@@ -45,43 +46,15 @@ from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
-from .cpus import CPUS_PARAM, pin_threads
+from .cpus import pin_threads
+from .foxglove_view_params import all_params, DESCRIPTION, NODE_NAME, PARAMS
 from .messages import BadMessage
-from .params import declare_params, Param
+from .params import declare_params
 from .qos import REPORT_QOS
-from .reports import decode_json
+from .reports import decode_json, LEARNING_CURVE_SCHEMA, learning_curve_point
 from .runtime import BadInputLog, run_node
 from ..bag.writer import message_definition
 from ..core.config import ConfigError
-
-NODE_NAME = 'foxglove_view'
-DESCRIPTION = ('A Foxglove WebSocket server that streams the map, the world and policy '
-               'markers, the observations (rate-limited), the curriculum status and the '
-               'learning curve of a running stack.')
-
-PARAMS = [
-    Param('host', '127.0.0.1', "address the WebSocket server listens on ('0.0.0.0' = every "
-          'interface; the default keeps it on this machine)'),
-    Param('port', 8765, 'TCP port of the WebSocket server (0 = any free port, logged)', 0,
-          65535),
-    Param('observation_rate', 30.0, 'observations forwarded per second at most (0 = none); '
-          "the simulator's observation_sample_rate (10) bounds them first", 0.0, 1000.0,
-          read_only=False),
-    Param('observation_topic', 'observation_sampled',
-          "percepts in (Float64MultiArray): the simulator's sampled copy, so that the viewer "
-          'is no reader of the lock step; it is streamed as observation_channel'),
-    Param('observation_channel', 'observation',
-          'Foxglove channel of the observations (the name they have in a bag)'),
-    Param('map_topic', 'map', 'the map in (OccupancyGrid, latched)'),
-    Param('markers_topic', 'world_markers', 'doors, buttons, robot in (MarkerArray, latched)'),
-    Param('policy_topic', 'policy_markers', 'pi and contingencies in (MarkerArray, latched)'),
-    Param('status_topic', 'curriculum_status', 'current stage in (String, JSON, latched)'),
-    Param('stats_topic', 'episode_stats', 'per-episode statistics in (String, JSON)'),
-    Param('learning_curve_channel', 'learning_curve',
-          'Foxglove channel of the per-episode learning curve (JSON); relative names are '
-          "resolved like ROS topics (namespace)"),
-    CPUS_PARAM,
-]
 
 # What a latched topic's late subscriber needs: the publisher's last sample (the sampled
 # observations are published that way too).
@@ -89,37 +62,10 @@ LATCHED_IN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-LEARNING_CURVE_SCHEMA = {
-    'type': 'object', 'title': 'prospective_repair learning curve point',
-    'properties': {
-        'episode': {'type': 'integer', 'description': 'episode number, from 0'},
-        'reward': {'type': 'number', 'description': "the episode's cumulative reward"},
-        'steps': {'type': 'integer', 'description': 'agent steps in the episode'},
-        'success': {'type': 'boolean', 'description': 'the goal was reached'},
-        'stage': {'type': 'integer', 'description': "the teacher's stage index"},
-        'stage_name': {'type': 'string', 'description': 'the stage, e.g. close_door_2'},
-    },
-    'required': ['episode', 'reward', 'steps', 'success', 'stage', 'stage_name'],
-}
-
-
 def ros_schema(type_name: str) -> Schema:
     """A ``ros2msg`` schema with the type's full definition (what rosbag2 writes)."""
     return Schema(name=type_name, encoding='ros2msg',
                   data=message_definition(type_name).encode('utf-8'))
-
-
-def learning_curve_point(data: dict) -> dict:
-    """The learning-curve message of one decoded ``episode_stats``; BadMessage if it lacks a
-    field."""
-    try:
-        point = {'episode': int(data['episode']), 'reward': float(data['reward']),
-                 'steps': int(data['steps']), 'success': bool(data['success']),
-                 'stage': int(data['stage'])}
-    except (KeyError, TypeError, ValueError) as exc:
-        raise BadMessage(f'episode_stats without a usable {exc}') from None
-    point['stage_name'] = str(data.get('stage_name', point['stage']))
-    return point
 
 
 class _Replay(ServerListener):
@@ -267,10 +213,6 @@ class FoxgloveView(Node):
                   f'and {self.counts["episodes"]} episodes forwarded, '
                   f'{self.counts["replays"]} messages re-sent to new subscribers',
                   file=sys.stderr)
-
-
-def all_params() -> list[Param]:
-    return list(PARAMS)
 
 
 def main(args: list[str] | None = None) -> int:

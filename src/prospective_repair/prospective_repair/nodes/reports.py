@@ -1,5 +1,6 @@
 """The JSON messages and files: ``episode_stats``, ``learner_events``, ``curriculum_status``
-(``std_msgs/String``, one JSON object each) and the nodes' result files.
+(``std_msgs/String``, one JSON object each), ``foxglove_view``'s ``learning_curve`` and the
+nodes' result files.
 
 ``learner_events`` has one message per episode, with the learner's events since the previous
 one (the teacher's ``record`` takes them, as in the batch runner).
@@ -112,3 +113,31 @@ def decode_episode_stats(msg, n_stages: int) -> EpisodeStats:
 def write_json(path: str, obj: Any) -> None:
     """Write JSON atomically (``core.results``: a temporary file, then a rename)."""
     results.write_json(path, jsonable(obj))
+
+
+# foxglove_view's learning_curve channel: one message per episode, from its episode_stats.
+LEARNING_CURVE_SCHEMA = {
+    'type': 'object', 'title': 'prospective_repair learning curve point',
+    'properties': {
+        'episode': {'type': 'integer', 'description': 'episode number, from 0'},
+        'reward': {'type': 'number', 'description': "the episode's cumulative reward"},
+        'steps': {'type': 'integer', 'description': 'agent steps in the episode'},
+        'success': {'type': 'boolean', 'description': 'the goal was reached'},
+        'stage': {'type': 'integer', 'description': "the teacher's stage index"},
+        'stage_name': {'type': 'string', 'description': 'the stage, e.g. close_door_2'},
+    },
+    'required': ['episode', 'reward', 'steps', 'success', 'stage', 'stage_name'],
+}
+
+
+def learning_curve_point(data: dict) -> dict:
+    """The learning-curve message of one decoded ``episode_stats``; BadMessage if it lacks a
+    field."""
+    try:
+        point = {'episode': int(data['episode']), 'reward': float(data['reward']),
+                 'steps': int(data['steps']), 'success': bool(data['success']),
+                 'stage': int(data['stage'])}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BadMessage(f'episode_stats without a usable {exc}') from None
+    point['stage_name'] = str(data.get('stage_name', point['stage']))
+    return point
