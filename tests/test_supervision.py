@@ -112,7 +112,7 @@ def test_bad_restart_state_is_refused_with_one_line(small_inputs, domain, tmp_pa
         'not json': (json.dumps(header) + '\n' + json.dumps(good) + '\nnot json\n'
                      + json.dumps(good) + '\n', 'line 3: not an episode record'),
         'another seed': (json.dumps({**header, 'seed': 7}) + '\n',
-                         "line 1: seed is 7, this teacher has 0"),
+                         'line 1: seed is 7, this teacher has 0'),
         'wrong episode': (json.dumps(header) + '\n' + json.dumps({**good, 'e': 3}) + '\n',
                           'line 2: episode 3, expected 0'),
         'other doors': (json.dumps(header) + '\n' + json.dumps({**good, 'mask': 3}) + '\n',

@@ -32,7 +32,7 @@ PARAMS = [
     Param('stats_topic', 'episode_stats', 'per-episode statistics in (String, JSON)'),
     Param('learning_curve_channel', 'learning_curve',
           'Foxglove channel of the per-episode learning curve (JSON); relative names are '
-          "resolved like ROS topics (namespace)"),
+          'resolved like ROS topics (namespace)'),
     CPUS_PARAM,
 ]
 

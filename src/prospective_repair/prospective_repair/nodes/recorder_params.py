@@ -31,7 +31,7 @@ PARAMS = [
     Param('flush_period', 1.0, 'seconds after which a chunk that is not full is written anyway '
           '(0 = only full chunks); with chunk_size it bounds what a SIGKILL loses', 0.0, None),
     Param('queue_depth', 0, 'messages each subscription queues between two takes: 0 = KEEP_ALL '
-          '(nothing dropped by the recorder\'s side), N = KEEP_LAST N', 0, 10 ** 6),
+          "(nothing dropped by the recorder's side), N = KEEP_LAST N", 0, 10 ** 6),
     Param('max_queue_mb', 256.0, 'MiB of messages taken but not yet written (the disk is behind) '
           'before the recorder stops taking until it catches up (the middleware then keeps '
           'them)', 1.0, None),
