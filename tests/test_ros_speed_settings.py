@@ -365,7 +365,10 @@ def test_bench_ros_measures_both_sides_in_one_configuration(tmp_path):
     assert res['ratio_to_pingpong'] == pytest.approx(steps / trips, rel=0.01)
     assert res['ratio_of_best_repeats'] == res['ratio_to_pingpong']  # one repeat: the same
     cpu = res['cpu_us_per_step']
-    assert res['failed_repeats'] == {'pingpong': 0, 'sim_learner': 0}
+    assert res['failed_repeats'] == {'pingpong': 0, 'sim_learner': 0, 'later_stage': 0}
+    # the later stage: the learner resumed with contingencies, its lane making most steps
+    assert res['later_stage_steps_per_s'] > 0
+    assert cpu['later_stage']['learner_compiled_share'] > 0.5
     for side, keys in (('pingpong', ('ping', 'pong')), ('sim_learner', ('sim', 'learner'))):
         for k in keys:
             whole, main = cpu[side][f'{k}_process'], cpu[side][f'{k}_main_thread']

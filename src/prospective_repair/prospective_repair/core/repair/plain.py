@@ -15,23 +15,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..world import Watch
-from .schema import ACQUIRE
 
 if TYPE_CHECKING:
     from .hybrid import _EpisodeState
     from .schema import Contingency
-
-
-@dataclass(frozen=True)
-class PlainSteps:
-    """``ProspectiveLearner.plain_steps``: pi's last (state, action), whether pi backs up and the
-    epsilon of its choice, and the episode's first visits so far (cell -> step)."""
-
-    s: int
-    a: int
-    learn: bool
-    epsilon: float
-    first_step: dict[int, int]
 
 
 @dataclass(eq=False)
@@ -73,32 +60,6 @@ PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands ba
 class PlainRuns:
     """The plain-step interface of the learner (``learner.ProspectiveLearner``), on the state
     of its hybrid policy (``hybrid.HybridPolicy``)."""
-
-    # -- plain steps, for a compiled caller ----------------------------------------------------
-    def plain_steps(self) -> PlainSteps | None:
-        """What the next steps need while they are plain Q-learning steps of pi: the first
-        context, mid-episode, no contingency anywhere. Then ``step`` only backs up pi (unless
-        learning is off or this is a greedy probe), records a cell's first visit and draws pi's
-        epsilon-greedy action, so a caller may make those steps itself (the learner node's
-        compiled lane) and hand the result back with ``plain_steps_done``. None otherwise."""
-        ep = self._ep
-        if (self.mode != ACQUIRE or ep is None or ep.s < 0 or self.contingencies
-                or self._repair is not None or len(ep.stack) != 1
-                or ep.stack[0].monitor is not None):
-            return None
-        return PlainSteps(s=ep.s, a=ep.a, learn=self.learning and not ep.probe,
-                          epsilon=0.0 if ep.probe else self.epsilon,
-                          first_step=ep.stack[0].first_step)
-
-    def plain_steps_done(self, s: int, a: int, first_visits: list[tuple[int, int, int]]) -> None:
-        """Take back the state after plain steps made by a caller: the last (state, action),
-        and the cells first visited meanwhile, in visit order, as (cell, step, packed bits)."""
-        ep = self._ep
-        ep.s, ep.a = s, a
-        frame = ep.stack[0]
-        for cell, step, bits in first_visits:
-            frame.first_step[cell] = step
-            frame.first_bits[cell] = bits
 
     # -- plain runs, for the compiled executor -----------------------------------------------
     def plain_run(self) -> PlainRun | None:
