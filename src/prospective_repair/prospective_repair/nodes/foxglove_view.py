@@ -35,12 +35,14 @@ import json
 import sys
 import threading
 import time
+from typing import Any
 
 import foxglove
 from foxglove import Channel, Schema
-from foxglove.websocket import ServerListener
+from foxglove.websocket import ChannelView, Client, ServerListener
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, String
@@ -71,7 +73,7 @@ def ros_schema(type_name: str) -> Schema:
 class _Replay(ServerListener):
     """On a client's subscription: re-send what a late viewer would otherwise miss."""
 
-    def __init__(self, view: FoxgloveView):
+    def __init__(self, view: FoxgloveView) -> None:
         self.view = view
 
     # The server may call on_subscribe before the new subscription receives what is logged (a
@@ -80,7 +82,7 @@ class _Replay(ServerListener):
     # content (episode numbers, the latched samples are the same message).
     AGAIN_AFTER_S = 0.5
 
-    def on_subscribe(self, client, channel) -> None:
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         self.view.replay(channel.id)
         again = threading.Timer(self.AGAIN_AFTER_S, self.view.replay, args=(channel.id,))
         again.daemon = True
@@ -90,7 +92,7 @@ class _Replay(ServerListener):
 class FoxgloveView(Node):
     """The bridge node; ``done`` never completes (it serves until stopped)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = declare_params(self, PARAMS)
@@ -199,7 +201,7 @@ class FoxgloveView(Node):
     def _set_rate(self, rate: float) -> None:
         self.obs_period = 1.0 / rate if rate > 0 else None
 
-    def _apply_params(self, changed) -> None:
+    def _apply_params(self, changed: list[Parameter]) -> None:
         for p in changed:
             if p.name == 'observation_rate':
                 self._set_rate(float(p.value))

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Any
 
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from visualization_msgs.msg import MarkerArray
@@ -51,7 +53,7 @@ class GridworldSim(Node):
     """The simulator node: parameters, topics and timers around a ``SimSession``. ``done``
     completes when ``stop_after_steps`` is reached."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = declare_params(self, PARAMS)
@@ -111,7 +113,7 @@ class GridworldSim(Node):
             f'{prm["trial"]}, step cap {self.cfg.world.step_cap}; waiting for a learner on '
             f'{self.obs_pub.topic_name!r}')
 
-    def _apply_params(self, changed) -> None:
+    def _apply_params(self, changed: list[Parameter]) -> None:
         for p in changed:
             if p.name == 'resend_timeout':
                 self.resend_timeout = float(p.value)

@@ -33,9 +33,11 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from visualization_msgs.msg import MarkerArray
@@ -54,11 +56,14 @@ from ..core.config import ConfigError
 from ..core.results import atomic_write
 from ..core.seeding import AGENT, stream
 
+if TYPE_CHECKING:
+    from ..core.repair import ProspectiveLearner
+
 class LearnerNode(Node):
     """The learner node: parameters, topics and timers around a ``LearnerSession``. It runs
     until shut down."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = declare_params(self, PARAMS)
@@ -97,7 +102,7 @@ class LearnerNode(Node):
                                f'observations on {self.obs_sub.topic_name!r}')
 
     @property
-    def learner(self):
+    def learner(self) -> ProspectiveLearner | None:
         return self.session.learner
 
     def _resume(self) -> None:
@@ -135,7 +140,7 @@ class LearnerNode(Node):
             return
         self.checkpoints += 1
 
-    def _apply_params(self, changed) -> None:
+    def _apply_params(self, changed: list[Parameter]) -> None:
         for p in changed:
             if p.name == 'policy_marker_period':
                 self.policy_period = float(p.value)

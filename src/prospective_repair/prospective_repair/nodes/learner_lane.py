@@ -21,6 +21,7 @@ Like the node, this sees percepts only: the observation's bytes and the learner'
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import math
 import sys
 from dataclasses import dataclass
@@ -164,7 +165,7 @@ class PlainStepLane:
     allows. Then ``step(msg)`` returns the action message to publish, or None, after which the
     caller must ``take_back`` before its Python path looks at the message."""
 
-    def __init__(self, width: int, height: int, n_indicators: int):
+    def __init__(self, width: int, height: int, n_indicators: int) -> None:
         fields = observation_fields(n_indicators)
         obs = WireFormat(Float64MultiArray, fields)
         act = WireFormat(Int32MultiArray, ACTION_FIELDS)
@@ -213,7 +214,7 @@ class PlainStepLane:
         self.armed = True
         return True
 
-    def _call(self, fn, msg: bytes, run: PlainRun) -> int:
+    def _call(self, fn: Callable[..., int], msg: bytes, run: PlainRun) -> int:
         draws, pos = run.source
         return fn(msg, self.st, self.out, run.q, run.path, run.features, run.reject, run.armed,
                   run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,

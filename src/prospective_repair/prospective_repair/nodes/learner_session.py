@@ -18,6 +18,7 @@ Like the node, it sees percepts only: the observation's bytes, never the world.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from std_msgs.msg import Int32MultiArray
 
@@ -26,12 +27,21 @@ from .messages import ACTION_FIELDS, BadMessage
 from .wire import ObservationReader, WireFormat
 from ..core.repair import ProspectiveLearner
 
+if TYPE_CHECKING:
+    from collections.abc import Callable, Iterable
+
+    import numpy as np
+    from rclpy.impl.rcutils_logger import RcutilsLogger
+
+    from ..core.config import LearningConfig
+
 
 class LearnerSession:
     """The lock-step protocol of one learner. ``log`` has ``info`` and ``warning`` (the node's
     logger); ``bad(topic, reason)`` reports a rejected message (``runtime.BadInputLog``)."""
 
-    def __init__(self, cfg, rng, log, bad, compiled: bool = True):
+    def __init__(self, cfg: LearningConfig, rng: np.random.Generator, log: RcutilsLogger,
+                 bad: Callable[[str, str], None], compiled: bool = True) -> None:
         self.cfg, self.rng, self.log, self.bad = cfg, rng, log, bad
         self.compiled = compiled
         self.action_wire = WireFormat(Int32MultiArray, ACTION_FIELDS)
@@ -55,7 +65,8 @@ class LearnerSession:
         # (observations, process CPU, thread CPU) at the 1,000th and at the latest 1,000th
         self.cpu_marks: list[tuple[int, float, float] | None] = [None, None]
 
-    def resume(self, learner: ProspectiveLearner, events_sent: int, visited) -> None:
+    def resume(self, learner: ProspectiveLearner, events_sent: int,
+               visited: Iterable[int]) -> None:
         """Go on with a learner restored from a checkpoint."""
         self.learner = learner
         self.shape = (learner.width, learner.height, learner.n_indicators)

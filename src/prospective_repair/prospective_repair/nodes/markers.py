@@ -6,12 +6,21 @@ imports it.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from geometry_msgs.msg import Point
 import numpy as np
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.gridmap import ACTION_DELTAS  # what the four actions mean, no map
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from builtin_interfaces.msg import Time
+
+    from ..core.repair import ProspectiveLearner
 
 def cell_point(x: float, y: float, height: int, z: float = 0.0) -> Point:
     """The centre of cell (x, y) in the map frame: 1 m cells, row 0 of the text at the top."""
@@ -26,8 +35,8 @@ PALETTE = [(1.0, 0.5, 0.0), (0.0, 0.8, 1.0), (1.0, 0.0, 1.0), (0.6, 1.0, 0.0),
            (1.0, 1.0, 0.0), (0.5, 0.5, 1.0), (1.0, 0.3, 0.3), (0.3, 1.0, 0.6)]
 
 
-def policy_markers(learner, visited, width: int, height: int, frame_id: str,
-                   stamp) -> MarkerArray:
+def policy_markers(learner: ProspectiveLearner, visited: Iterable[int], width: int,
+                   height: int, frame_id: str, stamp: Time) -> MarkerArray:
     """pi's greedy move in every visited cell (white lines from the centre), and for each
     contingency its zone (points) and trigger (a sphere), one colour per contingency: what
     the learner knows, drawn from its percepts only."""

@@ -20,6 +20,7 @@ This module must not import the world's dynamics or hidden state: the learner im
 from __future__ import annotations
 
 from array import array
+from collections.abc import Sequence
 from dataclasses import dataclass
 import math
 import struct
@@ -142,7 +143,7 @@ def _integral(name: str, v: float, lo: int, hi: int = _MAX_INT) -> int:
     return i
 
 
-def decode_observation(msg) -> Observation:
+def decode_observation(msg: Float64MultiArray | bytes) -> Observation:
     """Validate an observation (a message, or its serialized bytes); raise BadMessage naming
     the first problem."""
     if isinstance(msg, bytes):
@@ -219,7 +220,7 @@ def encode_action(seq: int, episode: int, step: int, action: int, watch: Watch |
     return array('i', (seq, episode, step, action, watch.x, watch.y, watch.bit))
 
 
-def decode_action(msg, width: int, height: int, n_indicators: int,
+def decode_action(msg: Int32MultiArray | bytes, width: int, height: int, n_indicators: int,
                   n_actions: int = 4) -> ActionRequest:
     """Validate an action (a message, or its serialized bytes) against the world's size;
     raise BadMessage."""
@@ -227,7 +228,7 @@ def decode_action(msg, width: int, height: int, n_indicators: int,
     return action_from_values(d, width, height, n_indicators, n_actions)
 
 
-def action_from_values(d, width: int, height: int, n_indicators: int,
+def action_from_values(d: Sequence[int], width: int, height: int, n_indicators: int,
                        n_actions: int = 4) -> ActionRequest:
     """An ``ActionRequest`` from its values (``ACTION_FIELDS`` order), validated."""
     if len(d) != len(ACTION_FIELDS):
@@ -252,7 +253,8 @@ def encode_command(episode: int, stage: int, buttons_live: bool,
     return array('i', (episode, stage, int(buttons_live), *closed_doors))
 
 
-def decode_command(msg, door_labels: tuple[str, ...], n_stages: int | None) -> Command:
+def decode_command(msg: Int32MultiArray, door_labels: tuple[str, ...],
+                   n_stages: int | None) -> Command:
     """Validate a curriculum command against the map's doors and the curriculum's stages."""
     d = msg.data
     if len(d) < len(COMMAND_FIELDS) or len(d) > len(COMMAND_FIELDS) + len(door_labels):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 import sys
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
@@ -19,6 +19,12 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from ..core import paths
 from ..core.config import check_value, ConfigError, from_mapping, LearningConfig
 from ..core.config import load_learning_config
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
 
 _TYPE_NAMES = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
 
@@ -56,7 +62,7 @@ class Param:
                            {'lo': self.lo, 'hi': self.hi})
 
 
-def declare_params(node, params: list[Param]) -> dict[str, Any]:
+def declare_params(node: Node, params: list[Param]) -> dict[str, Any]:
     """Declare every parameter with a typed default and a descriptor; read and validate them.
 
     Numbers are declared with dynamic typing, so ``1`` and ``1.0`` both work from YAML; the
@@ -80,7 +86,7 @@ def declare_params(node, params: list[Param]) -> dict[str, Any]:
         values[prm.name] = prm.check(value)
     by_name = {p.name: p for p in params}
 
-    def on_set(changed) -> SetParametersResult:
+    def on_set(changed: list[Parameter]) -> SetParametersResult:
         for p in changed:
             spec = by_name.get(p.name)
             if spec is None:
@@ -118,7 +124,7 @@ def load_base_learning_config(path: str) -> LearningConfig:
     return load_learning_config(path or paths.default_learning_config())
 
 
-def declare_learning_config(node, sections: tuple[str, ...]) -> LearningConfig:
+def declare_learning_config(node: Node, sections: tuple[str, ...]) -> LearningConfig:
     """``learning_config`` names the base file; each field of ``sections`` is a parameter that
     overrides it. Returns the validated LearningConfig; raises ConfigError."""
     base_path = declare_params(node, [LEARNING_CONFIG_PARAM])['learning_config']
@@ -144,7 +150,7 @@ def help_text(prog: str, description: str, params: list[Param]) -> str:
 
 
 def handle_cli(args: list[str] | None, prog: str, description: str,
-               params_fn) -> int | None:
+               params_fn: Callable[[], list[Param]]) -> int | None:
     """Non-ROS command-line arguments: ``--help`` prints the parameters and returns 0; anything
     else unknown returns 2. None means: go on and start the node."""
     argv = sys.argv if args is None else list(args)

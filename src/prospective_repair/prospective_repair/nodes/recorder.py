@@ -29,6 +29,7 @@ from __future__ import annotations
 import importlib
 import signal
 import time
+from typing import Any, TYPE_CHECKING
 
 import rclpy
 from rclpy.event_handler import (QoSSubscriptionEventType, SubscriptionEventCallbacks,
@@ -36,6 +37,7 @@ from rclpy.event_handler import (QoSSubscriptionEventType, SubscriptionEventCall
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
@@ -49,6 +51,9 @@ from ..bag import BagError, PROJECT_TOPICS, RECORDING_METADATA
 from ..bag.writer import BagWriter
 from ..core.config import ConfigError
 
+if TYPE_CHECKING:
+    from types import FrameType
+
 def _msg_class(type_name: str):
     package, kind, name = type_name.split('/')
     return getattr(importlib.import_module(f'{package}.{kind}'), name)
@@ -59,7 +64,7 @@ class Recorder(Node):
     ``RecorderSession``. ``done`` completes after ``request_stop`` once the topics are quiet;
     ``close`` finishes the bag."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = declare_params(self, PARAMS)
@@ -112,7 +117,7 @@ class Recorder(Node):
             f'(run {self.run_id}, part {prm["part"]}); chunks of {prm["chunk_size"]} bytes, '
             f'{prm["compression"]}, written at least every {prm["flush_period"]} s')
 
-    def _apply_params(self, changed) -> None:
+    def _apply_params(self, changed: list[Parameter]) -> None:
         for p in changed:
             if p.name == 'log_period':
                 self.log_period = float(p.value)
@@ -213,14 +218,14 @@ class Recorder(Node):
         super().destroy_node()
 
 
-def _never_called(_msg) -> None:  # the tap node is not spun: its messages are taken
+def _never_called(_msg: bytes) -> None:  # the tap node is not spun: its messages are taken
     raise AssertionError('the recorder takes its messages; no executor spins its tap node')
 
 
 def _install_stop_handlers(node: Recorder) -> None:
     """SIGINT and SIGTERM ask the node to stop after draining (rclpy's own handlers would shut
     the context down at once and drop what is in flight); a second signal stops at once."""
-    def handler(signum, _frame) -> None:
+    def handler(signum: int, _frame: FrameType | None) -> None:
         node.request_stop(signal.Signals(signum).name)
 
     signal.signal(signal.SIGINT, handler)

@@ -40,16 +40,24 @@ import os
 from pathlib import Path
 import threading
 import time
+from typing import TYPE_CHECKING
 
 from ..bag import BagError, PROJECT_TOPICS
 from ..bag.writer import BagWriter, COMPRESSIONS, qos_profile
 from ..core import paths
 from ..core.config import ConfigError
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
-def qos_dict(q) -> dict:
+    from rclpy.duration import Duration
+    from rclpy.impl.rcutils_logger import RcutilsLogger
+    from rclpy.qos import QoSProfile
+
+
+def qos_dict(q: QoSProfile) -> dict:
     """An rclpy QoSProfile (as discovery reports it) in rosbag2's recorded form."""
-    def dur(d) -> dict:
+    def dur(d: Duration) -> dict:
         sec, nsec = divmod(int(d.nanoseconds), 10 ** 9)
         return {'sec': sec, 'nsec': nsec}
 
@@ -94,7 +102,7 @@ class RecorderSession:
     ``log`` has ``info`` and ``warning``. ``subscribed`` names the topics as subscribed
     (fully qualified, in the order of ``names``)."""
 
-    def __init__(self, prm: dict, log):
+    def __init__(self, prm: dict, log: RcutilsLogger) -> None:
         self.prm, self.log = prm, log
         if prm['compression'] not in COMPRESSIONS:
             raise ConfigError(f'parameter compression: {prm["compression"]!r} (expected one of '
@@ -149,7 +157,8 @@ class RecorderSession:
                              'not written yet; taking again once it catches up')
         return True
 
-    def hand_over(self, final: bool, cut_ns: int, topic_item) -> tuple[list, int]:
+    def hand_over(self, final: bool, cut_ns: int,
+                  topic_item: Callable[[str], tuple]) -> tuple[list, int]:
         """What of ``held`` (``(received, index, topic, data, sent)``, just taken) goes to the
         writer now, in the order received: ``(items, bytes)``; ``topic_item(topic)`` is the
         registration of a topic's channel, put before its first message."""
@@ -169,16 +178,18 @@ class RecorderSession:
         self.taken += n
         return items, nbytes
 
-    def channel(self, topic: str, topic_item) -> tuple:
+    def channel(self, topic: str, topic_item: Callable[[str], tuple]) -> tuple:
         self.added.add(topic)
         return topic_item(topic)
 
-    def new_channels(self, has_publisher, topic_item) -> list:
+    def new_channels(self, has_publisher: Callable[[str], int],
+                     topic_item: Callable[[str], tuple]) -> list:
         """The channels of topics whose first publisher was discovered since the last call."""
         return [self.channel(t, topic_item) for t in self.topic_names
                 if t not in self.added and has_publisher(t)]
 
-    def on_event(self, topic: str, kind: str, change: int, policy=None) -> None:
+    def on_event(self, topic: str, kind: str, change: int,
+                 policy: int | str | None = None) -> None:
         """What the middleware reported on a subscription (``lost`` or ``incompatible_qos``)."""
         if kind == 'lost':
             self.lost[topic] += change
@@ -189,7 +200,7 @@ class RecorderSession:
             self.log.warning(f'a publisher on {topic} offers a QoS this subscription cannot '
                              f'match (policy {policy}); nothing it sends is recorded')
 
-    def check_ready(self, has_publisher) -> None:
+    def check_ready(self, has_publisher: Callable[[str], int]) -> None:
         """Once every ``ready_topics`` topic has a publisher: one 'ready' line."""
         if self.waiting_for and all(has_publisher(t) for t in self.waiting_for):
             self.log.info(f'ready: publishers matched on {", ".join(self.waiting_for)}')
@@ -241,7 +252,7 @@ class WriterThread:
     offered)`` registrations in order; ``queued_bytes`` is what waits; ``failed`` says why the
     writing stopped, if it did."""
 
-    def __init__(self, writer: BagWriter, flush_period: float):
+    def __init__(self, writer: BagWriter, flush_period: float) -> None:
         self.writer = writer
         self.flush_period = flush_period or float('inf')
         self.items: collections.deque = collections.deque()

@@ -58,7 +58,7 @@ def _no_constants(name: str) -> None:
     raise BadMessage(f'JSON holds {name}, not a finite number')
 
 
-def decode_json(msg) -> dict:
+def decode_json(msg: String) -> dict:
     try:
         data = json.loads(msg.data, parse_constant=_no_constants)
     except BadMessage:
@@ -70,7 +70,7 @@ def decode_json(msg) -> dict:
     return data
 
 
-def decode_learner_report(msg) -> tuple[int, list[dict]]:
+def decode_learner_report(msg: String) -> tuple[int, list[dict]]:
     """Validate a ``learner_events`` message: ``(episode, events)``, each event a JSON object
     with an ``event`` name."""
     data = decode_json(msg)
@@ -85,7 +85,7 @@ def decode_learner_report(msg) -> tuple[int, list[dict]]:
     return episode, events
 
 
-def decode_episode_stats(msg, n_stages: int) -> EpisodeStats:
+def decode_episode_stats(msg: String, n_stages: int) -> EpisodeStats:
     """Validate an ``episode_stats`` message for the teacher."""
     data = decode_json(msg)
     missing = [k for k in ('episode', 'stage', 'steps', 'reward', 'success') if k not in data]

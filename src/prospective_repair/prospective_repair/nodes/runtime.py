@@ -4,22 +4,35 @@ acknowledgements, and logging bad input without flooding the log.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 import signal
 import time
+from typing import TYPE_CHECKING
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from .params import handle_cli
+
+if TYPE_CHECKING:
+    from types import FrameType
+
+    from rclpy.context import Context
+    from rclpy.impl.rcutils_logger import RcutilsLogger
+    from rclpy.node import Node
+    from rclpy.publisher import Publisher
+    from rclpy.task import Future
+
+    from .params import Param
 
 class BadInputLog:
     """Counts rejected messages per topic and logs each with what was wrong: the first ``full``
     of a topic as warnings, later ones at debug level plus a warning with the running count at
     most every ``period`` seconds, so a flood cannot drown the log."""
 
-    def __init__(self, logger, full: int = 20, period: float = 5.0):
+    def __init__(self, logger: RcutilsLogger, full: int = 20, period: float = 5.0) -> None:
         self.logger, self.full, self.period = logger, full, period
         self.counts: dict[str, int] = {}
 
@@ -40,7 +53,7 @@ class BadInputLog:
 SPIN_TIMEOUT_S = 0.2
 
 
-def make_executor(context=None):
+def make_executor(context: Context | None = None) -> Executor:
     """The EventsExecutor (about 5x the default executor's round trips here, SPEC section 6),
     or the default one where the experimental executor is missing."""
     try:
@@ -50,7 +63,8 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin_until(executor, done, context=None, stopped=None) -> None:
+def spin_until(executor: Executor, done: Future, context: Context | None = None,
+               stopped: Callable[[], bool] | None = None) -> None:
     """Spin until ``done`` (an rclpy Future) completes, ``stopped()`` is true or the context shuts
     down, always with a timeout: in this build ``EventsExecutor.spin()`` without one busy-loops
     and ignores SIGTERM."""
@@ -69,7 +83,8 @@ class SubscriberWait:
 
     TIMEOUT_S = 10.0
 
-    def __init__(self, node, name: str, publishers, timeout: float = TIMEOUT_S):
+    def __init__(self, node: Node, name: str, publishers: Iterable[Publisher],
+                 timeout: float = TIMEOUT_S) -> None:
         self.node, self.name, self.publishers = node, name, tuple(publishers)
         self.deadline = time.monotonic() + timeout
         self.done = not name
@@ -90,7 +105,7 @@ class SubscriberWait:
         return self.done
 
 
-def wait_acked(node, publishers, seconds: float = 3.0) -> None:
+def wait_acked(node: Node, publishers: Iterable[Publisher], seconds: float = 3.0) -> None:
     """Before a node ends: wait (``seconds`` at most each) until every reliable subscriber
     acknowledged what ``publishers`` sent, so that a reader that fell behind (the recorder)
     still gets the last messages from the publishers' history. Nothing to wait for once the
@@ -104,7 +119,8 @@ def wait_acked(node, publishers, seconds: float = 3.0) -> None:
             pass
 
 
-def run_node(args: list[str] | None, name: str, description: str, params_fn, make_node,
+def run_node(args: list[str] | None, name: str, description: str,
+             params_fn: Callable[[], list[Param]], make_node: Callable[[], Node],
              refuse: tuple[type[BaseException], ...]) -> int:
     """The Jazzy ``main`` (ros2/demos ``talker.py``) shared by the nodes: init, build, spin with a
     timeout until the node is done, then ``close()`` (if it has one), destroy and shut down. An
@@ -118,7 +134,7 @@ def run_node(args: list[str] | None, name: str, description: str, params_fn, mak
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = []
 
-    def on_signal(signum, _frame) -> None:
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
         signals.append(signum)
         if len(signals) > 1:
             rclpy.try_shutdown()

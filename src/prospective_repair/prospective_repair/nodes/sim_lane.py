@@ -116,7 +116,7 @@ class WorldStepLane:
     observation within an episode; then ``step(msg)`` returns the next observation's bytes, or
     None, after which the caller must ``take_back`` before its Python path reads the world."""
 
-    def __init__(self, world: GridWorld, obs_wire: WireFormat):
+    def __init__(self, world: GridWorld, obs_wire: WireFormat) -> None:
         act = WireFormat(Int32MultiArray, ACTION_FIELDS)
         if sys.byteorder != 'little' or obs_wire.prefix[1] != 1 or act.prefix[1] != 1:
             raise RuntimeError('the compiled lane reads little-endian CDR on a little-endian '

@@ -34,12 +34,19 @@ import mmap
 import os
 import struct
 import time
+from typing import TYPE_CHECKING
 
 from .messages import BadMessage, Command, decode_command, observation_values
 from .sim_lane import WorldStepLane
 from .wire import ActionReader, WireFormat
 from ..core.config import ConfigError
 from ..core.world import GridWorld, Percept
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from rclpy.impl.rcutils_logger import RcutilsLogger
+    from std_msgs.msg import Int32MultiArray
 
 WAITING_PEERS, WAITING_COMMAND, RUNNING, STOPPED = 'waiting_peers', 'waiting_command', \
     'running', 'stopped'
@@ -54,7 +61,7 @@ class SimState:
     MAGIC = b'PRSIMST1'
     SIZE = 32
 
-    def __init__(self, path: str):
+    def __init__(self, path: str) -> None:
         self.path = path
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -128,9 +135,10 @@ class SimSession:
     """The lock-step protocol of one simulator. ``log`` has ``info`` and ``warning`` (the
     node's logger); ``bad(topic, reason)`` reports a rejected message."""
 
-    def __init__(self, world: GridWorld, obs_wire: WireFormat, log, bad, *,
+    def __init__(self, world: GridWorld, obs_wire: WireFormat, log: RcutilsLogger,
+                 bad: Callable[[str, str], None], *,
                  stage_names: list[str] | None = None, wait_for_command: bool = True,
-                 buttons_live: bool = False, compiled: bool = True):
+                 buttons_live: bool = False, compiled: bool = True) -> None:
         self.world, self.gmap, self.obs_wire = world, world.map, obs_wire
         self.log, self.bad = log, bad
         self.stage_names = stage_names
@@ -292,7 +300,7 @@ class SimSession:
         self.t_sent = time.monotonic()
         return [stats, *self.try_start_episode()]
 
-    def on_command(self, msg) -> list:
+    def on_command(self, msg: Int32MultiArray) -> list:
         """Queue a curriculum command (``msg.data`` as ``messages.encode_command`` makes it);
         what it starts, if the simulator waits for it."""
         self.counts['commands'] += 1

@@ -22,8 +22,10 @@ from __future__ import annotations
 import os
 import sys
 import time
+from typing import Any
 
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Int32MultiArray, String
 
@@ -45,7 +47,7 @@ class TeacherNode(Node):
     """The teacher node: parameters, topics and timers around a ``TeacherSession``. ``done``
     completes when the episode budget is spent."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.done = Future()
         prm = self.prm = declare_params(self, PARAMS)
@@ -99,7 +101,7 @@ class TeacherNode(Node):
                                    f'to {self.cmd_pub.topic_name} and '
                                    f'{self.status_pub.topic_name}')
 
-    def _apply_params(self, changed) -> None:
+    def _apply_params(self, changed: list[Parameter]) -> None:
         for p in changed:
             if p.name == 'log_period':
                 self.log_period = float(p.value)

@@ -32,9 +32,10 @@ from __future__ import annotations
 import json
 import os
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
-from std_msgs.msg import Int32MultiArray
+from std_msgs.msg import Int32MultiArray, String
 
 from .messages import BadMessage, command_fields, encode_command, labelled_layout
 from .reports import decode_episode_stats, decode_learner_report, EpisodeStats, jsonable
@@ -42,6 +43,11 @@ from ..core.config import ConfigError
 from ..core.curriculum import Curriculum, Teacher
 from ..core.gridmap import GridMap
 from ..core.results import write_text
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from rclpy.impl.rcutils_logger import RcutilsLogger
 
 JOURNAL_FORMAT = 'prospective_repair teacher checkpoint 1'
 
@@ -51,8 +57,9 @@ class TeacherSession:
     ``bad(topic, reason)`` reports a rejected message; ``journal``, if set, has ``append(line:
     bytes)`` (a ``TeacherJournal``)."""
 
-    def __init__(self, curriculum: Curriculum, gmap: GridMap, doors_rng, log, bad, *,
-                 episodes: int = 0, seed: int = 0, trial: int = 0):
+    def __init__(self, curriculum: Curriculum, gmap: GridMap, doors_rng: np.random.Generator,
+                 log: RcutilsLogger, bad: Callable[[str, str], None], *,
+                 episodes: int = 0, seed: int = 0, trial: int = 0) -> None:
         self.curriculum, self.gmap, self.log, self.bad = curriculum, gmap, log, bad
         self.seed, self.trial = seed, trial
         self.stage_names = [s.name for s in curriculum.stages]
@@ -110,7 +117,7 @@ class TeacherSession:
                 'done': self.finished}
 
     # -- what comes in ------------------------------------------------------------------------
-    def on_stats(self, msg) -> list:
+    def on_stats(self, msg: String) -> list:
         """An ``episode_stats`` message (``std_msgs/String``)."""
         self.counts['stats'] += 1
         self.t_stats = time.monotonic()
@@ -136,7 +143,7 @@ class TeacherSession:
         self.pending_stats = st
         return self._decide()
 
-    def on_report(self, msg) -> list:
+    def on_report(self, msg: String) -> list:
         """A ``learner_events`` report (``std_msgs/String``)."""
         self.counts['reports'] += 1
         try:
@@ -224,7 +231,7 @@ class TeacherSession:
                 'curriculum': self.curriculum.name, 'stages': self.stage_names,
                 'map': self.gmap.name, 'budget': self.budget}
 
-    def journal_line(self, e: int, st, events: list[dict]) -> bytes:
+    def journal_line(self, e: int, st: EpisodeStats, events: list[dict]) -> bytes:
         return (json.dumps(jsonable({
             'e': e, 'steps': st.steps, 'success': st.success, 'reward': st.reward,
             'stage': int(self.stage[e]), 'mask': int(self.masks[e]), 'events': events}),
@@ -326,11 +333,11 @@ class TeacherJournal:
     """The journal's file, open for appending: each line goes out with one ``write``, so a kill
     leaves whole lines and at most one cut short. ``log`` has ``warning`` and ``error``."""
 
-    def __init__(self, path: str, fd: int, log):
+    def __init__(self, path: str, fd: int, log: RcutilsLogger) -> None:
         self.path, self.fd, self.log = path, fd, log
 
     @classmethod
-    def start(cls, path: str, session: TeacherSession, log) -> TeacherJournal:
+    def start(cls, path: str, session: TeacherSession, log: RcutilsLogger) -> TeacherJournal:
         """A new journal: its header line only (an old file is replaced)."""
         try:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -340,7 +347,7 @@ class TeacherJournal:
             raise ConfigError(f'teacher checkpoint {path}: {exc.strerror}') from None
 
     @classmethod
-    def resume(cls, path: str, session: TeacherSession, log) -> TeacherJournal:
+    def resume(cls, path: str, session: TeacherSession, log: RcutilsLogger) -> TeacherJournal:
         """Replay the journal into ``session`` and go on appending to it."""
         where = f'teacher checkpoint {path}'
         try:

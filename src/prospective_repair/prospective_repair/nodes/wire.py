@@ -10,7 +10,9 @@ own serializer when a codec is built, and anything this reader does not follow i
 from __future__ import annotations
 
 from array import array
+from collections.abc import Callable, Sequence
 import struct
+from typing import Any, TYPE_CHECKING
 
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
@@ -18,6 +20,9 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from .messages import (action_from_values, ActionRequest, ACTION_FIELDS, labelled_layout,
                        MAX_INDICATORS, multiarray_values, Observation, observation_fields,
                        observation_from_values)
+
+if TYPE_CHECKING:
+    from numba.core.dispatcher import Dispatcher
 
 class WireFormat:
     """A ``Float64MultiArray`` or ``Int32MultiArray`` with a fixed labelled layout: the CDR
@@ -30,7 +35,7 @@ class WireFormat:
     around the padding only: ``head`` (up to the label's end) and ``dims`` (size, stride,
     data_offset and the data's length, at ``dims_at``)."""
 
-    def __init__(self, msg_type: type, fields: tuple[str, ...]):
+    def __init__(self, msg_type: type, fields: tuple[str, ...]) -> None:
         self.msg_type = msg_type
         self.typecode = 'd' if msg_type is Float64MultiArray else 'i'
         n = len(fields)
@@ -64,7 +69,7 @@ class WireFormat:
         return (len(buf) == self.size and buf.startswith(self.head)
                 and buf.startswith(self.dims, self.dims_at))
 
-    def encode(self, values) -> bytes:
+    def encode(self, values: Sequence[float]) -> bytes:
         return self.prefix + self._pack(*values)
 
     def decode(self, buf: bytes) -> tuple | None:
@@ -76,7 +81,7 @@ class WireFormat:
         return None
 
 
-def direct_call(dispatcher):
+def direct_call(dispatcher: Dispatcher) -> Callable[..., Any]:
     """The compiled entry point of a numba function that has one signature: a call without the
     dispatcher's type resolution (half of the call's ~0.3 us here). Only for callers that always
     pass arguments of that signature (the lanes, with their own arrays and the message's bytes);
@@ -94,7 +99,7 @@ class ObservationReader:
     """``decode_observation`` for serialized observations, with a ``WireFormat`` fast path for
     each indicator count (what ``gridworld_sim`` sends); any other layout is read in full."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         wires = (WireFormat(Float64MultiArray, observation_fields(k))
                  for k in range(MAX_INDICATORS + 1))
         self._by_size = {w.size: w for w in wires}
@@ -109,7 +114,7 @@ class ObservationReader:
 class ActionReader:
     """``decode_action`` for serialized actions of one world, with a ``WireFormat`` fast path."""
 
-    def __init__(self, width: int, height: int, n_indicators: int, n_actions: int = 4):
+    def __init__(self, width: int, height: int, n_indicators: int, n_actions: int = 4) -> None:
         self.wire = WireFormat(Int32MultiArray, ACTION_FIELDS)
         self.world = (width, height, n_indicators, n_actions)
 

@@ -5,14 +5,21 @@ hidden state (which doors are closed), so only the simulator imports this module
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from nav_msgs.msg import OccupancyGrid
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .markers import cell_point, color
 from ..core.gridmap import BUTTON_CHARS, GridMap
 
+if TYPE_CHECKING:
+    from builtin_interfaces.msg import Time
 
-def occupancy_grid(g: GridMap, frame_id: str, stamp) -> OccupancyGrid:
+    from ..core.world import HiddenState
+
+
+def occupancy_grid(g: GridMap, frame_id: str, stamp: Time) -> OccupancyGrid:
     """Walls 100, everything else 0, 1 m cells."""
     msg = OccupancyGrid()
     msg.header.frame_id = frame_id
@@ -27,7 +34,8 @@ def occupancy_grid(g: GridMap, frame_id: str, stamp) -> OccupancyGrid:
     return msg
 
 
-def world_markers(g: GridMap, h, stage_name: str, frame_id: str, stamp) -> MarkerArray:
+def world_markers(g: GridMap, h: HiddenState, stage_name: str, frame_id: str,
+                  stamp: Time) -> MarkerArray:
     """Doors (red closed, green open), buttons, start, goal, the robot and the stage, from the
     world's hidden state ``h``."""
     out = []
