@@ -257,15 +257,9 @@ def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
             procs.append(sim)
             _, err = sim.communicate(timeout=timeout)
             stop([learner])  # it writes learner.json as it stops
-            path = Path(out) / 'sim.json'
-            if sim.returncode != 0 or not path.exists():
-                log(f'gridworld_sim failed ({sim.returncode}): {err[-500:]}; learner: '
-                    f'{_tail(learner_log)}')
-                return None
-            res = json.loads(path.read_text())
-            lpath = Path(out) / 'learner.json'
-            res['learner'] = json.loads(lpath.read_text()) if lpath.exists() else {}
-            return res
+            return _stack_results(Path(out), sim.returncode, f'gridworld_sim failed '
+                                  f'({sim.returncode}): {err[-500:]}; learner: '
+                                  f'{_tail(learner_log)}')
         except subprocess.TimeoutExpired:
             log(f'sim_learner timed out; learner: {_tail(learner_log)}')
             return None
@@ -351,15 +345,9 @@ def later_stage(steps: int, timeout: float, map_file: str, cpu: int | None,
             procs.append(sim)
             _, err = sim.communicate(timeout=timeout)
             stop(procs[:2])
-            path = Path(out) / 'sim.json'
-            if sim.returncode != 0 or not path.exists():
-                log(f'later_stage: gridworld_sim failed ({sim.returncode}): {err[-500:]}; '
-                    f'learner: {_tail(logs["learner"])}; teacher: {_tail(logs["teacher"])}')
-                return None
-            res = json.loads(path.read_text())
-            lpath = Path(out) / 'learner.json'
-            res['learner'] = json.loads(lpath.read_text()) if lpath.exists() else {}
-            return res
+            return _stack_results(Path(out), sim.returncode, f'later_stage: gridworld_sim '
+                                  f'failed ({sim.returncode}): {err[-500:]}; learner: '
+                                  f'{_tail(logs["learner"])}; teacher: {_tail(logs["teacher"])}')
         except subprocess.TimeoutExpired:
             log(f'later_stage timed out; learner: {_tail(logs["learner"])}; teacher: '
                 f'{_tail(logs["teacher"])}')
@@ -367,6 +355,19 @@ def later_stage(steps: int, timeout: float, map_file: str, cpu: int | None,
         finally:
             stop(procs)
             os.close(fd)
+
+
+def _stack_results(out: Path, returncode: int, failure: str) -> dict | None:
+    """The simulator's sim.json with the learner's learner.json under 'learner', or None (and
+    ``failure`` logged) when the simulator failed."""
+    path = out / 'sim.json'
+    if returncode != 0 or not path.exists():
+        log(failure)
+        return None
+    res = json.loads(path.read_text())
+    lpath = out / 'learner.json'
+    res['learner'] = json.loads(lpath.read_text()) if lpath.exists() else {}
+    return res
 
 
 def _last_json(text: str) -> dict | None:
