@@ -168,7 +168,7 @@ def _declined_variants(rng: random.Random) -> list[tuple[str, bytes]]:
         ('no labels', serialize_message(Float64MultiArray(data=array('d', values)))),
         ('truncated', bits.encode(values)[:-8]),
         ('NaN reward', spoiled(8, float('nan'))),
-        ('huge reward', spoiled(8, 1e301)),
+        ('infinite reward', spoiled(8, float('inf'))),
         ('NaN step', spoiled(2, float('nan'))),
         ('fractional x', spoiled(6, 1.5)),
         ('x off the map', spoiled(6, W)),

@@ -23,9 +23,10 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.cli import bench_ros
 from prospective_repair.core.config import ConfigError
 from prospective_repair.nodes.cpus import parse_cpus
+from prospective_repair.core.world import Percept
 from prospective_repair.nodes.messages import (BadMessage, decode_action, decode_observation,
-                                               _decode_observation_checked, labelled_layout,
-                                               MAX_INDICATORS, observation_fields)
+                                               labelled_layout, MAX_INDICATORS, Observation,
+                                               OBSERVATION_FIELDS, observation_fields)
 from prospective_repair.nodes.wire import ActionReader, ObservationReader, WireFormat
 
 from test_ros_multiprocess import domain  # noqa: F401  (a reserved ROS_DOMAIN_ID)
@@ -66,6 +67,47 @@ def _spoil(rng: random.Random, v: list[float]) -> list[float]:
     return v
 
 
+def _reference_integral(name: str, v: float, lo: int, hi: int = 2 ** 31 - 1) -> int:
+    if not math.isfinite(v):
+        raise BadMessage(f'{name} is {v!r}, not a finite number')
+    i = int(v)
+    if i != v:
+        raise BadMessage(f'{name} is {v!r}, not an integer')
+    if not lo <= i <= hi:
+        raise BadMessage(f'{name} is {i}, outside [{lo}, {hi}]')
+    return i
+
+
+def reference_observation(d: list[float]) -> Observation:
+    """The observation rule field by field in plain Python (the previous decoder): the oracle
+    of ``observation_problem`` and its messages."""
+    n = len(d)
+    seq = _reference_integral('seq', d[0], 0)
+    episode = _reference_integral('episode', d[1], 0)
+    step = _reference_integral('step', d[2], 0)
+    stage = _reference_integral('stage', d[3], 0)
+    width = _reference_integral('width', d[4], 1)
+    height = _reference_integral('height', d[5], 1)
+    x = _reference_integral('x', d[6], 0, width - 1)
+    y = _reference_integral('y', d[7], 0, height - 1)
+    reward = d[8]
+    if not math.isfinite(reward):
+        raise BadMessage(f'reward is {reward!r}, not a finite number')
+    start, end, goal, bumped = (_reference_integral(OBSERVATION_FIELDS[i], d[i], 0, 1)
+                                for i in (9, 10, 11, 12))
+    watched = _reference_integral('watched', d[13], -1, 1)
+    k = len(OBSERVATION_FIELDS)
+    bits = tuple(_reference_integral(f'indicator_{i}', d[k + i], 0, 1) for i in range(n - k))
+    if start and (step != 0 or end):
+        raise BadMessage(f'episode_start with step {step} and episode_end {end}')
+    if goal and not end:
+        raise BadMessage('reached_goal without episode_end')
+    p = Percept(x=x, y=y, indicators=bits, reward=float(reward), episode_start=bool(start),
+                episode_end=bool(end), reached_goal=bool(goal), bumped=bool(bumped),
+                watched=watched, episode=episode, step=step)
+    return Observation(seq=seq, stage=stage, width=width, height=height, percept=p)
+
+
 def test_observation_reader_agrees_with_decode_observation():
     """Over valid and spoiled observations of every indicator count, the fast reader returns
     what ``decode_observation`` returns and refuses with the same message."""
@@ -81,8 +123,8 @@ def test_observation_reader_agrees_with_decode_observation():
         fast = wire.encode(v)
         general = serialize_message(Float64MultiArray(data=array('d', v)))  # no labels
         expected = _outcome(decode_observation, Float64MultiArray(data=array('d', v)))
-        # the quick checks decide as the field-by-field checker (which names the problem) does
-        assert expected == _outcome(_decode_observation_checked, list(v))
+        # the compiled rule decides, and names the problem, as the field-by-field reference
+        assert expected == _outcome(reference_observation, list(v))
         assert _outcome(read, fast) == expected
         assert _outcome(read, general) == expected
         refused += isinstance(expected, str)

@@ -21,6 +21,7 @@ from prospective_repair.core.world import draw_indicators, GridWorld, Watch
 from prospective_repair.nodes.gridworld_sim import GridworldSim
 from prospective_repair.nodes.messages import (ACTION_FIELDS, encode_command, observation_fields,
                                                observation_values)
+from prospective_repair.nodes import sim_lane
 from prospective_repair.nodes.sim_lane import WorldStepLane
 from prospective_repair.nodes.wire import ObservationReader, WireFormat
 
@@ -38,6 +39,11 @@ def world_pair(gmap, step_cap: int, seed: int, per_cell: int = 3):
 def action(seq: int, h, a: int, watch: Watch | None) -> bytes:
     w = (-1, -1, -1) if watch is None else (watch.x, watch.y, watch.bit)
     return ACT.encode((seq, h.episode, h.step, a, *w))
+
+
+def lane_state(lane: WorldStepLane) -> np.ndarray:
+    """All of the lane's state but the scratch slots an action's values are read into."""
+    return np.concatenate([lane.st[:sim_lane.ACT_VALUES], lane.st[sim_lane.HEAD:]])
 
 
 @pytest.mark.parametrize('which, step_cap', [('paper', 80), ('door', 40), ('tiny', 30)])
@@ -62,13 +68,13 @@ def test_lane_steps_equal_world_steps(paper_map, door_map, tiny_map, which, step
             watch = None if k == 0 or rng.random() < 0.5 else Watch(
                 rng.randrange(gmap.width), rng.randrange(gmap.height), rng.randrange(k))
             msg = action(seq, python.hidden_state(), a, watch)
-            before = lane.st.copy()
+            before = lane_state(lane)
             out = lane.step(msg)
             p = python.step(a, watch)
             seq += 1
             if out is None:  # only an episode's last step is declined, changing nothing
                 assert p.episode_end
-                assert np.array_equal(lane.st, before)
+                assert np.array_equal(lane_state(lane), before)
                 assert lane.take_back() == seq - 1
                 lane_world.step(a, watch)  # the node's Python path makes it
                 h, g = lane_world.hidden_state(), python.hidden_state()
@@ -109,10 +115,11 @@ def test_lane_declines_and_changes_nothing(door_map):
         'watch bit 3': (*good[:4], 1, 1, 3),
         'half a watch': (*good[:4], -1, 2, 0),
     }
-    before = (lane.st.copy(), bytes(lane.out_buf))
+    before = (lane_state(lane), bytes(lane.out_buf))
     for what, values in variants.items():
         assert lane.step(ACT.encode(values)) is None, what
-        assert np.array_equal(lane.st, before[0]) and bytes(lane.out_buf) == before[1], what
+        assert np.array_equal(lane_state(lane), before[0]) and bytes(lane.out_buf) == before[1], \
+            what
     other = [serialize_message(Int32MultiArray(data=array('i', good))),  # no labels
              ACT.encode(good)[:-4], b'junk', bytearray(ACT.encode(good))]  # bytes only
     for msg in other:

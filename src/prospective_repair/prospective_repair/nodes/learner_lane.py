@@ -22,7 +22,6 @@ Like the node, this sees percepts only: the observation's bytes and the learner'
 from __future__ import annotations
 
 from collections.abc import Callable
-import math
 import sys
 from dataclasses import dataclass
 
@@ -30,9 +29,7 @@ import numba
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-# (numba freezes _MAX_INT into the cached kernel, and its cache watches this file only: after
-# changing that constant in messages.py, touch this file.)
-from .messages import _MAX_INT, ACTION_FIELDS, observation_fields
+from .messages import ACTION_FIELDS, OK, observation_fields, observation_problem
 from .wire import direct_call, WireFormat
 from ..core.draws import STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
@@ -75,31 +72,13 @@ def _lane_step(buf, st, out, q, path, features, reject, armed, fire, zones, seen
             bits |= np.int64(buf[at + j]) << (8 * j)
         st[VALUES + i] = bits
     v = st[VALUES:VALUES + n].view(np.float64)
-    # What observation_from_values' fast path accepts: integral values (but the reward), in
-    # range, flags and bits 0 or 1.
-    for i in range(n):
-        if i != st[O_REWARD]:
-            x = v[i]
-            if not (math.isfinite(x) and x == math.floor(x)):
-                return DECLINED
+    if observation_problem(v)[0] != OK:  # what the Python reader refuses
+        return DECLINED
     reward = v[st[O_REWARD]]
-    if not -1e300 < reward < 1e300:
-        return DECLINED
-    for slot in range(O_SEQ, O_HEIGHT + 1):  # seq, episode, step, stage, width, height
-        if v[st[slot]] < 0 or v[st[slot]] > _MAX_INT:
-            return DECLINED
     x, y, watched = v[st[O_X]], v[st[O_Y]], v[st[O_WATCHED]]
-    if not (0 <= x < v[st[O_WIDTH]] and 0 <= y < v[st[O_HEIGHT]] and -1 <= watched <= 1):
-        return DECLINED
-    for slot in range(O_START, O_BUMPED + 1):
-        if v[st[slot]] != 0 and v[st[slot]] != 1:
-            return DECLINED
     bits = 0
     for i in range(n - st[O_BITS]):
-        b = v[st[O_BITS] + i]
-        if b != 0 and b != 1:
-            return DECLINED
-        bits |= np.int64(b) << i
+        bits |= np.int64(v[st[O_BITS] + i]) << i
     # The session's checks: the next observation of the episode under way, not its end, this
     # world.
     seq, episode, step = np.int64(v[st[O_SEQ]]), np.int64(v[st[O_EPISODE]]), \

@@ -14,6 +14,9 @@ recording reads without this code:
 The JSON reports (``episode_stats``, ``learner_events``, ``curriculum_status``) are in
 ``reports``; the fast path of the two lock-step messages (bytes serialized by hand) in ``wire``.
 A decoder raises ``BadMessage`` saying what is wrong; a node logs that and ignores the message.
+What an observation or an action must be is one rule each, compiled (``observation_problem``,
+``action_problem``): the Python decoders raise its finding with a message naming the field, the
+nodes' compiled lanes decline on it.
 This module must not import the world's dynamics or hidden state: the learner imports it.
 """
 
@@ -25,6 +28,8 @@ from dataclasses import dataclass
 import math
 import struct
 
+import numba
+import numpy as np
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, MultiArrayDimension
 from std_msgs.msg import MultiArrayLayout
@@ -42,6 +47,87 @@ _MAX_INT = 2 ** 31 - 1
 
 class BadMessage(ValueError):
     """A message is malformed or out of range; the text says what was wrong."""
+
+
+# What observation_problem and action_problem find (the first problem, in field order)
+(OK, WRONG_LENGTH, NOT_FINITE, NOT_INTEGER, OUT_OF_RANGE, START_WITH_STEPS, GOAL_WITHOUT_END,
+ NEGATIVE_COUNTER, UNKNOWN_ACTION, WATCH_OUTSIDE) = range(10)
+# The observation's fields by position (OBSERVATION_FIELDS order; numba compiles them in, and
+# its cache follows this file)
+(_SEQ, _EPISODE, _STEP, _STAGE, _WIDTH, _HEIGHT, _X, _Y, _REWARD, _START, _END, _GOAL,
+ _BUMPED, _WATCHED) = (OBSERVATION_FIELDS.index(name) for name in (
+    'seq', 'episode', 'step', 'stage', 'width', 'height', 'x', 'y', 'reward', 'episode_start',
+    'episode_end', 'reached_goal', 'bumped', 'watched'))
+
+(_A_SEQ, _A_EPISODE, _A_STEP, _A_ACTION, _A_WX, _A_WY, _A_WB) = (
+    ACTION_FIELDS.index(name) for name in ('seq', 'episode', 'step', 'action', 'watch_x',
+                                           'watch_y', 'watch_bit'))
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _integral_problem(x: float, lo: int, hi: int) -> int:  # pragma: no cover - compiled
+    if not math.isfinite(x):
+        return NOT_FINITE
+    if x != math.floor(x):
+        return NOT_INTEGER
+    if not lo <= x <= hi:
+        return OUT_OF_RANGE
+    return OK
+
+
+@numba.njit(cache=True, nogil=True)
+def observation_problem(v: np.ndarray) -> tuple[int, int, int, int]:  # pragma: no cover
+    """The first problem of an observation's values (float64, ``observation_fields`` order),
+    field by field: (code, field index, low, high), code OK when there is none. Counters and
+    the map's size are integers in [0 or 1, 2**31 - 1], x and y on the map, the reward finite,
+    flags and indicator bits 0 or 1, watched -1, 0 or 1; an episode starts at step 0 and not
+    at its end; the goal ends an episode."""
+    n = v.shape[0]
+    if not _N_OBS <= n <= _N_OBS + MAX_INDICATORS:
+        return WRONG_LENGTH, -1, 0, 0
+    for i in (_SEQ, _EPISODE, _STEP, _STAGE, _WIDTH, _HEIGHT):
+        lo = 1 if i == _WIDTH or i == _HEIGHT else 0
+        code = _integral_problem(v[i], lo, _MAX_INT)
+        if code != OK:
+            return code, i, lo, _MAX_INT
+    for i, size in ((_X, _WIDTH), (_Y, _HEIGHT)):
+        hi = np.int64(v[size]) - 1
+        code = _integral_problem(v[i], 0, hi)
+        if code != OK:
+            return code, i, 0, hi
+    if not math.isfinite(v[_REWARD]):
+        return NOT_FINITE, _REWARD, 0, 0
+    for i in range(_START, n):
+        lo = -1 if i == _WATCHED else 0
+        code = _integral_problem(v[i], lo, 1)
+        if code != OK:
+            return code, i, lo, 1
+    if v[_START] == 1 and (v[_STEP] != 0 or v[_END] == 1):
+        return START_WITH_STEPS, _START, 0, 0
+    if v[_GOAL] == 1 and v[_END] != 1:
+        return GOAL_WITHOUT_END, _GOAL, 0, 0
+    return OK, -1, 0, 0
+
+
+@numba.njit(cache=True, nogil=True)
+def action_problem(d: np.ndarray, width: int, height: int, n_indicators: int,
+                   n_actions: int) -> int:  # pragma: no cover - compiled
+    """The first problem of an action's values (int64, ``ACTION_FIELDS`` order) for a world of
+    ``width`` x ``height`` cells with ``n_indicators`` bits: a code, OK when there is none.
+    Counters are not negative, the action is one of ``n_actions``, and the watch is (-1, -1,
+    -1) or a cell of the map and one of its bits."""
+    if d.shape[0] != len(ACTION_FIELDS):
+        return WRONG_LENGTH
+    if d[_A_SEQ] < 0 or d[_A_EPISODE] < 0 or d[_A_STEP] < 0:
+        return NEGATIVE_COUNTER
+    if not 0 <= d[_A_ACTION] < n_actions:
+        return UNKNOWN_ACTION
+    wx, wy, wb = d[_A_WX], d[_A_WY], d[_A_WB]
+    if wx == -1 and wy == -1 and wb == -1:
+        return OK
+    if not (0 <= wx < width and 0 <= wy < height and 0 <= wb < n_indicators):
+        return WATCH_OUTSIDE
+    return OK
 
 
 def labelled_layout(fields: tuple[str, ...] | list[str]) -> MultiArrayLayout:
@@ -132,17 +218,6 @@ def multiarray_values(buf: bytes, msg_type: type) -> list:
                          f'({type(exc).__name__})') from None
 
 
-def _integral(name: str, v: float, lo: int, hi: int = _MAX_INT) -> int:
-    if not math.isfinite(v):
-        raise BadMessage(f'{name} is {v!r}, not a finite number')
-    i = int(v)
-    if i != v:
-        raise BadMessage(f'{name} is {v!r}, not an integer')
-    if not lo <= i <= hi:
-        raise BadMessage(f'{name} is {i}, outside [{lo}, {hi}]')
-    return i
-
-
 def decode_observation(msg: Float64MultiArray | bytes) -> Observation:
     """Validate an observation (a message, or its serialized bytes); raise BadMessage naming
     the first problem."""
@@ -153,65 +228,34 @@ def decode_observation(msg: Float64MultiArray | bytes) -> Observation:
     return observation_from_values(v)
 
 
-_BITS = frozenset((0, 1))
-
-
 def observation_from_values(v: list[float] | tuple[float, ...]) -> Observation:
-    """An ``Observation`` from its values (floats, ``observation_fields`` order), validated."""
-    n = len(v)
-    if not _N_OBS <= n <= _N_OBS + MAX_INDICATORS:
-        raise BadMessage(f'observation has {n} values, expected {_N_OBS} + 0..{MAX_INDICATORS} '
-                         f'indicators ({",".join(OBSERVATION_FIELDS)},indicator_...)')
-    # The fast path: a few cheap checks in C; any doubt goes to the field-by-field check, which
-    # names the problem. (A tuple of ints equals the tuple of floats it came from only when
-    # every float is integral; int() of NaN or infinity raises.)
-    v = tuple(v)
-    head, tail, reward = v[:8], v[9:], v[8]
-    try:
-        ihead, itail = tuple(map(int, head)), tuple(map(int, tail))
-    except (ValueError, OverflowError):
-        return _decode_observation_checked(v)
-    if ihead != head or itail != tail or not -1e300 < reward < 1e300:
-        return _decode_observation_checked(v)
-    seq, episode, step, stage, width, height, x, y = ihead
-    start, end, goal, bumped, watched = itail[:5]
-    bits = itail[5:]
-    if (min(seq, episode, step, stage) < 0
-            or max(seq, episode, step, stage, width, height) > _MAX_INT
-            or not (0 <= x < width and 0 <= y < height and -1 <= watched <= 1)
-            or not (_BITS.issuperset(bits) and _BITS.issuperset(itail[:4]))
-            or (start and (step or end)) or (goal and not end)):
-        return _decode_observation_checked(v)
+    """An ``Observation`` from its values (floats, ``observation_fields`` order), validated by
+    ``observation_problem``; BadMessage names the first problem."""
+    code, i, lo, hi = observation_problem(np.asarray(v, dtype=np.float64))
+    if code != OK:
+        raise BadMessage(_observation_message(v, code, i, lo, hi))
+    seq, episode, step, stage, width, height, x, y = map(int, v[:_REWARD])
+    start, end, goal, bumped, watched, *bits = map(int, v[_START:])
     return Observation(seq, stage, width, height,
-                       Percept(x, y, bits, reward, start == 1, end == 1, goal == 1, bumped == 1,
-                               watched, episode, step))
+                       Percept(x, y, tuple(bits), float(v[_REWARD]), start == 1, end == 1,
+                               goal == 1, bumped == 1, watched, episode, step))
 
 
-def _decode_observation_checked(d: list[float]) -> Observation:
-    n = len(d)
-    seq = _integral('seq', d[0], 0)
-    episode = _integral('episode', d[1], 0)
-    step = _integral('step', d[2], 0)
-    stage = _integral('stage', d[3], 0)
-    width = _integral('width', d[4], 1)
-    height = _integral('height', d[5], 1)
-    x = _integral('x', d[6], 0, width - 1)
-    y = _integral('y', d[7], 0, height - 1)
-    reward = d[8]
-    if not math.isfinite(reward):
-        raise BadMessage(f'reward is {reward!r}, not a finite number')
-    start, end, goal, bumped = (_integral(OBSERVATION_FIELDS[i], d[i], 0, 1)
-                                for i in (9, 10, 11, 12))
-    watched = _integral('watched', d[13], -1, 1)
-    bits = tuple(_integral(f'indicator_{i}', d[_N_OBS + i], 0, 1) for i in range(n - _N_OBS))
-    if start and (step != 0 or end):
-        raise BadMessage(f'episode_start with step {step} and episode_end {end}')
-    if goal and not end:
-        raise BadMessage('reached_goal without episode_end')
-    p = Percept(x=x, y=y, indicators=bits, reward=float(reward), episode_start=bool(start),
-                episode_end=bool(end), reached_goal=bool(goal), bumped=bool(bumped),
-                watched=watched, episode=episode, step=step)
-    return Observation(seq=seq, stage=stage, width=width, height=height, percept=p)
+def _observation_message(v: Sequence[float], code: int, i: int, lo: int, hi: int) -> str:
+    n = len(v)
+    if code == WRONG_LENGTH:
+        return (f'observation has {n} values, expected {_N_OBS} + 0..{MAX_INDICATORS} '
+                f'indicators ({",".join(OBSERVATION_FIELDS)},indicator_...)')
+    if code == START_WITH_STEPS:
+        return f'episode_start with step {int(v[_STEP])} and episode_end {int(v[_END])}'
+    if code == GOAL_WITHOUT_END:
+        return 'reached_goal without episode_end'
+    name = observation_fields(n - _N_OBS)[i]
+    if code == NOT_FINITE:
+        return f'{name} is {v[i]!r}, not a finite number'
+    if code == NOT_INTEGER:
+        return f'{name} is {v[i]!r}, not an integer'
+    return f'{name} is {int(v[i])}, outside [{lo}, {hi}]'
 
 
 def encode_action(seq: int, episode: int, step: int, action: int, watch: Watch | None) -> array:
@@ -230,22 +274,24 @@ def decode_action(msg: Int32MultiArray | bytes, width: int, height: int, n_indic
 
 def action_from_values(d: Sequence[int], width: int, height: int, n_indicators: int,
                        n_actions: int = 4) -> ActionRequest:
-    """An ``ActionRequest`` from its values (``ACTION_FIELDS`` order), validated."""
-    if len(d) != len(ACTION_FIELDS):
+    """An ``ActionRequest`` from its values (``ACTION_FIELDS`` order), validated by
+    ``action_problem``; BadMessage says what is wrong."""
+    code = action_problem(np.asarray(d, dtype=np.int64), width, height, n_indicators, n_actions)
+    if code == WRONG_LENGTH:
         raise BadMessage(f'action has {len(d)} values, expected {len(ACTION_FIELDS)} '
                          f'({",".join(ACTION_FIELDS)})')
-    seq, episode, step, action, wx, wy, wb = map(int, d)
-    if seq < 0 or episode < 0 or step < 0:
+    seq, episode, step, action, wx, wy, wb = (int(d[i]) for i in (
+        _A_SEQ, _A_EPISODE, _A_STEP, _A_ACTION, _A_WX, _A_WY, _A_WB))
+    if code == NEGATIVE_COUNTER:
         raise BadMessage(f'negative counter: seq {seq}, episode {episode}, step {step}')
-    if not 0 <= action < n_actions:
+    if code == UNKNOWN_ACTION:
         raise BadMessage(f'unknown action {action} (expected 0..{n_actions - 1}: up, down, '
                          'left, right)')
-    if wx == -1 and wy == -1 and wb == -1:
-        return ActionRequest(seq, episode, step, action, None)
-    if not (0 <= wx < width and 0 <= wy < height and 0 <= wb < n_indicators):
+    if code == WATCH_OUTSIDE:
         raise BadMessage(f'watch ({wx}, {wy}, bit {wb}) is outside the {width} x {height} map '
                          f'or its {n_indicators} indicator bits')
-    return ActionRequest(seq, episode, step, action, Watch(wx, wy, wb))
+    watch = None if (wx, wy, wb) == (-1, -1, -1) else Watch(wx, wy, wb)
+    return ActionRequest(seq, episode, step, action, watch)
 
 
 def encode_command(episode: int, stage: int, buttons_live: bool,

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
-from .messages import ACTION_FIELDS, observation_fields
+from .messages import ACTION_FIELDS, action_problem, observation_fields, OK
 from .wire import direct_call, WireFormat
 from ..core.rules import world_move
 from ..core.world import GridWorld
@@ -40,7 +40,8 @@ OBS_NAMES = ('seq', 'episode', 'step', 'stage', 'width', 'height', 'x', 'y', 'ep
 (A_SEQ, A_EPISODE, A_STEP, A_ACTION, A_WX, A_WY, A_WB) = range(ACT_AT, OBS_AT)
 (O_SEQ, O_EPISODE, O_STEP, O_STAGE, O_WIDTH, O_HEIGHT, O_X, O_Y, O_START, O_END, O_GOAL,
  O_BUMPED, O_WATCHED, O_BITS) = range(OBS_AT, OBS_AT + len(OBS_NAMES))
-HEAD = OBS_AT + len(OBS_NAMES)
+ACT_VALUES = OBS_AT + len(OBS_NAMES)  # the action's values, read from its bytes
+HEAD = ACT_VALUES + len(ACTION_FIELDS)
 
 DECLINED = -1
 
@@ -61,19 +62,16 @@ def _world_step(buf, st, out):  # pragma: no cover - compiled; tested against Gr
     argument costs the call about 0.1 us); the observation's reward is written once, by
     ``WorldStepLane``, as no step the lane makes ends an episode."""
     at = st[ACT_OFFSET]
-    seq = _int32_at(buf, at + 4 * st[A_SEQ])
-    episode = _int32_at(buf, at + 4 * st[A_EPISODE])
-    step = _int32_at(buf, at + 4 * st[A_STEP])
-    action = _int32_at(buf, at + 4 * st[A_ACTION])
-    wx = _int32_at(buf, at + 4 * st[A_WX])
-    wy = _int32_at(buf, at + 4 * st[A_WY])
-    wb = _int32_at(buf, at + 4 * st[A_WB])
-    # What action_from_values accepts, and the node's checks: the answer to the last observation.
-    if seq < 0 or episode < 0 or step < 0 or not 0 <= action < 4:
+    d = st[ACT_VALUES:HEAD]
+    for i in range(d.shape[0]):
+        d[i] = _int32_at(buf, at + 4 * i)
+    # What action_from_values accepts (the same rule), and the node's checks: the answer to
+    # the last observation.
+    if action_problem(d, st[WIDTH], st[HEIGHT], st[N_IND], 4) != OK:
         return DECLINED
+    seq, episode, step, action = d[st[A_SEQ]], d[st[A_EPISODE]], d[st[A_STEP]], d[st[A_ACTION]]
+    wx, wy, wb = d[st[A_WX]], d[st[A_WY]], d[st[A_WB]]
     watch = not (wx == -1 and wy == -1 and wb == -1)
-    if watch and not (0 <= wx < st[WIDTH] and 0 <= wy < st[HEIGHT] and 0 <= wb < st[N_IND]):
-        return DECLINED
     if seq != st[SEQ] or episode != st[EPISODE] or step != st[STEP]:
         return DECLINED
     cell = st[CELL]
@@ -139,8 +137,8 @@ class WorldStepLane:
         st[DOORS_STRIDE] = world.n_indicators
         fields = observation_fields(world.n_indicators)
         st[ACT_AT:OBS_AT] = [ACTION_FIELDS.index(name) for name in ACT_NAMES]
-        st[OBS_AT:HEAD] = [fields.index(name) if name in fields else len(fields)
-                           for name in OBS_NAMES]
+        st[OBS_AT:ACT_VALUES] = [fields.index(name) if name in fields else len(fields)
+                                 for name in OBS_NAMES]
         st[WIDTH], st[HEIGHT], st[N_IND] = gmap.width, gmap.height, world.n_indicators
         st[GOAL], st[STEP_CAP] = gmap.goal, world.cfg.step_cap
         st[ACT_OFFSET], st[OBS_OFFSET] = len(act.prefix), len(obs_wire.prefix)
