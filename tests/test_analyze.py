@@ -18,7 +18,7 @@ from std_msgs.msg import Int32MultiArray, String
 
 from prospective_repair.bag import analyze
 from prospective_repair.bag.writer import BagWriter
-from test_bag_writer_reader import bad_bag, fake_run, SAMPLE_BAG, T0, write_bag
+from bag_support import bad_bag, fake_run, SAMPLE_BAG, T0, write_bag
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 

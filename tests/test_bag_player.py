@@ -19,7 +19,7 @@ from prospective_repair.bag import player
 from prospective_repair.bag.reader import open_bag, Topic
 from prospective_repair.bag.writer import BagWriter, qos_profile
 from prospective_repair.nodes.recorder import Recorder
-from test_bag_writer_reader import SAMPLE_BAG, T0
+from bag_support import SAMPLE_BAG, T0
 from test_recorder import procs, reserved_domain, Ros, ros_env  # noqa: F401 - a fixture
 
 from conftest import PYTHON

@@ -30,7 +30,7 @@ from prospective_repair.cli import domains
 from prospective_repair.core.config import ConfigError
 from prospective_repair.nodes import runtime
 from prospective_repair.nodes.recorder import Recorder
-from test_bag_writer_reader import CLASSES, check_rosbag2_layout, fake_run, QOS_OF
+from bag_support import CLASSES, check_rosbag2_layout, fake_run, QOS_OF
 
 from conftest import LEARNING_YAML, PYTHON, REPO_ROOT, SHORT_CURRICULUM, TWO_DOOR_MAP
 

@@ -1,41 +1,42 @@
-"""Bags without a ROS runtime (``bag/writer.py``, ``bag/reader.py``): every project message type
-written and read back; the rosbag2 MCAP layout checked with the plain ``mcap`` reader (profile,
-encodings, full schema text, QoS metadata, log and publish times, the ``rosbag2`` record, the
-summary); a bag cut anywhere read up to its last complete chunk; each bad bag refused with one
-clear line. The helpers here (a fake run, the layout check) are used by the other bag tests."""
+"""Helpers of the bag tests (plain functions, no ROS runtime): a fake run of the messages the
+nodes send, a bag written from it, the rosbag2 MCAP layout checked with the plain ``mcap``
+reader, and bad bags of each kind."""
 
 from __future__ import annotations
 
 from array import array
 import json
 from pathlib import Path
-import subprocess
-import sys
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import OccupancyGrid
-import pytest
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, Int32MultiArray, String
 from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
-from prospective_repair.bag import BagError, PROJECT_TOPICS
+from prospective_repair.bag import PROJECT_TOPICS
 from prospective_repair.bag import writer as bw
-from prospective_repair.bag.reader import open_bag
 from prospective_repair.bag.writer import BagWriter, message_definition, qos_profile
 from prospective_repair.nodes import messages, qos
 
 from conftest import REPO_ROOT
 
+
 SAMPLE_BAG = REPO_ROOT / 'bags' / 'sample_small.mcap'
+
+
 T0 = 1_700_000_000_000_000_000
+
+
 CLASSES = {'std_msgs/msg/Float64MultiArray': Float64MultiArray,
            'std_msgs/msg/Int32MultiArray': Int32MultiArray, 'std_msgs/msg/String': String,
            'nav_msgs/msg/OccupancyGrid': OccupancyGrid,
            'visualization_msgs/msg/MarkerArray': MarkerArray}
+
+
 QOS_OF = {'map': qos.LATCHED_QOS, 'world_markers': qos.LATCHED_QOS,
           'policy_markers': qos.LATCHED_QOS, 'command': qos.LATCHED_QOS,
           'curriculum_status': qos.LATCHED_QOS, 'learner_events': qos.EVENTS_QOS,
@@ -162,114 +163,6 @@ def check_rosbag2_layout(path: Path) -> dict:
     return counts
 
 
-# -- tests ------------------------------------------------------------------------------------
-def test_round_trip_of_every_project_type(tmp_path):
-    run = fake_run()
-    path = tmp_path / 'run.mcap'
-    write_bag(path, run)
-    bag = open_bag(path)
-    assert bag.complete and not bag.notes and bag.ros_distro == 'jazzy'
-    assert set(bag.topics) == {'/' + t for t, _, _ in run}
-    got = list(bag.messages())
-    assert [(m.topic, m.data) for m in got] == [('/' + t, d) for t, _, d in run]
-    assert [m.log_time for m in got] == [T0 + i * 1_000_000 for i in range(len(run))]
-    assert all(m.publish_time == m.log_time - 500 for m in got)
-    # Decoded without ROS (mcap_ros2) they equal what was published.
-    for (m, obj), (topic, msg, _) in zip(bag.decoded(), run):
-        assert m.type_name == PROJECT_TOPICS[topic]
-        if isinstance(msg, String):
-            assert obj.data == msg.data
-        elif isinstance(msg, (Float64MultiArray, Int32MultiArray)):
-            assert list(obj.data) == list(msg.data)
-            assert obj.layout.dim[0].label == msg.layout.dim[0].label
-        elif isinstance(msg, OccupancyGrid):
-            assert (obj.info.width, obj.info.height) == (4, 3)
-            assert list(obj.data) == list(msg.data) and obj.header.frame_id == 'map'
-        else:
-            assert obj.markers[0].text == msg.markers[0].text
-            assert obj.markers[0].pose.position.x == msg.markers[0].pose.position.x
-        # ... and rclpy reads the recorded bytes back as the same message.
-        assert deserialize_message(m.data, CLASSES[m.type_name]) == msg
-    assert sum(t.count for t in bag.topics.values()) == len(run)
-
-
-def test_rosbag2_layout(tmp_path):
-    run = fake_run()
-    path = tmp_path / 'run.mcap'
-    write_bag(path, run)
-    counts = check_rosbag2_layout(path)
-    assert counts == {'/' + t: sum(1 for x, _, _ in run if x == t) for t, _, _ in run}
-
-
-def test_schema_text_is_rosbag2s_concatenation():
-    """The .msg text, then each dependency once, depth first in sorted order, after 80 '=' and
-    'MSG: pkg/Type' (rosbag2_storage_mcap's MessageDefinitionCache)."""
-    share = bw.share_dir('std_msgs') / 'msg'
-    text = message_definition('std_msgs/msg/Float64MultiArray')
-    sep = '\n' + '=' * 80 + '\n'
-    assert text == (share.joinpath('Float64MultiArray.msg').read_text()
-                    + sep + 'MSG: std_msgs/MultiArrayLayout\n'
-                    + share.joinpath('MultiArrayLayout.msg').read_text()
-                    + sep + 'MSG: std_msgs/MultiArrayDimension\n'
-                    + share.joinpath('MultiArrayDimension.msg').read_text())
-    assert message_definition('std_msgs/msg/String') == share.joinpath('String.msg').read_text()
-    heads = [line for line in message_definition('visualization_msgs/msg/MarkerArray')
-             .splitlines() if line.startswith('MSG: ')]
-    assert heads == ['MSG: ' + t for t in (
-        'visualization_msgs/Marker', 'builtin_interfaces/Duration', 'geometry_msgs/Point',
-        'geometry_msgs/Pose', 'geometry_msgs/Quaternion', 'geometry_msgs/Vector3',
-        'sensor_msgs/CompressedImage', 'std_msgs/Header', 'builtin_interfaces/Time',
-        'std_msgs/ColorRGBA', 'visualization_msgs/MeshFile', 'visualization_msgs/UVCoordinate')]
-    with pytest.raises(BagError, match='no message definition for std_msgs/msg/Nope'):
-        message_definition('std_msgs/msg/Nope')
-
-
-def test_qos_and_metadata_yaml_as_rosbag2_dumps_them():
-    text = bw.qos_profiles_yaml([qos_profile(durability='transient_local')])
-    assert text.splitlines()[:6] == ['- history: unknown', '  depth: 0',
-                                     '  reliability: reliable', '  durability: transient_local',
-                                     '  deadline:', '    sec: 9223372036']
-    assert text.endswith('  avoid_ros_namespace_conventions: false')
-    assert bw.qos_profiles_yaml([]) == '[]'
-    doc = {'a': '', 'b': None, 'c': [], 'd': '42', 'e': [{'f': {'g': 'x: y'}}], 'h': 'jazzy'}
-    assert yaml.safe_load(bw.to_yaml(doc)) == {**doc, 'b': None}
-    assert 'custom_data: ~' in bw.to_yaml({'custom_data': None})
-
-
-@pytest.mark.parametrize('cut', [0.3, 0.6, 0.9, 'summary'])
-def test_a_cut_bag_reads_up_to_its_last_complete_chunk(tmp_path, cut):
-    run = fake_run()
-    whole = tmp_path / 'whole.mcap'
-    w = write_bag(whole, run, chunk_size=2048)
-    blob = whole.read_bytes()
-    size = w.bytes_written - 40 if cut == 'summary' else int(len(blob) * cut)
-    part = tmp_path / 'part.mcap'
-    part.write_bytes(blob[:size])
-    bag = open_bag(part)
-    assert not bag.complete and len(bag.notes) == 1 and 'unfinished bag' in bag.notes[0]
-    got = [(m.topic, m.data) for m in bag.messages()]
-    expected = [('/' + t, d) for t, _, d in run]
-    assert got == expected[:len(got)]  # a prefix: nothing reordered, nothing invented
-    assert bag.message_count == len(got) and bag.chunks >= 1
-    # Every chunk that ends before the cut is read whole, and nothing after it.
-    with open(whole, 'rb') as fh:
-        chunks = make_reader(fh).get_summary().chunk_indexes
-    done = [c for c in chunks if c.chunk_start_offset + c.chunk_length <= size]
-    last_time = max(c.message_end_time for c in done)
-    assert len(got) == sum(1 for i in range(len(run)) if T0 + i * 1_000_000 <= last_time)
-    if cut == 'summary':
-        assert len(got) == len(run)
-
-
-def test_a_bag_abandoned_without_summary_holds_its_written_chunks(tmp_path):
-    run = fake_run()
-    w = write_bag(tmp_path / 'killed.mcap', run, chunk_size=2048, finish=False)
-    bag = open_bag(tmp_path / 'killed.mcap')
-    assert not bag.complete
-    assert bag.message_count == len(run) - w.pending  # only the open chunk is lost
-    assert w.pending * 31 <= 2048 + 400
-
-
 def bad_bag(tmp_path: Path, kind: str) -> Path:
     p = tmp_path / f'{kind}.mcap'
     if kind == 'missing':
@@ -301,63 +194,3 @@ def bad_bag(tmp_path: Path, kind: str) -> Path:
         (p / 'a.mcap').write_bytes(b'')
         (p / 'b.mcap').write_bytes(b'')
     return p
-
-
-BAD = {'missing': 'no such file', 'empty': 'empty file', 'text': 'not an MCAP file',
-       'magic_only': 'before the MCAP header', 'cut_header': 'truncated inside the MCAP header',
-       'profile': "profile '', not 'ros2'", 'json_encoding': "encoded as 'json', not 'cdr'",
-       'jsonschema': "'jsonschema' schema", 'bad_type_name': 'not pkg/msg/Type',
-       'bad_qos': 'offered_qos_profiles is not a YAML list', 'folder': '2 .mcap files'}
-
-
-@pytest.mark.parametrize('kind', sorted(BAD))
-def test_bad_bags_are_refused_with_one_clear_line(tmp_path, kind):
-    path = bad_bag(tmp_path, kind)
-    with pytest.raises(BagError) as exc:
-        open_bag(path)
-    msg = str(exc.value)
-    assert BAD[kind] in msg and str(path.name) in msg and '\n' not in msg
-
-
-def test_a_message_that_does_not_decode_is_a_bag_error(tmp_path):
-    p = tmp_path / 'garbage.mcap'
-    w = BagWriter(p)
-    w.add_topic('/episode_stats', 'std_msgs/msg/String')
-    w.write('/episode_stats', b'\x00\x01\x00\x00', T0)  # a header and no string
-    w.close()
-    with pytest.raises(BagError, match='message 1 on /episode_stats does not decode as '
-                                       'std_msgs/msg/String'):
-        list(open_bag(p).decoded())
-
-
-def test_writer_refuses_what_it_cannot_write(tmp_path):
-    p = tmp_path / 'a.mcap'
-    BagWriter(p).close()
-    with pytest.raises(BagError, match='exists already'):
-        BagWriter(p)
-    with pytest.raises(BagError, match="compression 'gzip'"):
-        BagWriter(tmp_path / 'b.mcap', compression='gzip')
-    w = BagWriter(tmp_path / 'c.mcap')
-    with pytest.raises(BagError, match='fully qualified'):
-        w.add_topic('relative', 'std_msgs/msg/String')
-    with pytest.raises(BagError, match='was not added'):
-        w.write('/nope', b'', T0)
-    w.close()
-
-
-def test_sample_bag_is_a_small_complete_rosbag2_bag():
-    assert SAMPLE_BAG.stat().st_size < 2 * 1024 * 1024
-    counts = check_rosbag2_layout(SAMPLE_BAG)
-    assert set(counts) == {'/' + t for t in PROJECT_TOPICS}
-    assert counts['/episode_stats'] > 100 and counts['/observation'] > 1000
-    bag = open_bag(SAMPLE_BAG)
-    seqs = [int(obj.data[0]) for _, obj in bag.decoded(['observation'])]
-    assert seqs == list(range(len(seqs)))  # every observation, none twice
-
-
-def test_reader_and_writer_do_not_import_rclpy(tmp_path):
-    code = ('import sys; from prospective_repair.bag.reader import open_bag; '
-            'from prospective_repair.bag.writer import BagWriter; '
-            f'b = open_bag({str(SAMPLE_BAG)!r}); list(b.decoded(["episode_stats"])); '
-            "sys.exit(1 if 'rclpy' in sys.modules else 0)")
-    assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0
