@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+import os
 from pathlib import Path
 import sys
 
 import pytest
+import yaml
 
 from prospective_repair.core.config import LearningConfig, load_learning_config
 from prospective_repair.core.gridmap import GridMap, load_map, parse_map
@@ -103,3 +105,50 @@ def write_file(tmp_path: Path) -> Callable[[str, str | bytes], Path]:
         return path
 
     return write
+
+
+# -- the ROS tests' fixtures (their plain helpers are in ros_support.py) ------------------------
+@pytest.fixture
+def small_inputs(tmp_path: Path) -> dict[str, Path]:
+    """The two-door map, a short curriculum, and the shipped learning.yaml with a 300-step cap."""
+    (tmp_path / 'two_doors.txt').write_text(TWO_DOOR_MAP, encoding='utf-8')
+    (tmp_path / 'short.yaml').write_text(yaml.safe_dump(SHORT_CURRICULUM), encoding='utf-8')
+    learning = yaml.safe_load(LEARNING_YAML.read_text(encoding='utf-8'))
+    learning['world']['step_cap'] = 300
+    (tmp_path / 'learning.yaml').write_text(yaml.safe_dump(learning), encoding='utf-8')
+    return {'map': tmp_path / 'two_doors.txt', 'curriculum': tmp_path / 'short.yaml',
+            'learning': tmp_path / 'learning.yaml', 'out': tmp_path / 'out'}
+
+
+@pytest.fixture
+def procs():
+    """Processes a test starts, each stopped by its pid at the end (also when the test fails)."""
+    from ros_support import Processes
+    ps = Processes()
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+@pytest.fixture
+def domain():
+    """A reserved ROS_DOMAIN_ID, held for the test."""
+    from prospective_repair.cli.domains import reserve_domain_id
+    i, fd = reserve_domain_id()
+    try:
+        yield i
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture
+def ros(monkeypatch):
+    """A private Context on a reserved domain with localhost discovery (``ros_support.Ros``)."""
+    from ros_support import Ros
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    r = Ros()
+    try:
+        yield r
+    finally:
+        r.close()

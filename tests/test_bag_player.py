@@ -9,7 +9,6 @@ import signal
 import time
 
 import pytest
-
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -19,10 +18,11 @@ from prospective_repair.bag import player
 from prospective_repair.bag.reader import open_bag, Topic
 from prospective_repair.bag.writer import BagWriter, qos_profile
 from prospective_repair.nodes.recorder import Recorder
-from bag_support import SAMPLE_BAG, T0
-from test_recorder import procs, reserved_domain, Ros, ros_env  # noqa: F401 - a fixture
 
+from bag_support import SAMPLE_BAG, T0
 from conftest import PYTHON
+from recorder_support import reserved_domain, Ros, ros_env
+
 
 PLAYER = [PYTHON, '-m', 'prospective_repair.bag.player']
 

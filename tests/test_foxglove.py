@@ -27,8 +27,8 @@ from prospective_repair.nodes.messages import BadMessage
 from prospective_repair.nodes.reports import learning_curve_point
 
 from conftest import PYTHON, REPO_ROOT, SHORT_CURRICULUM
-from test_ros_multiprocess import (alive, domain, procs, script_env, SCRIPTS,  # noqa: F401
-                                   small_inputs, wait_for)
+from ros_support import alive, script_env, SCRIPTS, wait_for
+
 
 VIEW_CHANNELS = {'/map', '/world_markers', '/policy_markers', '/curriculum_status',
                  '/observation', '/learning_curve'}

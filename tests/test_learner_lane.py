@@ -28,7 +28,7 @@ from prospective_repair.nodes.messages import (ACTION_FIELDS, labelled_layout, o
 from prospective_repair.nodes.wire import ActionReader, direct_call, WireFormat
 
 from conftest import LEARNING_YAML
-from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
+
 
 W, H, K = 7, 5, 3
 

@@ -10,30 +10,14 @@ from std_msgs.msg import Float64MultiArray
 from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.world import Percept
 from prospective_repair.nodes.learner_session import LearnerSession
-from prospective_repair.nodes.messages import decode_action, observation_fields
-from prospective_repair.nodes.messages import observation_values
+from prospective_repair.nodes.messages import decode_action, observation_fields, observation_values
 from prospective_repair.nodes.wire import WireFormat
 
 from conftest import LEARNING_YAML
+from ros_support import Log
+
 
 W, H, K = 7, 5, 2
-
-
-class Log:
-    """The node's logger and BadInputLog, as lists."""
-
-    def __init__(self):
-        self.lines: list[tuple[str, str]] = []
-        self.bad: list[tuple[str, str]] = []
-
-    def info(self, text: str) -> None:
-        self.lines.append(('info', text))
-
-    def warning(self, text: str) -> None:
-        self.lines.append(('warning', text))
-
-    def __call__(self, topic: str, reason: str) -> None:
-        self.bad.append((topic, reason))
 
 
 def obs(seq: int, episode: int, step: int, x: int = 1, start: bool = False,

@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import os
 from pathlib import Path
 import signal
 import subprocess
@@ -18,88 +17,17 @@ import time
 
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.parameter import Parameter
-import yaml
 
-from prospective_repair.bag import BagError, PROJECT_TOPICS
-from prospective_repair.bag import analyze
+from prospective_repair.bag import analyze, BagError, PROJECT_TOPICS
 from prospective_repair.bag.completeness import CHECKED
 from prospective_repair.bag.reader import open_bag
-from prospective_repair.cli import domains
 from prospective_repair.core.config import ConfigError
-from prospective_repair.nodes import runtime
 from prospective_repair.nodes.recorder import Recorder
-from bag_support import CLASSES, check_rosbag2_layout, fake_run, QOS_OF
 
-from conftest import LEARNING_YAML, PYTHON, REPO_ROOT, SHORT_CURRICULUM, TWO_DOOR_MAP
-
-SCRIPTS = REPO_ROOT / 'launch_scripts'
-
-
-# -- shared with the other bag tests ------------------------------------------------------------
-@contextlib.contextmanager
-def reserved_domain(offset: int):
-    """A ROS_DOMAIN_ID in 150-199, from 150 + offset on, held with ``domains.reserve_domain_id``'s
-    lock files so that concurrent runs never share one."""
-    i, fd = domains.reserve_domain_id([150 + (offset + k) % 50 for k in range(50)])
-    try:
-        yield i
-    finally:
-        os.close(fd)
-
-
-def ros_env(domain: int) -> dict:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PROSPECTIVE_REPAIR_SETUP_DONE='1')
-    return env
-
-
-class Processes:
-    """Processes a test starts; ``stop_all`` ends each by its pid (TERM, then KILL)."""
-
-    def __init__(self):
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, args: list[str], log: Path, env: dict) -> subprocess.Popen:
-        with log.open('w') as fh:
-            p = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                 cwd=REPO_ROOT, stdin=subprocess.DEVNULL)
-        self.procs.append(p)
-        return p
-
-    @staticmethod
-    def stop(p: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
-        if p.poll() is None:
-            p.send_signal(sig)
-            try:
-                p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        return p.returncode
-
-    def stop_all(self) -> None:
-        for p in reversed(self.procs):
-            self.stop(p)
-
-
-@pytest.fixture
-def procs():
-    ps = Processes()
-    try:
-        yield ps
-    finally:
-        ps.stop_all()
-
-
-def recorder_cmd(out: Path, *params: str) -> list[str]:
-    args = [PYTHON, '-m', 'prospective_repair.nodes.recorder', '--ros-args', '--params-file',
-            str(REPO_ROOT / 'config' / 'recorder.yaml'), '-p', f'output:={out}']
-    for p in params:
-        args += ['-p', p]
-    return args
+from bag_support import check_rosbag2_layout, CLASSES, fake_run, QOS_OF
+from recorder_support import recorder_cmd, reserved_domain, Ros, ros_env
+from ros_support import SCRIPTS
 
 
 def wait_for(cond, timeout: float, what: str) -> None:
@@ -107,38 +35,6 @@ def wait_for(cond, timeout: float, what: str) -> None:
     while not cond():
         assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
         time.sleep(0.05)
-
-
-class Ros:
-    """A private Context on a domain, one executor and its nodes; ``close`` tears it down."""
-
-    def __init__(self, domain: int):
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.executor = runtime.make_executor(self.context)
-        self.nodes = []
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def spin_until(self, cond, timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while not cond():
-            assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        for n in self.nodes:
-            n.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 class FakeStack:
@@ -151,17 +47,6 @@ class FakeStack:
 
     def matched(self) -> bool:
         return all(p.get_subscription_count() > 0 for p in self.pubs.values())
-
-
-@pytest.fixture
-def small_inputs(tmp_path: Path) -> dict[str, Path]:
-    (tmp_path / 'two_doors.txt').write_text(TWO_DOOR_MAP, encoding='utf-8')
-    (tmp_path / 'short.yaml').write_text(yaml.safe_dump(SHORT_CURRICULUM), encoding='utf-8')
-    learning = yaml.safe_load(LEARNING_YAML.read_text(encoding='utf-8'))
-    learning['world']['step_cap'] = 300
-    (tmp_path / 'learning.yaml').write_text(yaml.safe_dump(learning), encoding='utf-8')
-    return {'map': tmp_path / 'two_doors.txt', 'curriculum': tmp_path / 'short.yaml',
-            'learning': tmp_path / 'learning.yaml', 'out': tmp_path / 'out'}
 
 
 # -- in one process -----------------------------------------------------------------------------

@@ -8,13 +8,14 @@ from pathlib import Path
 
 import pytest
 
-from prospective_repair.bag.writer import BagWriter
 from prospective_repair.bag.reader import open_bag
+from prospective_repair.bag.writer import BagWriter
 from prospective_repair.core.config import ConfigError
 from prospective_repair.nodes.recorder_params import PARAMS
 from prospective_repair.nodes.recorder_session import RecorderSession, WriterThread
 
-from test_learner_session import Log
+from ros_support import Log
+
 
 DEFAULTS = {p.name: p.default for p in PARAMS}
 

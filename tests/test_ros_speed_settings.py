@@ -23,14 +23,13 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.cli import bench_ros
 from prospective_repair.core.config import ConfigError
 from prospective_repair.nodes.cpus import parse_cpus
-from prospective_repair.nodes.messages import (BadMessage, decode_action, decode_observation,
-                                               _decode_observation_checked, labelled_layout,
+from prospective_repair.nodes.messages import (_decode_observation_checked, BadMessage,
+                                               decode_action, decode_observation, labelled_layout,
                                                MAX_INDICATORS, observation_fields)
 from prospective_repair.nodes.wire import ActionReader, ObservationReader, WireFormat
 
-from test_ros_multiprocess import domain  # noqa: F401  (a reserved ROS_DOMAIN_ID)
-
 from conftest import PYTHON, REPO_ROOT
+
 
 PROFILE = REPO_ROOT / 'config' / 'fastdds_profile.xml'
 

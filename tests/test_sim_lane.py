@@ -24,7 +24,6 @@ from prospective_repair.nodes.messages import (ACTION_FIELDS, encode_command, ob
 from prospective_repair.nodes.sim_lane import WorldStepLane
 from prospective_repair.nodes.wire import ObservationReader, WireFormat
 
-from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
 
 ACT = WireFormat(Int32MultiArray, ACTION_FIELDS)
 

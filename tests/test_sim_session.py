@@ -13,7 +13,8 @@ from prospective_repair.nodes.messages import encode_command, observation_fields
 from prospective_repair.nodes.sim_session import RUNNING, SimSession, WAITING_COMMAND
 from prospective_repair.nodes.wire import ObservationReader, WireFormat
 
-from test_learner_session import Log
+from ros_support import Log
+
 
 READ = ObservationReader()
 ACT = WireFormat(Int32MultiArray, ('seq', 'episode', 'step', 'action', 'watch_x', 'watch_y',

@@ -16,11 +16,11 @@ from prospective_repair.core.gridmap import parse_map
 from prospective_repair.core.seeding import DOORS, stream
 from prospective_repair.nodes.messages import decode_command
 from prospective_repair.nodes.reports import json_msg
-from prospective_repair.nodes.teacher_session import (summary_table, TeacherJournal,
-                                                      TeacherSession)
+from prospective_repair.nodes.teacher_session import summary_table, TeacherJournal, TeacherSession
 
 from conftest import TWO_DOOR_MAP
-from test_learner_session import Log
+from ros_support import Log
+
 
 GMAP = parse_map(TWO_DOOR_MAP, name='two_doors.txt')
 CURRICULUM = {

@@ -1,9 +1,9 @@
-"""Learner checkpoints with the real nodes as separate processes (two-door map, short curriculum,
-a reserved ROS_DOMAIN_ID, localhost discovery): the learner is SIGKILLed mid-run once a
-checkpoint holds a contingency, a new learner resumes from it and the run completes with the
-contingencies intact; a truncated checkpoint is refused with one line and exit code 2; a corrupt
-checkpoint with a good .prev resumes from the .prev and keeps it. Every process a test starts is
-stopped by its pid, also when the test fails."""
+"""``nodes/learner.py``. Its checkpoints with the real nodes as separate processes (two-door map,
+short curriculum, a reserved ROS_DOMAIN_ID, localhost discovery): the learner is SIGKILLed
+mid-run once a checkpoint holds a contingency, a new learner resumes from it and the run
+completes with the contingencies intact; a truncated checkpoint is refused with one line and exit
+code 2; a corrupt checkpoint with a good .prev resumes from the .prev and keeps it. Every process
+a test starts is stopped by its pid, also when the test fails."""
 
 from __future__ import annotations
 
@@ -16,10 +16,8 @@ import subprocess
 
 from prospective_repair.core.checkpoint import CheckpointError, read_header
 
-from test_ros_multiprocess import (SCRIPTS, domain, procs, script_env,  # noqa: F401
-                                   small_inputs, wait_for)
-
 from conftest import PYTHON
+from ros_support import script_env, SCRIPTS, wait_for
 
 
 def header_or_none(path: Path) -> dict | None:

@@ -1,9 +1,9 @@
-"""run_stack.sh supervises its nodes, with the real processes: each of the four nodes SIGKILLed
-once at a random moment of one run (two-door map, short curriculum) is restarted, the run
-finishes the curriculum, every fault is in the summary and the fault log with what it cost,
-and the run's bags (two files: the recorder was restarted) are complete except the reported
-windows; bad restart state (a corrupt teacher checkpoint or simulator state file) is refused
-with one line; two runs at once both finish, each bag holding only its own run.
+"""``launch_scripts/run_stack.sh`` with the real nodes as separate processes (two-door map, short
+curriculum, a reserved ROS_DOMAIN_ID, localhost discovery): transport parity with the batch
+runner; it records by default (a finished rosbag2 MCAP bag that prospective-analyze reads, also
+after a SIGINT or SIGTERM to the script; --no-record writes none); it supervises its nodes (each
+node SIGKILLed once is restarted and the fault is in the summary and the fault log; bad restart
+state is refused with one line; two runs at once; a node that dies too often stops the run).
 Every process a test starts is stopped by its pid, also when the test fails."""
 
 from __future__ import annotations
@@ -15,13 +15,147 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 
-from test_ros_multiprocess import (alive, domain, procs, script_env,  # noqa: F401
-                                   small_inputs, wait_for)
-from test_run_recording import analyze, finish, node_pids, stack_args
+from prospective_repair.bag.reader import open_bag
+from prospective_repair.core.config import load_learning_config
+from prospective_repair.core.curriculum import load_curriculum
+from prospective_repair.core.gridmap import load_map
+from prospective_repair.core.prospective import run_prospective_trial
 
 from conftest import PYTHON
+from ros_support import (alive, analyze, finish, node_pids, script_env, SCRIPTS, stack_args,
+                         wait_for)
+
+
+def test_run_stack_records_a_bag_that_prospective_analyze_reads(small_inputs, procs, domain,
+                                                                tmp_path):
+    out, bag = small_inputs['out'], tmp_path / 'bags' / 'run.mcap'
+    log = tmp_path / 'run_stack.log'
+    stack = procs.start(stack_args(small_inputs, domain, '--bag', str(bag)), log, script_env())
+    pids = finish(stack, procs, out, 150)
+    text = log.read_text()
+    assert stack.returncode == 0, text[-3000:]
+    assert 'recorder' in pids
+    for name, pid in pids.items():
+        assert not alive(pid), f'{name} (pid {pid}) still running after run_stack.sh ended'
+    assert bag.is_file()
+    assert 'finished bag' in text and str(bag) in text  # run_stack.sh printed the bag summary
+    assert (out / 'learning_curve_bag.png').is_file() and (out / 'bag_summary.txt').is_file()
+    teacher = json.loads((out / 'teacher.json').read_text())
+    summary = analyze(bag, tmp_path)
+    assert summary['complete'] is True
+    assert summary['episodes'] == teacher['episodes']
+    assert (summary['first_episode'], summary['last_episode']) == (0, teacher['episodes'] - 1)
+    assert summary['missing_episodes'] == 0
+    assert summary['agent_steps'] == teacher['agent_steps']
+    assert summary['curriculum_finished'] is True
+    assert summary['completeness']['complete'], summary['completeness']
+    assert 'bag complete: yes, every observation' in text and 'faults: 0' in text
+    # The teacher started once the recorder had matched the lock-step publishers: the bag has
+    # every action and observation from the first one on (no start-up race).
+    rec_log = (out / 'recorder.log').read_text()
+    assert '[recorder]: ready: publishers matched on /observation, /action' in rec_log
+    learner = json.loads((out / 'learner.json').read_text())
+    topics = open_bag(bag).topics
+    assert topics['/action'].count == learner['actions']
+    assert topics['/observation'].count == learner['observations']
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_a_signal_to_run_stack_stops_everything_and_finishes_the_bag(  # noqa: F811
+        small_inputs, procs, domain, tmp_path, sig):
+    out, bag = small_inputs['out'], tmp_path / 'sigint.mcap'
+    log = tmp_path / 'run_stack.log'
+    # A budget of 3,000 episodes: the short curriculum alone is over in about 2 s, and the
+    # signal must come while the nodes run. SIGINT back to its default first: a shell ignores
+    # it in what it starts in the background (pytest itself may be such), and bash cannot trap
+    # a signal that was ignored when it started.
+    unignore = ('import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); '
+                'os.execv(sys.argv[1], sys.argv[1:])')
+    stack = procs.start([PYTHON, '-c', unignore, *stack_args(
+        small_inputs, domain, '--bag', str(bag), '--episodes', '3000')], log, script_env())
+    wait_for(lambda: 'teacher' in node_pids(out), 30, 'the teacher to start')
+    procs.extra_pids = list(node_pids(out).values())
+
+    def decided() -> int:  # episodes the teacher has decided (its journal's lines)
+        path = out / 'teacher.ckpt'
+        return path.read_bytes().count(b'\n') - 1 if path.exists() else 0
+
+    wait_for(lambda: decided() >= 20 or stack.poll() is not None, 60, 'some episodes')
+    assert stack.poll() is None, log.read_text()[-3000:]
+    stack.send_signal(sig)
+    stack.wait(40)
+    assert stack.returncode == 130, log.read_text()[-3000:]
+    for name, pid in node_pids(out).items():
+        assert not alive(pid), f'{name} (pid {pid}) still running after {sig.name} to run_stack.sh'
+    summary = analyze(bag, tmp_path)
+    assert summary['complete'] is True  # the recorder wrote the summary section
+    assert summary['episodes'] >= 1
+
+
+def test_no_record_writes_no_bag(small_inputs, procs, domain, tmp_path):
+    out, log = small_inputs['out'], tmp_path / 'run_stack.log'
+    stack = procs.start(stack_args(small_inputs, domain, '--no-record', '--episodes', '30'),
+                        log, script_env())
+    pids = finish(stack, procs, out, 120)
+    assert stack.returncode == 0, log.read_text()[-3000:]
+    assert 'recorder' not in pids and not (out / 'recorder.log').exists()
+    assert not list(tmp_path.rglob('*.mcap'))
+    assert 'recording to' not in log.read_text()
+    assert json.loads((out / 'teacher.json').read_text())['episodes'] == 30
+    bad = subprocess.run(stack_args(small_inputs, domain, '--no-record', '--bag', 'x.mcap'),
+                         capture_output=True, text=True, timeout=30, env=script_env())
+    assert bad.returncode == 2 and 'exclude each other' in bad.stderr
+
+
+# Several processes on 2 shared cores: a run starved by other load may time out; retry once.
+@pytest.mark.flaky(reruns=1)
+def test_run_stack_matches_the_batch_run(small_inputs, procs, domain):
+    """run_stack.sh: three processes, the whole short curriculum, per-episode rewards equal to
+    the in-process run_prospective_trial(trial=0) with the same seed; no sequence gap; every
+    node stopped at the end."""
+    out = small_inputs['out']
+    seed = 3
+    stack = procs.start([str(SCRIPTS / 'run_stack.sh'), '--map', str(small_inputs['map']),
+                         '--curriculum', str(small_inputs['curriculum']),
+                         '--learning', str(small_inputs['learning']), '--seed', str(seed),
+                         '--out', str(out), '--domain-id', str(domain),
+                         '--bag', str(out.parent / 'run.mcap')],
+                        out.parent / 'run_stack.log', env=script_env())
+    try:
+        stack.wait(150)
+    except subprocess.TimeoutExpired:
+        pass
+    pids_file = out / 'pids'
+    if pids_file.exists():
+        words = pids_file.read_text().split()
+        procs.extra_pids = [int(w) for w in words[1::2]]
+    log = (out.parent / 'run_stack.log').read_text()
+    assert stack.returncode == 0, log[-3000:]
+    for pid in procs.extra_pids:
+        assert not alive(pid), f'pid {pid} still running after run_stack.sh ended'
+
+    res = json.loads((out / 'teacher.json').read_text())
+    gmap = load_map(small_inputs['map'])
+    cfg = load_learning_config(small_inputs['learning'])
+    cur = load_curriculum(small_inputs['curriculum'], gmap)
+    ref = run_prospective_trial('prospective', gmap, cfg, seed, 0, cur.episodes,
+                                curriculum=cur, evaluate=False)
+    assert res['episodes'] == cur.episodes
+    assert np.array_equal(np.array(res['reward']), ref['reward'])  # exactly, float for float
+    assert np.array_equal(np.array(res['steps']), ref['steps'])
+    assert res['stage_starts'] == ref['details']['stage_starts']
+    learner = json.loads((out / 'learner.json').read_text())
+    sim = json.loads((out / 'sim.json').read_text())
+    assert learner['gaps'] == 0 and learner['missing_observations'] == 0
+    assert learner['observations'] - learner['duplicates'] == sim['steps'] + cur.episodes
+    assert sim['steps'] == int(ref['steps'].sum())
+    assert learner['events'] == json.loads(json.dumps(ref['details']['events']))
+    for stage in cur.stages:
+        assert stage.name in log  # the per-stage summary
+    assert 'sequence gaps 0' in log and 'wall time' in log
 
 
 def journal_lines(out: Path) -> int:
@@ -195,7 +329,7 @@ def test_a_killed_simulator_restarts_the_cut_episode_at_the_next_seq(small_input
     steps all the time) and started again with resume: the cut episode starts again from step
     0, at the seq after the last one published; the learner goes on with it; the recording has
     no gap, and shows the restart and the steps made again."""
-    from test_recorder import recorder_cmd
+    from recorder_support import recorder_cmd
     env = script_env()
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     state, bag = tmp_path / 'sim.state', tmp_path / 'sim.mcap'
