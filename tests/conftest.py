@@ -13,6 +13,7 @@ import yaml
 from prospective_repair.core.config import LearningConfig, load_learning_config
 from prospective_repair.core.gridmap import GridMap, load_map, parse_map
 
+
 TESTS_DIR = Path(__file__).resolve().parent
 REPO_ROOT = TESTS_DIR.parent
 PAPER_MAP = REPO_ROOT / 'config' / 'maps' / 'paper_30x30.txt'
@@ -65,6 +66,37 @@ DOOR_MAP = '\n'.join([
     '########',
 ]) + '\n'
 
+# Two doors in series, each button before its door (a small prospective run's map).
+SERIES_MAP = '\n'.join([
+    '#############',
+    '#S...#...#..#',
+    '#....1...2.G#',
+    '#....#...#..#',
+    '#a..b#...#..#',
+    '#############',
+]) + '\n'
+
+# A short curriculum for SERIES_MAP.
+CURRICULUM_YAML = """\
+name: small
+episodes: 500
+advance: {window: 20}
+defaults: {min_episodes: 40, max_episodes: 300}
+stages:
+  - {name: all_open, buttons_live: false}
+  - {name: close_door_1, closed: [1]}
+  - {name: close_door_2, closed: [2]}
+  - {name: random, p_closed: 0.5}
+"""
+
+# Nine doors in a row, their buttons below: door masks beyond a byte.
+NINE_DOOR_MAP = '\n'.join([
+    '###############',
+    '#S123456789..G#',
+    '#abcdefghi....#',
+    '###############',
+]) + '\n'
+
 
 @pytest.fixture(scope='session')
 def paper_map_path() -> Path:
@@ -105,6 +137,21 @@ def write_file(tmp_path: Path) -> Callable[[str, str | bytes], Path]:
         return path
 
     return write
+
+
+@pytest.fixture
+def captured(monkeypatch) -> list:
+    """The figures the plotting code would save, kept open for inspection."""
+    from prospective_repair.core import plots, prospective_figures
+    figs = []
+
+    def keep(fig, png):
+        fig.canvas.draw()
+        figs.append(fig)
+
+    monkeypatch.setattr(plots, '_save', keep)
+    monkeypatch.setattr(prospective_figures, '_save', keep)
+    return figs
 
 
 # -- the ROS tests' fixtures (their plain helpers are in ros_support.py) ------------------------

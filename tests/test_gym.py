@@ -25,8 +25,8 @@ from prospective_repair.core.seeding import TrialStreams
 from prospective_repair.core.world import draw_indicators, pack_bits, Watch
 import prospective_repair.gym as pgym
 
-from conftest import PAPER_MAP, PYTHON, REPO_ROOT, TINY_MAP, TWO_DOOR_MAP
-from test_world import NINE_DOOR_MAP
+from conftest import NINE_DOOR_MAP, PAPER_MAP, PYTHON, REPO_ROOT, TINY_MAP, TWO_DOOR_MAP
+
 
 NO_DOOR_MAP = '#####\n#S.G#\n#####\n'
 

@@ -18,29 +18,10 @@ from prospective_repair.core.gridmap import parse_map
 from prospective_repair.core.repair import ProspectiveLearner
 from prospective_repair.core.world import Percept
 
-from conftest import DOOR_MAP, PYTHON, REPO_ROOT
+from conftest import CURRICULUM_YAML, DOOR_MAP, PYTHON, REPO_ROOT, SERIES_MAP
+
 
 # Two doors in series on the start-goal path, both buttons off it in the start room.
-SERIES_MAP = '\n'.join([
-    '#############',
-    '#S...#...#..#',
-    '#....1...2.G#',
-    '#....#...#..#',
-    '#a..b#...#..#',
-    '#############',
-]) + '\n'
-
-CURRICULUM_YAML = """\
-name: small
-episodes: 500
-advance: {window: 20}
-defaults: {min_episodes: 40, max_episodes: 300}
-stages:
-  - {name: all_open, buttons_live: false}
-  - {name: close_door_1, closed: [1]}
-  - {name: close_door_2, closed: [2]}
-  - {name: random, p_closed: 0.5}
-"""
 STAGES = ['all_open', 'close_door_1', 'close_door_2', 'random']
 PNGS = ['learning_curve.png', 'figure4_prospective.png', 'figure5_general_policy.png',
         'figure6_compensatory_paths.png']

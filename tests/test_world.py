@@ -15,7 +15,8 @@ from prospective_repair.core.seeding import TrialStreams
 from prospective_repair.core.world import (draw_indicators, GridWorld, indicator_bits, Percept,
                                            Watch)
 
-from conftest import OPTIMAL_JSON
+from conftest import NINE_DOOR_MAP, OPTIMAL_JSON
+
 
 U, D, L, R = Action.UP, Action.DOWN, Action.LEFT, Action.RIGHT
 PERCEPT_FIELDS = {'x', 'y', 'indicators', 'reward', 'episode_start', 'episode_end',
@@ -326,14 +327,6 @@ def test_mask_label(paper_map):
 
 
 # Doors 1-9 on row 1, their buttons a-i on row 2 below them; row 2 bypasses the doors.
-NINE_DOOR_MAP = '\n'.join([
-    '###############',
-    '#S123456789..G#',
-    '#abcdefghi....#',
-    '###############',
-]) + '\n'
-
-
 def test_nine_doors_and_door_masks_beyond_a_byte():
     """Door masks up to 2^9 - 1 (doors 8 and 9 are bits 7 and 8): a closed door 1 blocks, and
     button i toggles door 9. (The numpy int8 door table once overflowed here.)"""
