@@ -66,6 +66,10 @@ DOOR_MAP = '\n'.join([
     '########',
 ]) + '\n'
 
+# The curriculum derived from any map, and the generated suite maps.
+DERIVED = REPO_ROOT / 'config' / 'curriculum' / 'derived.yaml'
+SUITE = REPO_ROOT / 'config' / 'maps' / 'suite'
+
 # Two doors in series, each button before its door (a small prospective run's map).
 SERIES_MAP = '\n'.join([
     '#############',

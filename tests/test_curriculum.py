@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from prospective_repair.core.config import ConfigError
-from prospective_repair.core.curriculum import (AdvanceRule, Curriculum, load_curriculum,
-                                                parse_curriculum, Stage, Teacher)
-from prospective_repair.core.gridmap import parse_map
+from prospective_repair.core.curriculum import (AdvanceRule, Curriculum, door_lessons,
+                                                load_curriculum, parse_curriculum, Stage, Teacher)
+from prospective_repair.core.gridmap import load_map, parse_map
 from prospective_repair.core.seeding import random_door_mask
 
-from conftest import REPO_ROOT
+from conftest import DERIVED, REPO_ROOT, SUITE
+
 
 # Three doors on row 1 (row 2 is an open corridor, so the goal is reachable); buttons a, b, c.
 THREE_DOORS = '\n'.join([
@@ -251,3 +252,43 @@ def test_paper_curriculum(paper_map):
     assert cur.stages[-1].p_closed == 0.5 and cur.stages[-1].buttons_live
     assert cur.episodes == 2000
     assert all(s.min_episodes <= s.max_episodes for s in cur.stages)
+
+
+# Door 2 cuts the path; door 1 guards the room of button b (a nested lesson); door 3 closes a
+# dead end (it never matters).
+NESTED_MAP = '\n'.join([
+    '#############',
+    '#S....2..G..#',
+    '#.....#.....#',
+    '#a....#.....#',
+    '###1####3####',
+    '#..b####.c..#',
+    '#############',
+]) + '\n'
+
+
+# --- the derived curriculum ------------------------------------------------------------------
+
+def test_derived_curriculum_of_the_paper_map_is_the_papers(paper_map):
+    derived = load_curriculum(DERIVED, paper_map)
+    paper = load_curriculum(REPO_ROOT / 'config' / 'curriculum' / 'paper.yaml', paper_map)
+    assert derived.stages == paper.stages
+    assert (derived.rule, derived.episodes) == (paper.rule, paper.episodes)
+
+
+def test_derived_lessons_order_path_doors_then_nested_then_never():
+    gmap = parse_map(NESTED_MAP, 'nested.txt')
+    lessons = door_lessons(gmap)
+    assert [(x.door, x.context, x.depth) for x in lessons] == [
+        ('2', (), 0), ('1', ('2',), 1), ('3', (), None)]
+    cur = load_curriculum(DERIVED, gmap)
+    assert [(s.name, s.closed) for s in cur.stages] == [
+        ('all_open', ()), ('close_door_2', (1,)), ('close_doors_2_1', (0, 1)),
+        ('close_door_3', (2,)), ('random', ())]
+    assert not cur.stages[0].buttons_live and cur.stages[0].require_event
+    assert cur.stages[-1].p_closed == 0.5 and cur.episodes == 2000
+
+
+def test_auto_budget_grows_beyond_six_doors():
+    nine = load_map(SUITE / 'd9_nested.txt')
+    assert load_curriculum(DERIVED, nine).episodes == 2000 + 3 * 300

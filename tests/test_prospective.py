@@ -12,13 +12,15 @@ import subprocess
 import numpy as np
 import pytest
 
-from prospective_repair.core import prospective
-from prospective_repair.core.curriculum import parse_curriculum
-from prospective_repair.core.gridmap import parse_map
+from prospective_repair.core import measures, prospective
+from prospective_repair.core.curriculum import door_lessons, load_curriculum, parse_curriculum
+from prospective_repair.core.gridmap import load_map, parse_map
+from prospective_repair.core.oracle import exploring_optimal_steps, optimal_steps
+from prospective_repair.core.prospective import run_prospective_trial
 from prospective_repair.core.repair import ProspectiveLearner
 from prospective_repair.core.world import Percept
 
-from conftest import CURRICULUM_YAML, DOOR_MAP, PYTHON, REPO_ROOT, SERIES_MAP
+from conftest import CURRICULUM_YAML, DERIVED, DOOR_MAP, PYTHON, REPO_ROOT, SERIES_MAP, SUITE
 
 
 # Two doors in series on the start-goal path, both buttons off it in the start room.
@@ -251,3 +253,35 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, name):
     for qf, qr in zip([fast['details']['pi'], *fast['details']['pi_g']],
                       [ref['details']['pi'], *ref['details']['pi_g']]):
         np.testing.assert_array_equal(qf, qr)
+
+
+# --- the learner on generated worlds, no curriculum given ----------------------------------------
+
+@pytest.mark.parametrize('name', ['d1_side_room', 'd2_series', 'd2_nested', 'd3_nested_near',
+                                  'd3_depth2'])
+def test_learner_on_suite_maps_with_the_derived_curriculum(cfg, name):
+    """Generated worlds (a side room; two doors in series; a button behind another door; depth
+    2): every door configuration solved greedily at close to the optimum, a nested contingency
+    where the map has a nested door, and the common measure converged."""
+    gmap = load_map(SUITE / f'{name}.txt')
+    cur = load_curriculum(DERIVED, gmap)
+    c = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, step_cap=500))
+    result = run_prospective_trial('prospective', gmap, c, 0, 0, cur.episodes, curriculum=cur)
+    d = result['details']
+    assert d['curriculum_finished']
+    opt = optimal_steps(gmap)
+    ok = result['greedy_success']
+    assert ok.all(), f'{name}: fails in configurations {np.nonzero(~ok)[0].tolist()}'
+    assert result['greedy_steps'].mean() / opt.mean() <= 1.15
+    depth = max((x.depth for x in door_lessons(gmap) if x.depth is not None), default=0)
+    live = [x for x in d['learner']['contingencies'] if not x['retired']]
+    if depth > 0:
+        assert any(x['parent'] != -1 for x in live), 'no contingency of a compensatory policy'
+    ref = exploring_optimal_steps(gmap, c.q_learning.epsilon, trapped=float(c.world.step_cap))
+    inert = exploring_optimal_steps(gmap, c.q_learning.epsilon, False,
+                                    trapped=float(c.world.step_cap))
+    eff = measures.efficiency(result['steps'], result['success'],
+                              np.where(result['buttons_live'], ref[result['mask']],
+                                       inert[result['mask']]))
+    converged = measures.trial_convergence(eff)
+    assert converged is not None and converged < cur.episodes
