@@ -10,6 +10,7 @@ import json
 import os
 from pathlib import Path
 import signal
+import socket
 import subprocess
 import time
 
@@ -22,8 +23,19 @@ from prospective_repair.nodes import runtime
 
 from conftest import PYTHON, REPO_ROOT
 
+
 SCRIPTS = REPO_ROOT / 'launch_scripts'
 
+
+# The channels the live Foxglove view advertises.
+VIEW_CHANNELS = {'/map', '/world_markers', '/policy_markers', '/curriculum_status',
+                 '/observation', '/learning_curve'}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
 
 class Processes:
     """Processes started by a test; ``stop_all`` ends each by its pid (TERM, then KILL)."""
@@ -60,7 +72,6 @@ class Processes:
                 pass
 
 
-
 def alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -85,8 +96,6 @@ def script_env() -> dict:
     env = dict(os.environ)
     env['PROSPECTIVE_REPAIR_SETUP_DONE'] = '1'  # the suite runs after setup.sh
     return env
-
-
 
 
 def stack_args(inputs: dict, domain_id: int, *extra: str) -> list[str]:
@@ -164,9 +173,6 @@ class Ros:
 def params(**kw) -> list[Parameter]:
     """Parameter overrides; ``world__step_cap`` stands for ``world.step_cap``."""
     return [Parameter(k.replace('__', '.'), value=v) for k, v in kw.items()]
-
-
-
 
 
 class Log:

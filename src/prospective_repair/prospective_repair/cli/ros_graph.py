@@ -2,7 +2,7 @@
 topic graph (``docs/figures/ros_graph.png``), drawn with matplotlib from ``GRAPH``.
 
 ``GRAPH`` says which node publishes and subscribes to which topic (relative names, the nodes'
-defaults). ``tests/test_foxglove.py`` compares it with the graph of a running stack, as rclpy
+defaults). ``tests/test_foxglove_view.py`` compares it with the graph of a running stack, as rclpy
 reports it, and with the recorder's topic list, so the picture cannot drift from the code.
 """
 

@@ -1,10 +1,10 @@
-"""The live Foxglove view: ``run_stack.sh --foxglove PORT`` starts ``foxglove_view`` beside the
-real nodes (own ROS_DOMAIN_ID, localhost discovery), and a real WebSocket client speaking the
-Foxglove protocol (``cli.foxglove_probe``, the ``websockets`` package) subscribes to every
-advertised channel and decodes the map, the markers, the observations, the curriculum status
-and the learning curve from their schemas. A port in use and a bad port are refused with one
-clear line; the shipped layout is the generator's output and names only topics that a live
-view or a bag has. Every process is stopped by its pid, also when a test fails."""
+"""``nodes/foxglove_view.py``, the live Foxglove view: ``run_stack.sh --foxglove PORT`` starts
+``foxglove_view`` beside the real nodes (own ROS_DOMAIN_ID, localhost discovery), and a real
+WebSocket client speaking the Foxglove protocol (``cli.foxglove_probe``, the ``websockets``
+package) subscribes to every advertised channel and decodes the map, the markers, the
+observations, the curriculum status and the learning curve from their schemas; the graph of the
+running stack is the table of ``cli/ros_graph.py``. A port in use and a bad port are refused
+with one clear line. Every process is stopped by its pid, also when a test fails."""
 
 from __future__ import annotations
 
@@ -18,26 +18,12 @@ import time
 
 import pytest
 
-from prospective_repair.bag import PROJECT_TOPICS
-from prospective_repair.cli import foxglove_layout
 from prospective_repair.cli.foxglove_probe import FoxgloveProbe
-from prospective_repair.cli.ros_graph import draw, GRAPH
+from prospective_repair.cli.ros_graph import GRAPH
 from prospective_repair.core.gridmap import load_map
-from prospective_repair.nodes.messages import BadMessage
-from prospective_repair.nodes.reports import learning_curve_point
 
 from conftest import PYTHON, REPO_ROOT, SHORT_CURRICULUM
-from ros_support import alive, script_env, SCRIPTS, wait_for
-
-
-VIEW_CHANNELS = {'/map', '/world_markers', '/policy_markers', '/curriculum_status',
-                 '/observation', '/learning_curve'}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
+from ros_support import alive, free_port, script_env, SCRIPTS, VIEW_CHANNELS, wait_for
 
 
 def ros_args_env(domain: int) -> dict:
@@ -224,70 +210,3 @@ def test_a_port_in_use_is_refused_with_one_line(small_inputs, procs, domain, tmp
                         '-p', 'port:=70000'], capture_output=True, text=True, timeout=60,
                        env=ros_args_env(domain), cwd=REPO_ROOT)
     assert r.returncode == 2 and 'parameter port: 70000 is outside [0, 65535]' in r.stderr
-
-
-def test_learning_curve_points_and_bad_episode_stats():
-    p = learning_curve_point({'episode': 4, 'reward': 0.5, 'steps': 50, 'success': True,
-                              'stage': 1, 'stage_name': 'close_door_1', 'wall_s': 0.1})
-    assert p == {'episode': 4, 'reward': 0.5, 'steps': 50, 'success': True, 'stage': 1,
-                 'stage_name': 'close_door_1'}
-    assert learning_curve_point({'episode': 0, 'reward': -1, 'steps': 9, 'success': False,
-                                 'stage': 2})['stage_name'] == '2'
-    for bad in ({'episode': 1}, {'episode': 'x', 'reward': 0, 'steps': 1, 'success': True,
-                                 'stage': 0}):
-        with pytest.raises(BadMessage, match='episode_stats without a usable'):
-            learning_curve_point(bad)
-
-
-def layout_topics(doc: dict) -> set[str]:
-    """Every topic a layout's panels read (3D topics, plot series and x paths, raw paths)."""
-    found = set()
-    for config in doc['configById'].values():
-        found |= set((config.get('topics') or {}))
-        paths = [s.get('value') for s in config.get('paths') or []]
-        paths += [s.get('xValuePath') for s in config.get('paths') or []]
-        paths += [(config.get('xAxisPath') or {}).get('value'), config.get('topicPath')]
-        for path in filter(None, paths):
-            found.add(re.match(r'(/[\w/]+?)(\.|$)', path).group(1))
-    return found
-
-
-def test_the_shipped_layout_is_generated_and_names_only_known_topics():
-    shipped = (REPO_ROOT / 'config' / 'foxglove_layout.json').read_text(encoding='utf-8')
-    assert shipped == foxglove_layout.layout_json(), \
-        'config/foxglove_layout.json is stale: python -m prospective_repair.cli.foxglove_layout' \
-        ' --out config/foxglove_layout.json'
-    doc = json.loads(shipped)
-    kinds = {pid.split('!')[0] for pid in doc['configById']}
-    assert kinds == {'3D', 'Plot', 'RawMessages'}
-    bag_topics = {f'/{t}' for t in PROJECT_TOPICS}
-    assert set(GRAPH['recorder'][1]) == set(PROJECT_TOPICS)  # the picture's recorder
-    script = doc['userNodes']['learning_curve']['sourceCode']
-    outputs = set(re.findall(r'export const output = "([^"]+)"', script))
-    inputs = set(re.findall(r'export const inputs = \["([^"]+)"\]', script))
-    assert outputs == {foxglove_layout.SCRIPT_CURVE} and inputs <= bag_topics
-    used = layout_topics(doc)
-    assert used <= VIEW_CHANNELS | bag_topics | outputs, used
-    assert {'/map', '/world_markers', '/policy_markers', '/learning_curve',
-            '/curriculum_status', '/observation'} <= used
-    # The 3D panel sees the map from above, centred on it.
-    three_d = next(c for k, c in doc['configById'].items() if k.startswith('3D!'))
-    assert three_d['cameraState']['perspective'] is False
-    assert three_d['cameraState']['targetOffset'] == [15.0, 15.0, 0.0]
-    # Other maps: the camera follows the map given.
-    small = json.loads(foxglove_layout.layout_json(REPO_ROOT / 'config' / 'maps'
-                                                   / 'paper_30x30.txt', 'sdk'))
-    assert small['version'] == 1 and small['userScripts']
-
-
-def test_the_probe_cli_reports_an_unreachable_server():
-    r = subprocess.run([PYTHON, '-m', 'prospective_repair.cli.foxglove_probe',
-                        f'ws://127.0.0.1:{free_port()}', '--seconds', '1'], capture_output=True,
-                       text=True, timeout=60)
-    assert r.returncode == 1 and 'ConnectionRefusedError' in r.stderr
-
-
-def test_the_graph_picture_draws(tmp_path):
-    draw(tmp_path / 'graph.png')
-    assert (tmp_path / 'graph.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
-    assert (REPO_ROOT / 'docs' / 'figures' / 'ros_graph.png').is_file()
