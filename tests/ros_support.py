@@ -18,7 +18,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
-from prospective_repair.cli import domains
+from prospective_repair.cli import bench_ros, domains
 from prospective_repair.nodes import runtime
 
 from conftest import PYTHON, REPO_ROOT
@@ -36,6 +36,14 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0))
         return s.getsockname()[1]
+
+# The Fast DDS profile the launch scripts use.
+PROFILE = REPO_ROOT / 'config' / 'fastdds_profile.xml'
+
+
+def ros_env(domain: int, profile: Path | None) -> dict[str, str]:
+    """The bench's environment for a pair: this domain, localhost discovery, the profile."""
+    return bench_ros.ros_env(domain, None if profile is None else str(profile))
 
 class Processes:
     """Processes started by a test; ``stop_all`` ends each by its pid (TERM, then KILL)."""

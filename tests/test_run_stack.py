@@ -3,12 +3,15 @@ curriculum, a reserved ROS_DOMAIN_ID, localhost discovery): transport parity wit
 runner; it records by default (a finished rosbag2 MCAP bag that prospective-analyze reads, also
 after a SIGINT or SIGTERM to the script; --no-record writes none); it supervises its nodes (each
 node SIGKILLed once is restarted and the fault is in the summary and the fault log; bad restart
-state is refused with one line; two runs at once; a node that dies too often stops the run).
+state is refused with one line; two runs at once; a node that dies too often stops the run);
+it refuses a --cpu it may not use. The launch scripts use the Fast DDS profile, which parses
+and stops the per-message wake-ups of the writer's event thread, unless one is set.
 Every process a test starts is stopped by its pid, also when the test fails."""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 import random
 import signal
@@ -24,9 +27,9 @@ from prospective_repair.core.curriculum import load_curriculum
 from prospective_repair.core.gridmap import load_map
 from prospective_repair.core.prospective import run_prospective_trial
 
-from conftest import PYTHON
-from ros_support import (alive, analyze, finish, node_pids, script_env, SCRIPTS, stack_args,
-                         wait_for)
+from conftest import PYTHON, REPO_ROOT
+from ros_support import (alive, analyze, finish, node_pids, PROFILE, ros_env, script_env, SCRIPTS,
+                         stack_args, wait_for)
 
 
 def test_run_stack_records_a_bag_that_prospective_analyze_reads(small_inputs, procs, domain,
@@ -397,3 +400,122 @@ def test_a_node_that_dies_too_often_stops_the_run(small_inputs, procs, domain, t
         assert not alive(pid), f'{name} (pid {pid}) still running'
     from prospective_repair.bag.reader import open_bag
     assert open_bag(bag).complete  # the recorder was stopped cleanly
+
+
+def test_run_stack_refuses_a_cpu_it_may_not_use(tmp_path):
+    r = subprocess.run(['bash', str(REPO_ROOT / 'launch_scripts' / 'run_stack.sh'), '--cpu',
+                        '4096', '--no-record', '--out', str(tmp_path / 'out')],
+                       env=dict(os.environ, PROSPECTIVE_REPAIR_SETUP_DONE='1'),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert '--cpu 4096 is not a CPU' in r.stderr
+    assert not (tmp_path / 'out' / 'sim.json').exists()
+
+
+# -- the Fast DDS profile -------------------------------------------------------------------------
+# A reliable writer in lock step with a reader in another process; prints how often the writer
+# process's Fast DDS event thread went to sleep and woke up (voluntary context switches).
+EVENT_WAKES = r"""
+import os, sys, time
+import rclpy
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Int32MultiArray
+from prospective_repair.nodes import qos, runtime
+role, n = sys.argv[1], int(sys.argv[2])
+rclpy.init()
+node = Node('wakes_' + role)
+done = Future()
+if role == 'echo':
+    pub = node.create_publisher(Int32MultiArray, 'back', qos.LOCKSTEP_QOS)
+    node.create_subscription(Int32MultiArray, 'out', pub.publish, qos.LOCKSTEP_QOS)
+else:
+    pub = node.create_publisher(Int32MultiArray, 'out', qos.LOCKSTEP_QOS)
+    state = {'count': 0, 'wakes0': 0}
+    def back(msg):
+        state['count'] += 1
+        if state['count'] == 1:
+            state['wakes0'] = wakes()
+        if state['count'] > n:
+            done.set_result(wakes() - state['wakes0'])
+        else:
+            pub.publish(msg)
+    def wakes():
+        total = 0
+        for tid in os.listdir('/proc/self/task'):
+            if open(f'/proc/self/task/{tid}/comm').read().startswith('dds.ev'):
+                status = open(f'/proc/self/task/{tid}/status').read()
+                total += int(status.split('voluntary_ctxt_switches:')[1].split()[0])
+        return total
+    sub = node.create_subscription(Int32MultiArray, 'back', back, qos.LOCKSTEP_QOS)
+    t_end = time.monotonic() + 30
+    while (pub.get_subscription_count() == 0 or sub.get_publisher_count() == 0) \
+            and time.monotonic() < t_end:
+        time.sleep(0.05)
+    pub.publish(Int32MultiArray(data=[1, 2, 3]))
+executor = runtime.make_executor()
+executor.add_node(node)
+runtime.spin_until(executor, done)
+if role == 'send':
+    print('event thread wake-ups', done.result())
+"""
+
+
+def _event_wakes(domain: int, profile: Path | None, n: int = 1000) -> tuple[int, str]:
+    env = ros_env(domain, profile)
+    echo = subprocess.Popen([PYTHON, '-c', EVENT_WAKES, 'echo', str(n)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        send = subprocess.run([PYTHON, '-c', EVENT_WAKES, 'send', str(n)], env=env,
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        echo.terminate()
+        try:
+            _, echo_err = echo.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            _, echo_err = echo.communicate()
+    assert send.returncode == 0, send.stderr[-2000:]
+    line = next(ln for ln in send.stdout.splitlines() if ln.startswith('event thread'))
+    return int(line.split()[-1]), send.stderr + echo_err
+
+
+def test_fastdds_profile_parses_and_quiets_the_event_thread(domain, tmp_path):
+    """With Fast DDS's defaults the writer's event thread wakes about once per message in lock
+    step; with config/fastdds_profile.xml it wakes a few times a second at most. The profile
+    parses without an error, and a broken one is reported (so the check above could fail)."""
+    n = 1000
+    default_wakes, _ = _event_wakes(domain, None, n)
+    profile_wakes, err = _event_wakes(domain, PROFILE, n)
+    assert 'XMLPARSER' not in err, err[-2000:]
+    assert default_wakes > n // 2, default_wakes  # about 1 to 3 per round trip
+    assert profile_wakes * 5 < default_wakes, (profile_wakes, default_wakes)  # about 0.05
+    broken = tmp_path / 'broken.xml'
+    broken.write_text(PROFILE.read_text().replace('<sec>0</sec>', '<sec>zero</sec>'))
+    r = subprocess.run([PYTHON, '-c', 'import rclpy; from rclpy.node import Node; '
+                        'from std_msgs.msg import String; rclpy.init(); '
+                        "Node('x').create_publisher(String, 'x', 10); rclpy.shutdown()"],
+                       env=ros_env(domain, broken), capture_output=True, text=True, timeout=60)
+    assert 'XMLPARSER' in r.stdout + r.stderr
+
+
+def test_launch_scripts_use_the_profile_unless_one_is_set(tmp_path, domain):
+    """run_sim.sh names the profile it hands the node: the shipped one by default, the
+    caller's when FASTRTPS_DEFAULT_PROFILES_FILE is set (a bad seed makes the node exit at
+    once, with 2)."""
+    mine = tmp_path / 'mine.xml'
+    mine.write_text(PROFILE.read_text())
+    for env_value, expected in ((None, str(PROFILE)), (str(mine), str(mine))):
+        env = dict(os.environ, PROSPECTIVE_REPAIR_SETUP_DONE='1', ROS_DOMAIN_ID=str(domain))
+        env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+        if env_value:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env_value
+        r = subprocess.run(['bash', str(REPO_ROOT / 'launch_scripts' / 'run_sim.sh'), '--',
+                            '-p', 'seed:=-1'], env=env, capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2, r.stderr[-2000:]
+        assert f'Fast DDS profile {expected}' in r.stderr
+    for name in ('run_learner.sh', 'run_teacher.sh', 'run_stack.sh'):
+        text = (REPO_ROOT / 'launch_scripts' / name).read_text()
+        assert ('FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-'
+                '$ROOT/config/fastdds_profile.xml}"') in text, name
