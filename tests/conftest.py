@@ -203,3 +203,11 @@ def ros(monkeypatch):
         yield r
     finally:
         r.close()
+
+
+@pytest.fixture
+def map_file(tmp_path: Path) -> Path:
+    """The two-door map in ``tmp_path``."""
+    path = tmp_path / 'two_doors.txt'
+    path.write_text(TWO_DOOR_MAP, encoding='utf-8')
+    return path

@@ -183,6 +183,21 @@ def params(**kw) -> list[Parameter]:
     return [Parameter(k.replace('__', '.'), value=v) for k, v in kw.items()]
 
 
+# The bad-input tests: a tiny curriculum on the two-door map, and the bad messages each node gets.
+CURRICULUM = ('name: tiny\nepisodes: 1000\nadvance: {window: 5}\n'
+              'defaults: {min_episodes: 5, max_episodes: 10}\n'
+              'stages: [{name: all_open, buttons_live: false}, {name: close_door_1, closed: [1]},'
+              ' {name: random, p_closed: 0.5}]\n')
+N_BAD = 300
+
+
+def send(ros: Ros, pub, msg, received: Callable[[], int]) -> None:
+    """Publish one message and spin until the node has taken it (so none is dropped)."""
+    n = received()
+    pub.publish(msg)
+    ros.spin_until(lambda: received() > n, timeout=5.0)
+
+
 class Log:
     """The node's logger and BadInputLog, as lists."""
 

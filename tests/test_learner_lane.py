@@ -1,6 +1,6 @@
 """The learner's compiled lane (``nodes.learner_lane``) does what the Python path does, bit for
 bit, and declines, changing nothing, whatever it is not sure of. The whole-stack parity with the
-batch runner, with the lane on and off, is ``test_ros_protocol``'s; speed is bench_ros's."""
+batch runner, with the lane on and off, is ``test_gridworld_sim``'s; speed is bench_ros's."""
 
 from __future__ import annotations
 

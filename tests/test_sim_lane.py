@@ -1,7 +1,7 @@
 """The simulator's compiled lane (``nodes.sim_lane``) steps the world exactly as
 ``GridWorld.step`` does and encodes the same observation bytes, and declines, changing
 nothing, every step that ends an episode and every action it is not sure of. The whole-stack
-parity with the batch runner, lanes on and off, is ``test_ros_protocol``'s."""
+parity with the batch runner, lanes on and off, is ``test_gridworld_sim``'s."""
 
 from __future__ import annotations
 
