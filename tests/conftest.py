@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+import os
 from pathlib import Path
 import sys
 
 import pytest
+import yaml
 
 from prospective_repair.core.config import LearningConfig, load_learning_config
 from prospective_repair.core.gridmap import GridMap, load_map, parse_map
+
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO_ROOT = TESTS_DIR.parent
@@ -63,6 +66,41 @@ DOOR_MAP = '\n'.join([
     '########',
 ]) + '\n'
 
+# The curriculum derived from any map, and the generated suite maps.
+DERIVED = REPO_ROOT / 'config' / 'curriculum' / 'derived.yaml'
+SUITE = REPO_ROOT / 'config' / 'maps' / 'suite'
+
+# Two doors in series, each button before its door (a small prospective run's map).
+SERIES_MAP = '\n'.join([
+    '#############',
+    '#S...#...#..#',
+    '#....1...2.G#',
+    '#....#...#..#',
+    '#a..b#...#..#',
+    '#############',
+]) + '\n'
+
+# A short curriculum for SERIES_MAP.
+CURRICULUM_YAML = """\
+name: small
+episodes: 500
+advance: {window: 20}
+defaults: {min_episodes: 40, max_episodes: 300}
+stages:
+  - {name: all_open, buttons_live: false}
+  - {name: close_door_1, closed: [1]}
+  - {name: close_door_2, closed: [2]}
+  - {name: random, p_closed: 0.5}
+"""
+
+# Nine doors in a row, their buttons below: door masks beyond a byte.
+NINE_DOOR_MAP = '\n'.join([
+    '###############',
+    '#S123456789..G#',
+    '#abcdefghi....#',
+    '###############',
+]) + '\n'
+
 
 @pytest.fixture(scope='session')
 def paper_map_path() -> Path:
@@ -103,3 +141,73 @@ def write_file(tmp_path: Path) -> Callable[[str, str | bytes], Path]:
         return path
 
     return write
+
+
+@pytest.fixture
+def captured(monkeypatch) -> list:
+    """The figures the plotting code would save, kept open for inspection."""
+    from prospective_repair.core import plots, prospective_figures
+    figs = []
+
+    def keep(fig, png):
+        fig.canvas.draw()
+        figs.append(fig)
+
+    monkeypatch.setattr(plots, '_save', keep)
+    monkeypatch.setattr(prospective_figures, '_save', keep)
+    return figs
+
+
+# -- the ROS tests' fixtures (their plain helpers are in ros_support.py) ------------------------
+@pytest.fixture
+def small_inputs(tmp_path: Path) -> dict[str, Path]:
+    """The two-door map, a short curriculum, and the shipped learning.yaml with a 300-step cap."""
+    (tmp_path / 'two_doors.txt').write_text(TWO_DOOR_MAP, encoding='utf-8')
+    (tmp_path / 'short.yaml').write_text(yaml.safe_dump(SHORT_CURRICULUM), encoding='utf-8')
+    learning = yaml.safe_load(LEARNING_YAML.read_text(encoding='utf-8'))
+    learning['world']['step_cap'] = 300
+    (tmp_path / 'learning.yaml').write_text(yaml.safe_dump(learning), encoding='utf-8')
+    return {'map': tmp_path / 'two_doors.txt', 'curriculum': tmp_path / 'short.yaml',
+            'learning': tmp_path / 'learning.yaml', 'out': tmp_path / 'out'}
+
+
+@pytest.fixture
+def procs():
+    """Processes a test starts, each stopped by its pid at the end (also when the test fails)."""
+    from ros_support import Processes
+    ps = Processes()
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+@pytest.fixture
+def domain():
+    """A reserved ROS_DOMAIN_ID, held for the test."""
+    from prospective_repair.cli.domains import reserve_domain_id
+    i, fd = reserve_domain_id()
+    try:
+        yield i
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture
+def ros(monkeypatch):
+    """A private Context on a reserved domain with localhost discovery (``ros_support.Ros``)."""
+    from ros_support import Ros
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    r = Ros()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture
+def map_file(tmp_path: Path) -> Path:
+    """The two-door map in ``tmp_path``."""
+    path = tmp_path / 'two_doors.txt'
+    path.write_text(TWO_DOOR_MAP, encoding='utf-8')
+    return path

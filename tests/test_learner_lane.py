@@ -1,6 +1,6 @@
 """The learner's compiled lane (``nodes.learner_lane``) does what the Python path does, bit for
 bit, and declines, changing nothing, whatever it is not sure of. The whole-stack parity with the
-batch runner, with the lane on and off, is ``test_ros_protocol``'s; speed is bench_ros's."""
+batch runner, with the lane on and off, is ``test_gridworld_sim``'s; speed is bench_ros's."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from prospective_repair.nodes.messages import (ACTION_FIELDS, labelled_layout, o
 from prospective_repair.nodes.wire import ActionReader, direct_call, WireFormat
 
 from conftest import LEARNING_YAML
-from test_ros_protocol import ros  # noqa: F401  (a private Context on a reserved domain)
+
 
 W, H, K = 7, 5, 3
 
