@@ -128,6 +128,22 @@ def cfg() -> LearningConfig:
     return load_learning_config(LEARNING_YAML)
 
 
+@pytest.fixture(scope='session')
+def small_door_world(cfg: LearningConfig) -> tuple:
+    """DOOR_MAP with a 300-step cap and a two-stage curriculum of 250 episodes (all open, then
+    door 1 closed): a short prospective trial with one repair."""
+    import dataclasses
+    from prospective_repair.core.curriculum import parse_curriculum
+    gmap = parse_map(DOOR_MAP, 'door.txt')
+    c = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, step_cap=300))
+    cur = parse_curriculum({'episodes': 250, 'advance': {'window': 20},
+                            'defaults': {'min_episodes': 40, 'max_episodes': 150},
+                            'stages': [{'name': 'all_open', 'buttons_live': False},
+                                       {'name': 'close_door_1', 'closed': [1]}]},
+                           gmap, 'small')
+    return gmap, c, cur
+
+
 @pytest.fixture
 def write_file(tmp_path: Path) -> Callable[[str, str | bytes], Path]:
     """Write text (or bytes) to ``tmp_path / name`` and return the path."""

@@ -12,10 +12,8 @@ import numpy as np
 import pytest
 
 from prospective_repair.core import methods
-from prospective_repair.core.curriculum import parse_curriculum
 from prospective_repair.core.experiment import Experiment, run_experiment, write_results
 from prospective_repair.core.flat import FLAT_ENCODING
-from prospective_repair.core.gridmap import parse_map
 
 from conftest import DOOR_MAP, REPO_ROOT
 
@@ -36,15 +34,8 @@ def test_registry_lists_every_method():
 
 
 @pytest.fixture(scope='module')
-def door_world(cfg):
-    gmap = parse_map(DOOR_MAP, 'door.txt')
-    c = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, step_cap=300))
-    cur = parse_curriculum({'episodes': 250, 'advance': {'window': 20},
-                            'defaults': {'min_episodes': 40, 'max_episodes': 150},
-                            'stages': [{'name': 'all_open', 'buttons_live': False},
-                                       {'name': 'close_door_1', 'closed': [1]}]},
-                           gmap, 'small')
-    return gmap, c, cur
+def door_world(small_door_world):
+    return small_door_world
 
 
 @pytest.mark.parametrize('name', list(methods.METHODS))

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 from prospective_repair.core import measures, prospective
-from prospective_repair.core.curriculum import door_lessons, load_curriculum, parse_curriculum
+from prospective_repair.core.curriculum import door_lessons, load_curriculum
 from prospective_repair.core.gridmap import load_map, parse_map
 from prospective_repair.core.oracle import exploring_optimal_steps, optimal_steps
 from prospective_repair.core.prospective import run_prospective_trial
 from prospective_repair.core.repair import ProspectiveLearner
 from prospective_repair.core.world import Percept
 
-from conftest import CURRICULUM_YAML, DERIVED, DOOR_MAP, PYTHON, REPO_ROOT, SERIES_MAP, SUITE
+from conftest import CURRICULUM_YAML, DERIVED, PYTHON, REPO_ROOT, SERIES_MAP, SUITE
 
 
 # Two doors in series on the start-goal path, both buttons off it in the start room.
@@ -147,15 +147,8 @@ def test_cli_unknown_door_in_curriculum(tmp_path):
 # --- in process: reproducibility and the fast path ----------------------------------------------
 
 @pytest.fixture(scope='module')
-def small(cfg):
-    gmap = parse_map(DOOR_MAP, 'door.txt')
-    c = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, step_cap=300))
-    cur = parse_curriculum({'episodes': 250, 'advance': {'window': 20},
-                            'defaults': {'min_episodes': 40, 'max_episodes': 150},
-                            'stages': [{'name': 'all_open', 'buttons_live': False},
-                                       {'name': 'close_door_1', 'closed': [1]}]},
-                           gmap, 'small')
-    return gmap, c, cur
+def small(small_door_world):
+    return small_door_world
 
 
 def trial(small, seed, **kw):

@@ -22,20 +22,12 @@ from prospective_repair.core.repair import (Contingency, Decision, EpisodeTrace,
                                             fit_classifier, PI, Policy, ProspectiveLearner)
 from prospective_repair.core.world import GridWorld, HiddenState, Percept, Watch
 
-from conftest import DOOR_MAP, REPO_ROOT
+from conftest import DOOR_MAP, REPO_ROOT, SERIES_MAP
 
 U, D, L, R = (int(a) for a in Action)
 
-# 13 x 6, doors 1 and 2 in series on the start-goal path; both buttons in the start room, off the
-# path (the all-open path is 11 steps along row 2).
-SERIES_MAP = '\n'.join([
-    '#############',
-    '#S...#...#..#',
-    '#....1...2.G#',
-    '#....#...#..#',
-    '#a..b#...#..#',
-    '#############',
-]) + '\n'
+# SERIES_MAP (conftest): 13 x 6, doors 1 and 2 in series on the start-goal path; both buttons
+# in the start room, off the path (the all-open path is 11 steps along row 2).
 
 # The same rooms, but button b lies behind door 1 (the paper map's layout: each button sits
 # beyond the door before it): with both doors closed, b can only be reached once door 1 is open.

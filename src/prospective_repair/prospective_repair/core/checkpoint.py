@@ -48,7 +48,7 @@ SAVED = ('width', 'height', 'n_indicators', 'root', 'pi_frozen', 'contingencies'
          '_last_probe', '_last_check', '_repair')
 # Given when loading (cfg and its sections, the generator whose state is restored) or derived.
 # (``_pending`` is None between episodes, where checkpoints are written.)
-NOT_SAVED = ('cfg', 'qc', 'rc', '_draws', '_masks', 'n_cells', '_ep', '_pending')
+NOT_SAVED = ('cfg', 'qc', 'rc', '_draws', '_plain', 'n_cells', '_ep', '_pending')
 _MAX_HEADER = 1 << 20
 
 

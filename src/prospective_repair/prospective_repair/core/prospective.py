@@ -91,7 +91,7 @@ class Executor:
         watch_cell = -1 if w is None else w.y * self.width + w.x
         watch_bit = 0 if w is None else w.bit
         while True:
-            learner._draws.ready(2)
+            run.draws.ready(2)
             ret = run_plain(self.move, self.door_of, self.button_of, self.ind_doors, self.goal,
                             self.step_cap, self.step_reward, ret, wst, watch_cell, watch_bit,
                             run.q, run.path, run.features, run.reject, run.armed, run.fire,

@@ -31,7 +31,7 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from .messages import ACTION_FIELDS, OK, observation_fields, observation_problem
 from .wire import direct_call, WireFormat
-from ..core.draws import STEP_DRAWS
+from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
 from ..core.repair import I_N, PlainRun, ProspectiveLearner
 from ..core.world import Watch
@@ -134,7 +134,7 @@ def _warm_run() -> PlainRun:
                     zones=np.zeros((1, 1), dtype=np.uint8), seen=i64_2.copy(), start=i64.copy(),
                     ist=np.zeros(16, dtype=np.int64), fst=np.zeros(5), cells=i64.copy(),
                     prev=i64_2.copy(), rewards=np.zeros(1), visits=i64_2.copy(),
-                    source=(np.zeros(2), np.zeros(1, dtype=np.int64)), contingencies=[])
+                    draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS), contingencies=[])
 
 
 class PlainStepLane:
@@ -204,7 +204,7 @@ class PlainStepLane:
             return None
         code = self._call(self._step, msg, self.run)
         if code == EMPTY:
-            self.learner._draws.ready(STEP_DRAWS)
+            self.run.draws.ready(STEP_DRAWS)
             code = self._call(self._step, msg, self.run)
         if code >= 0:
             self.steps += 1

@@ -344,7 +344,7 @@ class HybridPolicy:
         ``replay_alpha``, so the value of reaching its end reaches its start."""
         if self.learning and self.rc.replay_sweeps and transitions:
             s, a, r, s2 = (np.array(column) for column in zip(*transitions))
-            replay_py(q, self._mask(c.policy.path), s, a, r.astype(np.float64), s2,
+            replay_py(q, self._plain.mask(c.policy.path), s, a, r.astype(np.float64), s2,
                       self.rc.replay_sweeps, self.rc.replay_alpha, self.qc.gamma)
 
     # -- what the running activations keep --------------------------------------------------------
@@ -365,19 +365,6 @@ class HybridPolicy:
         greedy = frame.greedy_failure or (ep.check and not ep.check_over)
         return EpisodeTrace(frame.own, success, frame.failed or not success, frame.first_step,
                             frame.first_bits, greedy)
-
-    def _mask(self, cells: frozenset) -> np.ndarray:
-        """uint8[cell], 1 in ``cells`` (cached while that set lives)."""
-        hit = self._masks.get(id(cells))
-        if hit is not None and hit[0] is cells:
-            return hit[1]
-        mask = np.zeros(self.n_cells, dtype=np.uint8)
-        if cells:
-            mask[np.fromiter(cells, dtype=np.int64, count=len(cells))] = 1
-        if len(self._masks) > 256:
-            self._masks.clear()
-        self._masks[id(cells)] = (cells, mask)
-        return mask
 
 
 def _retrace(cells: list[int], known: Callable[[int], bool]) -> list[int]:

@@ -28,7 +28,7 @@ from .classifier import candidate_triggers, DataSet, find_percept
 from .compensatory import percept_restored, subgoal_reward, TriggerSearch
 from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy
 from .merge import choose_trigger, merge_contingency
-from .plain import PlainRuns
+from .plain import PlainCache, PlainRuns
 from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy,
                      REPAIR, RepairRecord)
 
@@ -44,6 +44,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         self.cfg, self.qc, self.rc = cfg, cfg.q_learning, cfg.repair
         self.rng = rng  # its per-step choices read self._draws, a block of the same stream
         self.n_cells = width * height
+        self._plain = PlainCache(self.n_cells)  # plain_run's arrays that rarely change
         self.root = Policy(init_q(self.n_cells, self.qc, rng), self.rc)  # pi
         self.pi_frozen: np.ndarray | None = None
         self.contingencies: list[Contingency] = []
@@ -70,7 +71,6 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
     @rng.setter
     def rng(self, rng: np.random.Generator) -> None:
         self._draws = DrawBlock(rng)
-        self._masks: dict[int, tuple] = {}  # plain_run's cached arrays
 
     @property
     def pi(self) -> np.ndarray:
@@ -437,6 +437,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         twin.mode = EXECUTE if self.mode == REPAIR else self.mode
         twin._repair = twin._pending = None
         twin.contingencies = [copy.copy(c) for c in self.contingencies]
+        twin._plain = PlainCache(self.n_cells)
         return twin
 
     def summary(self) -> dict:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..draws import DrawBlock
 from ..world import Watch
 
 if TYPE_CHECKING:
@@ -45,8 +46,13 @@ class PlainRun:
     prev: np.ndarray  # log: int64[step, 2], the (state, action) it backed up
     rewards: np.ndarray  # log: the reward of each step
     visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
-    source: tuple  # the learner's random numbers (draws.DrawBlock.source)
+    draws: DrawBlock  # the learner's random numbers, drawn ahead
     contingencies: list  # the Contingency of each row of ``features``
+
+    @property
+    def source(self) -> tuple[np.ndarray, np.ndarray]:
+        """What compiled code reads the random numbers from, ``(draws, pos)``."""
+        return self.draws.source
 
 
 # PlainRun.ist slots
@@ -55,6 +61,61 @@ class PlainRun:
 # PlainRun.fst slots
 F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
+
+
+class PlainCache:
+    """The arrays ``plain_run`` hands over that change only at rare decisions, kept while what
+    they show is the same: a set of cells as a uint8 mask (while that frozenset lives), the
+    contingencies' features (features are only ever dropped, so their counts tell a change),
+    the fireable contingencies' zones, and the logs (made once)."""
+
+    def __init__(self, n_cells: int) -> None:
+        self.n_cells = n_cells
+        self._sets: dict[int, tuple[frozenset, np.ndarray]] = {}
+        self._features: tuple[list, list[int], np.ndarray] | None = None
+        self._zones: tuple[list, np.ndarray] | None = None
+        self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
+                     np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
+
+    def mask(self, cells: frozenset) -> np.ndarray:
+        """uint8[cell], 1 in ``cells``."""
+        hit = self._sets.get(id(cells))
+        if hit is not None and hit[0] is cells:
+            return hit[1]
+        mask = np.zeros(self.n_cells, dtype=np.uint8)
+        if cells:
+            mask[np.fromiter(cells, dtype=np.int64, count=len(cells))] = 1
+        if len(self._sets) > 256:
+            self._sets.clear()
+        self._sets[id(cells)] = (cells, mask)
+        return mask
+
+    def zones(self, zones: list[frozenset]) -> np.ndarray:
+        """uint8[k, cell]: the masks of ``zones`` stacked."""
+        hit = self._zones
+        if hit is not None and _same(hit[0], zones):
+            return hit[1]
+        out = (np.stack([self.mask(z) for z in zones]) if zones
+               else np.zeros((0, self.n_cells), dtype=np.uint8))
+        self._zones = (list(zones), out)
+        return out
+
+    def features(self, conts: list[Contingency]) -> np.ndarray:
+        """int64[contingency, cell]: the bit that arms it there, or -1."""
+        lens = [len(k.features) for k in conts]
+        hit = self._features
+        if hit is not None and hit[1] == lens and _same(hit[0], conts):
+            return hit[2]
+        out = np.full((len(conts), self.n_cells), -1, dtype=np.int64)
+        for i, k in enumerate(conts):
+            for cell, bit in k.features.items():
+                out[i, cell] = bit
+        self._features = (list(conts), lens, out)
+        return out
+
+
+def _same(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
 class PlainRuns:
@@ -102,20 +163,17 @@ class PlainRuns:
             if w is not None:
                 armed[i] = (w.y * self.width + w.x) * 16 + w.bit
         fire = [k for k in self._fireable(ep.stack) if k is not ep.held_back]
-        logs = self._masks.get(-2)
-        if logs is None:  # the logs, made once and reused
-            logs = self._masks[-2] = (np.empty(PLAIN_LOG, dtype=np.int64),
-                                      np.empty((PLAIN_LOG, 2), dtype=np.int64),
-                                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
+        cache = self._plain
+        logs = cache.logs
         return PlainRun(
-            q=policy.q, path=self._mask(policy.path),
-            features=self._features(conts),
+            q=policy.q, path=cache.mask(policy.path),
+            features=cache.features(conts),
             reject=np.array([k.reject_value for k in conts], dtype=np.int64),
             armed=armed, fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
-            zones=self._zones([self._zone(k) for k in fire]),
+            zones=cache.zones([self._zone(k) for k in fire]),
             seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
-            source=self._draws.source, contingencies=conts)
+            draws=self._draws, contingencies=conts)
 
     def plain_run_done(self, run: PlainRun) -> None:
         """Take back what the executor did in ``run``: the steps it made, in order."""
@@ -176,29 +234,3 @@ class PlainRuns:
                     row[cell] = frame.first_step[cell]
                 frame.mirrored = len(frame.first_step)
         return ep.seen[:depth]
-
-    def _zones(self, zones: list[frozenset]) -> np.ndarray:
-        """uint8[k, cell]: the masks of ``zones`` stacked (cached while they are the same)."""
-        hit = self._masks.get(-3)
-        if (hit is not None and len(hit[0]) == len(zones)
-                and all(a is b for a, b in zip(hit[0], zones))):
-            return hit[1]
-        out = (np.stack([self._mask(z) for z in zones]) if zones
-               else np.zeros((0, self.n_cells), dtype=np.uint8))
-        self._masks[-3] = (list(zones), out)
-        return out
-
-    def _features(self, conts: list[Contingency]) -> np.ndarray:
-        """int64[contingency, cell]: the bit that arms it there, or -1 (cached until one
-        changes: features are only ever dropped)."""
-        lens = [len(k.features) for k in conts]
-        hit = self._masks.get(-1)
-        if (hit is not None and hit[1] == lens and len(hit[0]) == len(conts)
-                and all(a is b for a, b in zip(hit[0], conts))):
-            return hit[2]
-        out = np.full((len(conts), self.n_cells), -1, dtype=np.int64)
-        for i, k in enumerate(conts):
-            for cell, bit in k.features.items():
-                out[i, cell] = bit
-        self._masks[-1] = (list(conts), lens, out)
-        return out
