@@ -177,7 +177,8 @@ def test_learner_code_never_names_the_world_or_its_hidden_state():
     allowed = {'core': None, 'core.config': None, 'core.checkpoint': None,
                'core.repair': None, 'core.seeding': {'AGENT', 'stream'},
                'core.results': {'atomic_write', 'write_json'},
-               'core.draws': {'DrawBlock', 'STEP_DRAWS'}, 'core.executor': {'DECLINED', 'plain_step'},
+               'core.draws': {'DrawBlock', 'STEP_DRAWS'},
+               'core.executor': {'DECLINED', 'plain_step'},
                'core.gridmap': {'ACTION_DELTAS'}, 'core.world': {'Percept', 'Watch'}}
     todo, seen = {'learner'}, set()
     while todo:
