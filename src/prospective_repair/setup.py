@@ -35,6 +35,8 @@ CONSOLE_SCRIPTS = [
     'bag_player = prospective_repair.bag.player:main',
     'prospective-analyze = prospective_repair.bag.analyze:main',
     'prospective-worlds = prospective_repair.cli.worlds:main',
+    'prospective-sweep = prospective_repair.cli.sweep:main',
+    'prospective-sweep-report = prospective_repair.cli.sweep_report:main',
 ]
 
 setup(

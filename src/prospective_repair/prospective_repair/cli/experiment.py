@@ -15,7 +15,8 @@ from . import quiet_on_closed_stdout
 from ..core import paths
 from ..core.config import ConfigError, load_learning_config
 from ..core.curriculum import load_curriculum
-from ..core.experiment import Experiment, run_experiment, write_results
+from ..core.experiment import (DEFAULT_EPISODES, episode_budget, Experiment, run_experiment,
+                               write_results)
 from ..core.gridmap import MapError, load_map
 from ..core.methods import METHODS, get_method
 from ..core.plots import learning_curve_from_npz
@@ -29,8 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='the learner to run')
     p.add_argument('--trials', type=int, default=100, help='independent trials (default 100)')
     p.add_argument('--episodes', type=int, default=None,
-                   help='episodes per trial (default 30000 for flat methods; prospective runs '
-                        'its curriculum and stops when it ends)')
+                   help=f'episodes per trial (default {DEFAULT_EPISODES} for flat methods; '
+                        'prospective runs its curriculum and stops when it ends)')
     p.add_argument('--seed', type=int, default=0, help='root seed (default 0)')
     p.add_argument('--map', type=Path, default=None, help='map file (default: the paper map)')
     p.add_argument('--config', type=Path, default=None,
@@ -82,17 +83,14 @@ def load_experiment(args: argparse.Namespace) -> Experiment:
     gmap = load_map(map_path)
     cfg = load_learning_config(args.config or paths.default_learning_config())
     extra = {}
-    episodes = args.episodes
     if get_method(args.method).curriculum:
-        curriculum = load_curriculum(args.curriculum or paths.default_curriculum(), gmap)
-        extra['curriculum'] = curriculum
-        episodes = episodes or curriculum.total_episode_cap()
+        extra['curriculum'] = load_curriculum(args.curriculum or paths.default_curriculum(), gmap)
     elif args.curriculum is not None:
         follow = ', '.join(m.name for m in METHODS.values() if m.curriculum)
         raise ValueError(f'--curriculum applies to --method {follow} only, not {args.method}')
+    episodes = episode_budget(args.method, args.episodes, extra.get('curriculum'))
     return Experiment(method=args.method, gmap=gmap, cfg=cfg, trials=args.trials,
-                      episodes=episodes or 30000, seed=args.seed, map_path=str(map_path),
-                      extra=extra)
+                      episodes=episodes, seed=args.seed, map_path=str(map_path), extra=extra)
 
 
 def headline(summary: dict) -> dict:

@@ -29,6 +29,18 @@ from .results import write_json, write_npz
 
 # Per episode: outcome, and the door configuration and button liveness it started with.
 CURVE_KEYS = ('reward', 'steps', 'success', 'mask', 'buttons_live')
+# Episodes per trial of a method without a curriculum, unless told otherwise (SPEC section 4).
+DEFAULT_EPISODES = 30000
+
+
+def episode_budget(method: str, episodes: int | None, curriculum: object | None) -> int:
+    """The episodes of a trial: ``episodes`` if given, else the curriculum's budget for a method
+    that follows one, else ``DEFAULT_EPISODES``."""
+    if episodes is not None:
+        return episodes
+    if get_method(method).curriculum and curriculum is not None:
+        return curriculum.total_episode_cap()
+    return DEFAULT_EPISODES
 
 
 @dataclass

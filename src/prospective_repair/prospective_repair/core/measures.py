@@ -129,6 +129,15 @@ def trial_convergence(eff: np.ndarray, level: float = EFFICIENCY_LEVEL,
     return int(below[-1]) + 1
 
 
+def quantiles(values: list[int | None]) -> dict:
+    """The quartiles and median of per-trial convergence values, None counting as later than
+    any number (a trial that never converged); a quantile that falls on one is None: never."""
+    x = np.array([np.inf if v is None else v for v in values], dtype=np.float64)
+    q = np.quantile(x, [0.25, 0.5, 0.75], method='lower') if len(x) else [np.inf] * 3
+    return {name: (None if not np.isfinite(v) else int(v))
+            for name, v in zip(('q25', 'median', 'q75'), q)}
+
+
 def convergence_summary(eff: np.ndarray, steps: np.ndarray, level: float = EFFICIENCY_LEVEL,
                         window: int = EFFICIENCY_WINDOW) -> dict:
     """Per-trial convergence (arrays trials x episodes): the episodes and agent steps to it in
@@ -137,13 +146,6 @@ def convergence_summary(eff: np.ndarray, steps: np.ndarray, level: float = EFFIC
     per = [trial_convergence(e, level, window) for e in eff]
     agent = [None if e is None else int(np.asarray(s[:e], dtype=np.int64).sum())
              for e, s in zip(per, steps)]
-
-    def quantiles(values: list[int | None]) -> dict:
-        x = np.array([np.inf if v is None else v for v in values], dtype=np.float64)
-        q = np.quantile(x, [0.25, 0.5, 0.75], method='lower') if len(x) else [np.inf] * 3
-        return {name: (None if not np.isfinite(v) else int(v))
-                for name, v in zip(('q25', 'median', 'q75'), q)}
-
     return {'measure': 'efficiency against the exploring optimum', 'level': level,
             'window': window, 'trials': len(per),
             'converged_trials': int(sum(e is not None for e in per)),

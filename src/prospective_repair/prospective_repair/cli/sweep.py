@@ -1,0 +1,185 @@
+"""``prospective-sweep SWEEP.yaml --out DIR``: every cell of a sweep as a Ray task.
+
+Ray starts on this machine by default (one worker per core, or ``--workers``); ``--address``
+joins a running cluster (``ray start --head`` on one machine, ``ray start --address`` on the
+others, each with this package installed). Each cell (map x method x trial) is one task of one
+CPU; the driver keeps at most one task per worker slot in flight, heaviest cells first, records
+each result in ``DIR`` as it arrives (``core.sweep_store``) and rewrites ``results.parquet``.
+
+A killed worker is Ray's to retry (``--retries``, default 3); a cell whose learner raises is
+recorded as failed with its error and the sweep goes on; Ctrl-C cancels the running cells, keeps
+every finished one and exits with 130. A rerun skips the finished cells.
+
+Exit status: 0 every cell finished, 1 some cell failed, 2 a bad sweep file, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import dataclass
+import logging
+import os
+from pathlib import Path
+import sys
+import time
+
+from tqdm import tqdm
+
+from . import quiet_on_closed_stdout
+from ..core.config import ConfigError
+from ..core.gridmap import MapError
+from ..core.methods import get_method
+from ..core.sweep import Cell, load_sweep, run_cell
+from ..core.sweep_store import SweepStore, TABLE
+
+RETRIES = 3
+# Ray's shared object store: the cells' results are small documents, so keep it small on a
+# machine shared with other work (Ray's default is 30% of the memory).
+OBJECT_STORE_BYTES = 256 * 1024 * 1024
+
+
+@dataclass
+class SweepReport:
+    cells: int
+    skipped: int  # finished by an earlier run
+    done: int
+    failed: int
+    interrupted: bool
+    wall_s: float
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='prospective-sweep',
+        description='Run every cell (map x method x trial) of a sweep file on Ray; one row per '
+                    f'cell in DIR/{TABLE}, written as cells finish. A rerun skips finished cells.')
+    p.add_argument('sweep', type=Path, metavar='SWEEP.yaml', help='the sweep file')
+    p.add_argument('--out', type=Path, required=True, help='results folder')
+    p.add_argument('--address', default=None,
+                   help='join a running Ray cluster at this address (default: start Ray on '
+                        'this machine)')
+    p.add_argument('--workers', type=int, default=None,
+                   help='cells run at once (default: every CPU of the cluster; on this machine, '
+                        'its cores)')
+    p.add_argument('--retries', type=int, default=RETRIES,
+                   help=f'times Ray reruns a cell whose worker died (default {RETRIES})')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    return p
+
+
+@quiet_on_closed_stdout
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f'--workers must be at least 1, got {args.workers}')
+        if args.retries < 0:
+            raise ValueError(f'--retries must be at least 0, got {args.retries}')
+        store = SweepStore(args.out, load_sweep(args.sweep))
+    except (ConfigError, MapError, ValueError) as exc:
+        print(f'prospective-sweep: error: {exc}', file=sys.stderr)
+        return 2
+    report = run_sweep(store, address=args.address, workers=args.workers, retries=args.retries,
+                       show_progress=not args.quiet)
+    print(f'prospective-sweep: {report.cells} cells: {report.skipped} finished before, '
+          f'{report.done} run now, {report.failed} failed'
+          f'{", interrupted" if report.interrupted else ""}; {report.wall_s:.1f} s; '
+          f'table: {store.out / TABLE}')
+    if report.interrupted:
+        return 130
+    return 1 if report.failed else 0
+
+
+def run_sweep(store: SweepStore, address: str | None = None, workers: int | None = None,
+              retries: int = RETRIES, show_progress: bool = True,
+              runner: Callable[[Cell], dict] = run_cell) -> SweepReport:
+    """Run the store's unfinished cells on Ray and record each as it finishes."""
+    # Ray reports usage statistics by default; a sweep does not, unless the user asks for it.
+    os.environ.setdefault('RAY_USAGE_STATS_ENABLED', '0')
+    import ray  # a second or two to import: only when there is a sweep to run
+
+    t0 = time.perf_counter()
+    todo = store.open()
+    store.write_table()
+    report = SweepReport(len(store.cells), len(store.cells) - len(todo), 0, 0, False, 0.0)
+    if not todo:
+        return report
+    started_here = not ray.is_initialized()
+    if started_here:
+        _start_ray(ray, address, workers)
+    bar = tqdm(total=len(store.cells), initial=report.skipped, unit='cell', desc='cells',
+               disable=not show_progress, dynamic_ncols=True,
+               mininterval=0.5 if sys.stderr.isatty() else 30.0)
+    inflight: dict = {}
+    try:
+        slots = workers or max(1, int(ray.cluster_resources().get('CPU', 1)))
+        task = ray.remote(num_cpus=1, max_retries=retries)(runner)
+        queue = sorted(todo, key=_heaviest_first)
+        while queue or inflight:
+            while queue and len(inflight) < slots:
+                cell = queue.pop(0)
+                inflight[task.remote(cell)] = cell
+            ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0)
+            if ready:  # take every result that is in, then write the table once
+                ready, _ = ray.wait(list(inflight), num_returns=len(inflight), timeout=0)
+            for ref in ready:
+                cell = inflight.pop(ref)
+                doc = _result(ray, ref)
+                store.record(cell, doc)
+                report.done += doc['status'] == 'ok'
+                report.failed += doc['status'] != 'ok'
+                if doc['status'] != 'ok':
+                    bar.write(f'prospective-sweep: {cell.label} failed: {doc["error"]}')
+            if ready:
+                store.write_table()
+                bar.update(len(ready))
+            bar.set_postfix_str(f'running {len(inflight)}, failed {report.failed}',
+                                refresh=False)
+    except KeyboardInterrupt:
+        report.interrupted = True
+        for ref in inflight:
+            ray.cancel(ref, force=True)
+        bar.write(f'prospective-sweep: interrupted; {len(inflight)} running cells cancelled, '
+                  'every finished cell kept')
+    finally:
+        store.write_table()
+        bar.close()
+        if started_here:
+            ray.shutdown()
+    report.wall_s = time.perf_counter() - t0
+    return report
+
+
+def _start_ray(ray: object, address: str | None, workers: int | None) -> None:
+    quiet = {'logging_level': logging.WARNING, 'log_to_driver': False}
+    if address:
+        ray.init(address=address, **quiet)
+    else:
+        ray.init(address='local', num_cpus=workers or os.cpu_count() or 1,
+                 include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **quiet)
+
+
+def _heaviest_first(cell: Cell) -> tuple:
+    """Cells that follow a curriculum (prospective) cost the most per episode, then maps with
+    more doors; the heaviest start first so that the last cells to finish are short ones."""
+    return (not get_method(cell.method).curriculum, -cell.map.doors, -cell.episodes,
+            cell.map.name, cell.method, cell.trial)
+
+
+def _result(ray: object, ref: object) -> dict:
+    """The cell's document, or a failed one naming Ray's error (a worker that died more often
+    than the retries allow, a task that raised)."""
+    try:
+        doc = ray.get(ref)
+    except ray.exceptions.RayError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ''
+        return {'status': 'failed', 'error': f'{type(exc).__name__}: {first}', 'wall_s': 0.0}
+    if not isinstance(doc, dict) or doc.get('status') not in ('ok', 'failed'):
+        return {'status': 'failed', 'error': f'the cell returned {type(doc).__name__}, not a '
+                                             'cell document', 'wall_s': 0.0}
+    return doc
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,399 @@
+"""Sweeps: many maps x methods x trials, each cell one trial of ``prospective-experiment``.
+
+A sweep file (YAML) names what to run::
+
+    name: scaling              # optional, a label for the record
+    seed: 0                    # the root seed, as prospective-experiment --seed
+    trials: 20                 # trials 0..19 of every map and method
+    methods: [prospective, flat-full]
+    episodes: {flat-full: 100000}   # optional, per method (default: as prospective-experiment)
+    learning: ../config/learning.yaml   # optional learning file (default: the shipped one)
+    overrides: {repair: {rounds: 7}}    # optional, merged into the learning file
+    curriculum: ...            # optional curriculum file for every map (default: derived)
+    maps:
+      - maps/suite/d3_*.txt                          # files (glob patterns allowed)
+      - {file: maps/paper_30x30.txt, name: paper}    # one file, its own name or curriculum
+      - {name: g3, seeds: [1, 2], generate: {width: 20, height: 12, rooms: 6, doors: 3}}
+
+Relative paths are read from the sweep file's folder. A ``generate`` entry is the world
+generator's parameters (``prospective-worlds generate --help``) and one ``seed`` or a list of
+``seeds``; each seed is one world, named ``NAME_sSEED``.
+
+Everything is loaded and checked here, before any cell runs: ``load_sweep`` raises ConfigError
+(naming the file and the entry) or MapError. A ``Cell`` then carries all its inputs (the map's
+text, the learning parameters, the curriculum), so a worker on any machine runs it without
+reading a file, and ``run_cell`` gives the same result whichever process runs it: cell i of a
+map and method is ``prospective-experiment``'s trial i (the trial's random streams depend only
+on the seed and the trial index).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+import glob
+import hashlib
+import json
+import os
+import socket
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import paths
+from .config import check_value, ConfigError, LearningConfig, from_mapping, load_yaml
+from .curriculum import Curriculum, load_curriculum, parse_curriculum
+from .experiment import (CURVE_KEYS, episode_budget, Experiment, ExperimentResult,
+                         summarize)
+from .gridmap import GridMap, load_map, parse_map
+from .mapinfo import describe
+from .methods import get_method, METHODS
+from .worldgen import (generate_world, GenerationError, params_from_mapping, world_command,
+                       WorldParamsError)
+from .worldsuite import NAME
+
+# Bumped when a cell's result would change for the same inputs (a new row column, a new
+# measure): finished cells of an older format are run again.
+CELL_FORMAT = 1
+SWEEP_KEYS = ('name', 'seed', 'trials', 'methods', 'episodes', 'learning', 'overrides',
+              'curriculum', 'maps')
+
+
+@dataclass(frozen=True)
+class SweepMap:
+    """One map of a sweep, loaded."""
+
+    name: str
+    text: str  # the map, as its file holds it
+    source: str  # the file, or the generator's command
+    curriculum_path: str  # the curriculum file its prospective cells follow
+    curriculum_text: str
+    doors: int
+    depth: int | None  # mapinfo's deepest door lesson (None: no door ever matters)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One trial of one method on one map, with every input it needs."""
+
+    map: SweepMap
+    method: str
+    trial: int
+    seed: int
+    episodes: int
+    cfg: LearningConfig
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return self.map.name, self.method, self.trial
+
+    @property
+    def label(self) -> str:
+        return f'{self.map.name}/{self.method}/trial {self.trial}'
+
+    @property
+    def fingerprint(self) -> str:
+        """A digest of every input: a finished cell with the same fingerprint is not run again."""
+        doc = {'format': CELL_FORMAT, 'map': self.map.text, 'method': self.method,
+               'trial': self.trial, 'seed': self.seed, 'episodes': self.episodes,
+               'learning': asdict(self.cfg),
+               'curriculum': (self.map.curriculum_text
+                              if get_method(self.method).curriculum else None)}
+        blob = json.dumps(doc, sort_keys=True, separators=(',', ':')).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    path: str
+    name: str
+    seed: int
+    trials: int
+    methods: tuple[str, ...]
+    episodes: dict[str, int]  # as given; the others take the method's default
+    cfg: LearningConfig
+    maps: tuple[SweepMap, ...]
+
+    def cells(self) -> list[Cell]:
+        """Every cell, in the table's order: map, method, trial."""
+        out = []
+        for m in self.maps:
+            gmap = parse_map(m.text, name=m.name)
+            for method in self.methods:
+                episodes = episode_budget(method, self.episodes.get(method),
+                                          _curriculum(m, gmap) if get_method(method).curriculum
+                                          else None)
+                out += [Cell(m, method, t, self.seed, episodes, self.cfg)
+                        for t in range(self.trials)]
+        return out
+
+    def to_json(self) -> dict:
+        return {'sweep': self.path, 'name': self.name, 'seed': self.seed,
+                'trials': self.trials, 'methods': list(self.methods),
+                'episodes': self.episodes, 'learning': asdict(self.cfg),
+                'maps': [{'name': m.name, 'source': m.source, 'doors': m.doors,
+                          'depth': m.depth, 'curriculum': m.curriculum_path}
+                         for m in self.maps]}
+
+
+def _curriculum(m: SweepMap, gmap: GridMap) -> Curriculum:
+    """The map's curriculum from the text the cell carries (a worker reads no file)."""
+    return parse_curriculum(yaml.safe_load(m.curriculum_text), gmap, m.curriculum_path)
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a sweep file and everything it names."""
+    path = Path(path)
+    where = str(path)
+    data = load_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f'{where}: expected a mapping with maps, methods, trials and seed')
+    unknown = sorted(set(data) - set(SWEEP_KEYS))
+    if unknown:
+        raise ConfigError(f'{where}: unknown key {unknown[0]!r} (known: {", ".join(SWEEP_KEYS)})')
+    for key in ('maps', 'methods', 'trials'):
+        if key not in data:
+            raise ConfigError(f'{where}: missing key {key!r}')
+    base = path.parent
+    trials = check_value(f'{where}.trials', data['trials'], int, {'lo': 1})
+    seed = check_value(f'{where}.seed', data.get('seed', 0), int, {'lo': 0})
+    methods = data['methods']
+    if isinstance(methods, str):
+        methods = [methods]
+    if not isinstance(methods, list) or not methods:
+        raise ConfigError(f'{where}.methods: expected a list of methods '
+                          f'(known: {", ".join(METHODS)})')
+    for i, m in enumerate(methods):
+        if m not in METHODS:
+            raise ConfigError(f'{where}.methods[{i}]: unknown method {m!r} '
+                              f'(known: {", ".join(METHODS)})')
+    if len(set(methods)) != len(methods):
+        raise ConfigError(f'{where}.methods: a method is named twice')
+    episodes = data.get('episodes') or {}
+    if not isinstance(episodes, dict):
+        raise ConfigError(f'{where}.episodes: expected a mapping of method to episodes')
+    for m, n in episodes.items():
+        if m not in methods:
+            raise ConfigError(f"{where}.episodes: {m!r} is not one of the sweep's methods")
+        episodes[m] = check_value(f'{where}.episodes.{m}', n, int, {'lo': 1})
+    cfg = _learning(data, base, where)
+    default_curriculum = (_file(base, data['curriculum'], f'{where}.curriculum')
+                          if data.get('curriculum') is not None
+                          else paths.default_curriculum())
+    maps = _maps(data['maps'], base, where, default_curriculum)
+    return Sweep(where, str(data.get('name') or path.stem), seed, trials, tuple(methods),
+                 dict(episodes), cfg, tuple(maps))
+
+
+def _learning(data: dict, base: Path, where: str) -> LearningConfig:
+    learning = (_file(base, data['learning'], f'{where}.learning')
+                if data.get('learning') is not None else paths.default_learning_config())
+    raw = load_yaml(learning) or {}
+    overrides = data.get('overrides') or {}
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where}.overrides: expected a mapping like the learning file's")
+    return from_mapping(LearningConfig, _merge(raw, overrides), f'{learning} + {where}.overrides')
+
+
+def _merge(base: object, over: dict) -> dict:
+    out = dict(base) if isinstance(base, dict) else {}
+    for k, v in over.items():
+        out[k] = _merge(out.get(k), v) if isinstance(v, dict) else v
+    return out
+
+
+def _file(base: Path, value: object, key: str) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f'{key}: expected a file path, got {value!r}')
+    p = Path(os.path.expanduser(value))
+    p = p if p.is_absolute() else base / p
+    if not p.is_file():
+        raise ConfigError(f'{key}: no such file: {p}')
+    return p
+
+
+def _maps(items: object, base: Path, where: str, curriculum: Path) -> list[SweepMap]:
+    if not isinstance(items, list) or not items:
+        raise ConfigError(f'{where}.maps: expected a non-empty list of files or generator '
+                          'entries')
+    out: list[SweepMap] = []
+    named: dict[str, str] = {}
+    for i, item in enumerate(items):
+        key = f'{where}.maps[{i}]'
+        for m in _entry(item, base, key, curriculum):
+            if m.name in named:
+                raise ConfigError(f'{key}: map name {m.name!r} is already used by '
+                                  f'{named[m.name]}; give one of them a name')
+            named[m.name] = key
+            out.append(m)
+    return out
+
+
+def _entry(item: object, base: Path, key: str, curriculum: Path) -> list[SweepMap]:
+    if isinstance(item, str):
+        pattern = item if os.path.isabs(item) else str(base / item)
+        files = sorted(glob.glob(pattern)) if glob.has_magic(item) else [pattern]
+        if not files:
+            raise ConfigError(f'{key}: no file matches {item!r}')
+        return [_from_file(Path(f), Path(f).stem, key, curriculum) for f in files]
+    if not isinstance(item, dict):
+        raise ConfigError(f'{key}: expected a file path or a mapping with file or generate')
+    bad = sorted(set(item) - {'file', 'name', 'curriculum', 'generate', 'seed', 'seeds'})
+    if bad:
+        raise ConfigError(f'{key}: unknown key {bad[0]!r} '
+                          '(known: file, name, curriculum, generate, seed, seeds)')
+    if item.get('curriculum') is not None:
+        curriculum = _file(base, item['curriculum'], f'{key}.curriculum')
+    name = item.get('name')
+    if name is not None and (not isinstance(name, str) or not NAME.match(name)):
+        raise ConfigError(f'{key}.name: expected a name of letters, digits, _ . -, '
+                          f'got {name!r}')
+    if ('file' in item) == ('generate' in item):
+        raise ConfigError(f'{key}: give file or generate (one of them)')
+    if 'file' in item:
+        path = _file(base, item['file'], f'{key}.file')
+        return [_from_file(path, name or path.stem, key, curriculum)]
+    if name is None:
+        raise ConfigError(f'{key}.name: a generate entry needs a name')
+    return _generated(item, name, key, curriculum)
+
+
+def _from_file(path: Path, name: str, key: str, curriculum: Path) -> SweepMap:
+    if not NAME.match(name):
+        raise ConfigError(f'{key}: map {path} has no usable name; give it one with name:')
+    gmap = load_map(path)  # MapError names file:line:column
+    return _loaded(gmap, name, path.read_text(encoding='utf-8-sig'), str(path), key, curriculum)
+
+
+def _generated(item: dict, name: str, key: str, curriculum: Path) -> list[SweepMap]:
+    if ('seed' in item) == ('seeds' in item):
+        raise ConfigError(f'{key}: a generate entry needs seed or seeds (one of them)')
+    seeds = item['seeds'] if 'seeds' in item else [item['seed']]
+    if not isinstance(seeds, list) or not seeds:
+        raise ConfigError(f'{key}.seeds: expected a non-empty list of seeds')
+    params = params_from_mapping(item['generate'], f'{key}.generate')
+    out = []
+    for j, s in enumerate(seeds):
+        s = check_value(f'{key}.seeds[{j}]' if 'seeds' in item else f'{key}.seed', s, int,
+                        {'lo': 0})
+        try:
+            world = generate_world(params, s)
+        except (WorldParamsError, GenerationError) as exc:
+            raise ConfigError(f'{key}.generate: {exc}') from None
+        world_name = f'{name}_s{s}' if 'seeds' in item else name
+        source = world_command(params, s, world_name)
+        out.append(_loaded(world.gmap, world_name, world.text, source, key, curriculum,
+                           world.report.depth))
+    return out
+
+
+_NO_DEPTH = object()
+
+
+def _loaded(gmap: GridMap, name: str, text: str, source: str, key: str, curriculum: Path,
+            depth: object = _NO_DEPTH) -> SweepMap:
+    try:
+        load_curriculum(curriculum, gmap)  # checked against this map's doors now
+    except ConfigError as exc:
+        raise ConfigError(f'{key} ({name}): {exc}') from None
+    if depth is _NO_DEPTH:
+        depth = describe(gmap).depth
+    return SweepMap(name, text, source, str(curriculum),
+                    Path(curriculum).read_text(encoding='utf-8'), gmap.n_doors, depth)
+
+
+# --- running a cell (in a worker) -----------------------------------------------------------
+
+def trial_digest(trial: dict) -> str:
+    """A digest of a trial's per-episode curves and final evaluation: equal digests, equal
+    results (the determinism the sweep promises, checked by the tests)."""
+    h = hashlib.sha256()
+    for k in sorted(trial):
+        v = trial[k]
+        if isinstance(v, np.ndarray) and (k in CURVE_KEYS or k in ('stage',)
+                                          or k.startswith(('greedy_', 'epsilon_'))):
+            h.update(k.encode())
+            h.update(str(v.dtype).encode() + str(v.shape).encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+    return h.hexdigest()[:16]
+
+
+def run_cell(cell: Cell) -> dict:
+    """Run one cell; return its document: the table row and the summary, or the error.
+
+    An exception of the learner is returned as a failed cell (it would fail again: Ray is not
+    asked to retry it); a killed worker is Ray's to retry.
+    """
+    t0 = time.perf_counter()
+    where = {'host': socket.gethostname(), 'pid': os.getpid(), 'node': _node_id()}
+    try:
+        summary, digest = _run(cell)
+    except Exception as exc:  # noqa: BLE001 - any failure of the learner is the cell's result
+        return {'status': 'failed', 'error': f'{type(exc).__name__}: {exc}',
+                'traceback': traceback.format_exc(), 'wall_s': time.perf_counter() - t0,
+                **where}
+    return {'status': 'ok', 'summary': summary, 'digest': digest,
+            'wall_s': time.perf_counter() - t0, **where}
+
+
+def _run(cell: Cell) -> tuple[dict, str]:
+    gmap = parse_map(cell.map.text, name=cell.map.name)
+    method = get_method(cell.method)
+    extra = {'curriculum': _curriculum(cell.map, gmap)} if method.curriculum else {}
+    exp = Experiment(method=cell.method, gmap=gmap, cfg=cell.cfg, trials=1,
+                     episodes=cell.episodes, seed=cell.seed, map_path=cell.map.source,
+                     extra=extra)
+    t0 = time.perf_counter()
+    trial = method.run_trial(cell.method, gmap, cell.cfg, cell.seed, cell.trial, cell.episodes,
+                             **extra)
+    result = ExperimentResult(exp, [trial], time.perf_counter() - t0)
+    summary = summarize(result)
+    summary.pop('config')  # the sweep's record holds it once
+    return summary, trial_digest(trial)
+
+
+def _node_id() -> str | None:
+    try:
+        import ray
+        if ray.is_initialized():
+            return ray.get_runtime_context().get_node_id()
+    except Exception:  # noqa: BLE001 - outside Ray there is no node
+        pass
+    return None
+
+
+# --- the table row --------------------------------------------------------------------------
+
+ROW_COLUMNS = ('map', 'method', 'trial', 'seed', 'doors', 'depth', 'episodes', 'status',
+               'converged', 'episodes_to_convergence', 'agent_steps_to_convergence',
+               'agent_steps', 'greedy_success_rate', 'greedy_steps_over_optimum',
+               'epsilon_success_rate', 'final_mean_reward', 'curriculum_finished',
+               'contingencies', 'error', 'digest', 'cell', 'wall_s')
+
+
+def row(cell: Cell, doc: dict) -> dict:
+    """The tidy row of a finished (or failed) cell: the same for the same inputs, wall_s aside."""
+    out = dict.fromkeys(ROW_COLUMNS)
+    out.update(map=cell.map.name, method=cell.method, trial=cell.trial, seed=cell.seed,
+               doors=cell.map.doors, depth=cell.map.depth, episodes=cell.episodes,
+               status=doc['status'], cell=cell.fingerprint, wall_s=float(doc['wall_s']))
+    if doc['status'] != 'ok':
+        out['error'] = doc['error']
+        return out
+    s = doc['summary']
+    cv = s['convergence']
+    ev = s['final_evaluation']
+    out.update(converged=cv['converged_trials'] == 1,
+               episodes_to_convergence=cv['episodes_per_trial'][0],
+               agent_steps_to_convergence=cv['agent_steps_per_trial'][0],
+               agent_steps=s['agent_steps'],
+               greedy_success_rate=ev['greedy']['success_rate'],
+               greedy_steps_over_optimum=ev['greedy']['mean_steps_over_optimum'],
+               epsilon_success_rate=ev['epsilon']['success_rate'],
+               final_mean_reward=s['final_mean_reward'], digest=doc['digest'])
+    if 'trials_finishing_curriculum' in s:
+        out['curriculum_finished'] = s['trials_finishing_curriculum'] == 1
+        out['contingencies'] = s['contingencies_per_trial'][0]
+    return out

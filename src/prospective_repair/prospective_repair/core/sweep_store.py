@@ -1,0 +1,104 @@
+"""A sweep's folder: what it ran, one file per finished cell, and the table of all of them.
+
+::
+
+    DIR/sweep.json                                  the sweep as loaded (maps, methods, learning)
+    DIR/cells/MAP/METHOD/trial_0007.json            one cell: its row, summary, digest, worker
+    DIR/results.parquet                             one tidy row per cell of the sweep
+
+A cell's file is written (atomically) as soon as the driver receives its result, and the table is
+rewritten (atomically) after it, so a crash or a kill loses at most the cells still running, and
+a reader never finds half a file. The cell files are the record: the table is rebuilt from them,
+so a rerun of the same sweep skips every cell whose file holds a result for the same inputs (the
+cell's fingerprint) and adds no row twice; a changed sweep runs only the cells whose inputs
+changed or are new. A failed cell is recorded with its error, and run again by the next run.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .results import atomic_write, write_json
+from .sweep import Cell, ROW_COLUMNS, row, Sweep
+
+TABLE = 'results.parquet'
+SCHEMA = pa.schema([
+    ('map', pa.string()), ('method', pa.string()), ('trial', pa.int32()), ('seed', pa.int64()),
+    ('doors', pa.int16()), ('depth', pa.int16()), ('episodes', pa.int64()),
+    ('status', pa.string()), ('converged', pa.bool_()),
+    ('episodes_to_convergence', pa.int64()), ('agent_steps_to_convergence', pa.int64()),
+    ('agent_steps', pa.int64()), ('greedy_success_rate', pa.float64()),
+    ('greedy_steps_over_optimum', pa.float64()), ('epsilon_success_rate', pa.float64()),
+    ('final_mean_reward', pa.float64()), ('curriculum_finished', pa.bool_()),
+    ('contingencies', pa.int32()), ('error', pa.string()), ('digest', pa.string()),
+    ('cell', pa.string()), ('wall_s', pa.float64()),
+])
+assert tuple(SCHEMA.names) == ROW_COLUMNS
+
+
+class SweepStore:
+    """The folder of one sweep; the driver is its only writer."""
+
+    def __init__(self, out: Path, sweep: Sweep) -> None:
+        self.out = Path(out)
+        self.sweep = sweep
+        self.cells = sweep.cells()
+        self.rows: dict[tuple, dict] = {}  # key -> row, for the cells of this sweep
+        if self.out.exists() and not self.out.is_dir():
+            raise ValueError(f'--out {self.out} exists and is not a folder')
+
+    def path(self, cell: Cell) -> Path:
+        return self.out / 'cells' / cell.map.name / cell.method / f'trial_{cell.trial:04d}.json'
+
+    def open(self) -> list[Cell]:
+        """Write the sweep's record, load every earlier result of its cells, and return the
+        cells still to run (those without a result for the same inputs)."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        write_json(self.out / 'sweep.json', self.sweep.to_json())
+        todo = []
+        for cell in self.cells:
+            doc = self._read(cell)
+            if doc is not None:
+                self.rows[cell.key] = doc['row']
+            if doc is None or doc['row']['status'] != 'ok':
+                todo.append(cell)
+        return todo
+
+    def _read(self, cell: Cell) -> dict | None:
+        """The cell's earlier document if it is for the same inputs; None otherwise (no file,
+        another fingerprint, or a file that cannot be read: the cell runs again)."""
+        try:
+            doc = json.loads(self.path(cell).read_text(encoding='utf-8'))
+        except (OSError, ValueError):
+            return None
+        if not isinstance(doc, dict) or doc.get('cell') != cell.fingerprint:
+            return None
+        if not isinstance(doc.get('row'), dict) or set(doc['row']) != set(ROW_COLUMNS):
+            return None
+        return doc
+
+    def record(self, cell: Cell, doc: dict) -> dict:
+        """Keep a finished cell's result: its file first, then its row. Returns the row."""
+        r = row(cell, doc)
+        path = self.path(cell)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, {'cell': cell.fingerprint, 'map': cell.map.name, 'method': cell.method,
+                          'trial': cell.trial, 'row': r, **doc})
+        self.rows[cell.key] = r
+        return r
+
+    def write_table(self) -> Path:
+        """``results.parquet``: the rows of this sweep's recorded cells, in the sweep's order."""
+        rows = [self.rows[c.key] for c in self.cells if c.key in self.rows]
+        table = pa.Table.from_pylist(rows, schema=SCHEMA)
+        return atomic_write(self.out / TABLE, lambda tmp: pq.write_table(table, tmp))
+
+
+def read_table(out: Path) -> list[dict]:
+    """The rows of ``DIR/results.parquet`` as dictionaries (pandas users:
+    ``pandas.read_parquet(DIR / 'results.parquet')``)."""
+    return pq.read_table(Path(out) / TABLE).to_pylist()

@@ -1,0 +1,196 @@
+"""core.sweep and core.sweep_store without Ray: the sweep file, its cells, a cell's result
+against prospective-experiment's trial, and the folder (record, table, resume)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+import yaml
+
+from conftest import DOOR_MAP
+from prospective_repair.core.config import ConfigError
+from prospective_repair.core.experiment import Experiment, run_experiment, summarize
+from prospective_repair.core.gridmap import MapError, parse_map
+from prospective_repair.core.sweep import load_sweep, row, ROW_COLUMNS, run_cell, trial_digest
+from prospective_repair.core.sweep_store import read_table, SweepStore
+from sweep_support import without_wall, write_sweep
+
+
+def edit(path, **changes):
+    doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+    for k, v in changes.items():
+        if v is None:
+            doc.pop(k, None)
+        else:
+            doc[k] = v
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding='utf-8')
+    return path
+
+
+def test_a_sweep_lists_every_cell_in_map_method_trial_order(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path, trials=2))
+    assert [m.name for m in sweep.maps] == ['door', 'series', 'gen']
+    assert [(m.doors, m.depth) for m in sweep.maps] == [(1, 0), (2, 0), (1, 0)]
+    cells = sweep.cells()
+    assert [c.key for c in cells[:4]] == [('door', 'prospective', 0), ('door', 'prospective', 1),
+                                          ('door', 'flat-full', 0), ('door', 'flat-full', 1)]
+    assert len(cells) == 3 * 2 * 2
+    assert {c.episodes for c in cells if c.method == 'prospective'} == {400}
+    assert 'prospective-worlds generate --seed 5' in sweep.maps[2].source
+
+
+def test_globs_seed_lists_and_default_budgets(tmp_path):
+    path = write_sweep(tmp_path)
+    edit(path, episodes=None, maps=['*.txt', {'name': 'g', 'seeds': [1, 2], 'generate': {
+        'width': 12, 'height': 8, 'rooms': 3, 'doors': 1}}])
+    sweep = load_sweep(path)
+    assert [m.name for m in sweep.maps] == ['door', 'series', 'g_s1', 'g_s2']
+    assert sweep.maps[2].text != sweep.maps[3].text
+    budgets = {(c.map.name, c.method): c.episodes for c in sweep.cells()}
+    assert budgets['door', 'flat-full'] == 30000  # prospective-experiment's defaults
+    assert budgets['door', 'prospective'] == 2000  # the derived curriculum's budget
+
+
+def test_overrides_change_the_learning_parameters_and_the_fingerprint(tmp_path):
+    path = write_sweep(tmp_path)
+    before = load_sweep(path).cells()
+    edit(path, overrides={'evaluation': {'episodes_per_config': 2}})
+    after = load_sweep(path).cells()
+    assert after[0].cfg.evaluation.episodes_per_config == 2
+    assert after[0].cfg.q_learning == before[0].cfg.q_learning
+    assert all(a.fingerprint != b.fingerprint for a, b in zip(after, before))
+    assert [c.fingerprint for c in load_sweep(path).cells()] == [c.fingerprint for c in after]
+
+
+@pytest.mark.parametrize('change, words', [
+    ({'trials': 0}, ['sweep.yaml.trials', 'outside']),
+    ({'methods': ['prospective', 'flat-fast']}, ['methods[1]', "'flat-fast'", 'flat-full']),
+    ({'colour': 'red'}, ["unknown key 'colour'"]),
+    ({'maps': None}, ["missing key 'maps'"]),
+    ({'maps': ['nothing_*.txt']}, ['maps[0]', "no file matches 'nothing_*.txt'"]),
+    ({'maps': ['door.txt', {'file': 'door.txt'}]}, ['maps[1]', "'door'", 'maps[0]']),
+    ({'maps': [{'seed': 1, 'generate': {'doors': 1}}]}, ['maps[0].name', 'needs a name']),
+    ({'maps': [{'name': 'g', 'seed': 1, 'generate': {'doors': 12}}]}, ['maps[0].generate',
+                                                                       'doors']),
+    ({'maps': [{'name': 'g', 'generate': {'doors': 1}}]}, ['maps[0]', 'seed or seeds']),
+    ({'episodes': {'flat-paper': 10}}, ["'flat-paper' is not one of"]),
+    ({'episodes': {'prospective': 0}}, ['episodes.prospective']),
+    ({'overrides': {'q_learning': {'alpha': 2}}}, ['overrides', 'q_learning.alpha']),
+    ({'overrides': {'q_learning': {'alfa': 0.1}}}, ['overrides', "'alfa'"]),
+    ({'learning': 'missing.yaml'}, ['sweep.yaml.learning', 'no such file']),
+])
+def test_a_bad_sweep_file_is_refused_naming_the_entry(tmp_path, change, words):
+    path = edit(write_sweep(tmp_path), **change)
+    with pytest.raises(ConfigError) as err:
+        load_sweep(path)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_a_broken_map_is_refused_with_its_line_and_column(tmp_path):
+    path = write_sweep(tmp_path)
+    (tmp_path / 'door.txt').write_text(DOOR_MAP.replace('S', 'X'), encoding='utf-8')
+    with pytest.raises(MapError) as err:
+        load_sweep(path)
+    assert 'door.txt:2:' in str(err.value)
+
+
+def test_a_curriculum_that_does_not_fit_a_map_is_refused(tmp_path):
+    path = write_sweep(tmp_path)
+    (tmp_path / 'c.yaml').write_text('episodes: 100\nstages: [{name: s, closed: [7]}]\n',
+                                     encoding='utf-8')
+    edit(path, curriculum='c.yaml')
+    with pytest.raises(ConfigError) as err:
+        load_sweep(path)
+    assert 'maps[0] (door)' in str(err.value) and "door '7'" in str(err.value)
+
+
+def test_a_cell_is_prospective_experiments_trial_of_the_same_index(tmp_path):
+    """The determinism the sweep promises: cell (map, method, trial i) gives the arrays of
+    trial i of prospective-experiment with the same seed, whatever else runs."""
+    sweep = load_sweep(write_sweep(tmp_path, trials=2))
+    for cell in [c for c in sweep.cells() if c.map.name == 'series' and c.trial == 1]:
+        doc = run_cell(cell)
+        assert doc['status'] == 'ok', doc.get('traceback')
+        gmap = parse_map(cell.map.text, 'series')
+        extra = {}
+        if cell.method == 'prospective':
+            from prospective_repair.core.curriculum import load_curriculum
+            extra['curriculum'] = load_curriculum(cell.map.curriculum_path, gmap)
+        exp = Experiment(cell.method, gmap, cell.cfg, trials=2, episodes=cell.episodes,
+                         seed=cell.seed, map_path='series', extra=extra)
+        result = run_experiment(exp, workers=1, show_progress=False)
+        assert doc['digest'] == trial_digest(result.trials[1]) != trial_digest(result.trials[0])
+        one = dataclasses.replace(result, trials=[result.trials[1]],
+                                  experiment=dataclasses.replace(exp, trials=1))
+        expected = summarize(one)
+        assert doc['summary']['convergence'] == expected['convergence']
+        assert doc['summary']['final_evaluation'] == expected['final_evaluation']
+        r = row(cell, doc)
+        assert set(r) == set(ROW_COLUMNS)
+        assert r['episodes_to_convergence'] == expected['convergence']['episodes_per_trial'][0]
+
+
+def test_a_learner_error_is_a_failed_cell_not_an_exception(tmp_path):
+    cell = load_sweep(write_sweep(tmp_path)).cells()[0]
+    broken = dataclasses.replace(cell, map=dataclasses.replace(
+        cell.map, curriculum_text='episodes: 100\nstages: 3\n'))
+    doc = run_cell(broken)
+    assert doc['status'] == 'failed'
+    assert 'ConfigError' in doc['error'] and 'stages' in doc['error']
+    assert 'Traceback' in doc['traceback']
+    r = row(broken, doc)
+    assert r['status'] == 'failed' and r['converged'] is None and 'stages' in r['error']
+
+
+def test_the_store_records_cells_skips_them_on_resume_and_runs_only_what_changed(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    todo = store.open()
+    assert len(todo) == 3
+    for cell in todo[:2]:  # a run that stopped after two cells
+        store.record(cell, run_cell(cell))
+    store.write_table()
+    first = read_table(tmp_path / 'out')
+    assert [(r['map'], r['trial']) for r in first] == [('door', 0), ('series', 0)]
+
+    again = SweepStore(tmp_path / 'out', load_sweep(path))
+    todo = again.open()
+    assert [c.key for c in todo] == [('gen', 'flat-full', 0)]
+    again.record(todo[0], run_cell(todo[0]))
+    again.write_table()
+    rows = read_table(tmp_path / 'out')
+    assert without_wall(rows[:2]) == without_wall(first) and len(rows) == 3
+
+    edit(path, trials=2)  # a changed sweep: only the new trials run
+    more = SweepStore(tmp_path / 'out', load_sweep(path))
+    assert sorted(c.key for c in more.open()) == [(m, 'flat-full', 1)
+                                                  for m in ('door', 'gen', 'series')]
+    more.write_table()
+    assert len(read_table(tmp_path / 'out')) == 3  # no duplicates; trial 1 not run yet
+
+    edit(path, episodes={'flat-full': 1000}, trials=1)  # new inputs: every cell again
+    assert len(SweepStore(tmp_path / 'out', load_sweep(path)).open()) == 3
+
+
+def test_an_unreadable_or_failed_cell_file_runs_the_cell_again(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    cells = store.open()
+    for cell in cells:
+        store.record(cell, run_cell(cell))
+    store.path(cells[0]).write_text('{"cell": ', encoding='utf-8')  # torn by hand
+    doc = json.loads(store.path(cells[1]).read_text(encoding='utf-8'))
+    doc['row']['status'] = 'failed'
+    store.path(cells[1]).write_text(json.dumps(doc), encoding='utf-8')
+    again = SweepStore(tmp_path / 'out', load_sweep(path))
+    assert [c.key for c in again.open()] == [cells[0].key, cells[1].key]
+
+
+def test_out_must_be_a_folder(tmp_path):
+    path = write_sweep(tmp_path / 'in')
+    (tmp_path / 'file').write_text('x', encoding='utf-8')
+    with pytest.raises(ValueError, match='not a folder'):
+        SweepStore(tmp_path / 'file', load_sweep(path))
