@@ -25,8 +25,8 @@ def write_sweep(folder: Path, trials: int = 2, methods: tuple[str, ...] = ('pros
            'episodes': {m: (400 if m == 'prospective' else 2000) for m in methods},
            'maps': ['door.txt', 'series.txt',
                     {'name': 'gen', 'seed': 5,
-                     'generate': {'width': 12, 'height': 8, 'rooms': 3, 'doors': 1}}],
-           **extra}
+                     'generate': {'width': 12, 'height': 8, 'rooms': 3, 'doors': 1}}]}
+    doc.update(extra)
     path = folder / 'sweep.yaml'
     path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding='utf-8')
     return path

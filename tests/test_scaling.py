@@ -12,8 +12,7 @@ from PIL import Image
 from conftest import REPO_ROOT
 from prospective_repair.cli import sweep_report
 from prospective_repair.core import scaling
-from prospective_repair.core.sweep import ROW_COLUMNS
-from prospective_repair.core.sweep_store import read_table
+from prospective_repair.core.sweep_store import read_table, ROW_COLUMNS
 from sweep_support import write_sweep
 
 
@@ -37,7 +36,8 @@ def rows_growing(method: str, f, trials: int = 5) -> list[dict]:
 def test_linear_growth_reads_at_most_linear_and_doubling_reads_exponential():
     lin = scaling.growth(scaling.by_doors(rows_growing('p', lambda d: 10000 * d))['p'])
     assert lin['power_exponent'] == pytest.approx(1.0, abs=0.02)
-    assert lin['reading'].startswith('at most linear') or lin['power_exponent'] > 1.0
+    assert lin['reading'].startswith(('at most linear', 'faster than linear'))
+    assert 'like d^1.0' in lin['reading'] or 'like d^0.99' in lin['reading']
     sub = scaling.growth(scaling.by_doors(rows_growing('p', lambda d: 10000 * d ** 0.7))['p'])
     assert sub['reading'].startswith('at most linear')
     exp = scaling.growth(scaling.by_doors(rows_growing('f', lambda d: 1000 * 2.0 ** d))['f'])
@@ -64,9 +64,13 @@ def test_trials_that_never_converge_count_as_later_than_any_and_are_not_fitted()
 def test_failed_cells_are_counted_apart():
     rows = [fake_row('p', 1, t, 1000) for t in range(3)]
     rows[1].update(status='failed', error='boom', converged=None)
-    g = scaling.by_doors(rows)['p'][1]
-    assert (g['trials'], g['failed_cells']) == (2, 1)
-    assert '3 cells, 2 finished, 1 failed' in scaling.markdown(rows)
+    rows += [fake_row('p', 2, t, None) for t in range(2)]
+    for r in rows[3:]:
+        r.update(status='failed', error='boom', converged=None)
+    groups = scaling.by_doors(rows)['p']
+    assert (groups[1]['trials'], groups[1]['failed_cells']) == (2, 1)
+    assert '5 cells, 2 finished, 3 failed' in scaling.markdown(rows)
+    assert scaling.growth(groups)['never'] == []  # every cell failed: not "never converged"
 
 
 def test_the_figures_are_drawn_from_the_rows(tmp_path):

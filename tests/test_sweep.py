@@ -13,8 +13,8 @@ from conftest import DOOR_MAP
 from prospective_repair.core.config import ConfigError
 from prospective_repair.core.experiment import Experiment, run_experiment, summarize
 from prospective_repair.core.gridmap import MapError, parse_map
-from prospective_repair.core.sweep import load_sweep, row, ROW_COLUMNS, run_cell, trial_digest
-from prospective_repair.core.sweep_store import read_table, SweepStore
+from prospective_repair.core.sweep import load_sweep, run_cell, trial_digest
+from prospective_repair.core.sweep_store import read_table, row, ROW_COLUMNS, SweepStore
 from sweep_support import without_wall, write_sweep
 
 
@@ -80,6 +80,10 @@ def test_overrides_change_the_learning_parameters_and_the_fingerprint(tmp_path):
     ({'overrides': {'q_learning': {'alpha': 2}}}, ['overrides', 'q_learning.alpha']),
     ({'overrides': {'q_learning': {'alfa': 0.1}}}, ['overrides', "'alfa'"]),
     ({'learning': 'missing.yaml'}, ['sweep.yaml.learning', 'no such file']),
+    ({'overrides': {'world': 3}}, ['overrides', 'world']),
+    ({'methods': [['prospective']]}, ['methods[0]', 'unknown method']),
+    ({'maps': [{'file': 'door.txt', 'seed': 3}]}, ['maps[0]', 'generate entries']),
+    ({'maps': ['missing.txt']}, ['maps[0]', 'no such file']),
 ])
 def test_a_bad_sweep_file_is_refused_naming_the_entry(tmp_path, change, words):
     path = edit(write_sweep(tmp_path), **change)
@@ -87,6 +91,21 @@ def test_a_bad_sweep_file_is_refused_naming_the_entry(tmp_path, change, words):
         load_sweep(path)
     for w in words:
         assert w in str(err.value)
+
+
+def test_a_learning_file_section_that_is_not_a_mapping_is_refused(tmp_path):
+    path = write_sweep(tmp_path)
+    (tmp_path / 'l.yaml').write_text('repair: 5\n', encoding='utf-8')
+    edit(path, learning='l.yaml', overrides={'repair': {'rounds': 7}})
+    with pytest.raises(ConfigError) as err:
+        load_sweep(path)
+    assert 'l.yaml.repair' in str(err.value)
+
+
+def test_a_folder_with_glob_characters_still_globs(tmp_path):
+    folder = tmp_path / 'runs [2026]'
+    path = write_sweep(folder, maps=['*.txt'])
+    assert [m.name for m in load_sweep(path).maps] == ['door', 'series']
 
 
 def test_a_broken_map_is_refused_with_its_line_and_column(tmp_path):
@@ -187,6 +206,37 @@ def test_an_unreadable_or_failed_cell_file_runs_the_cell_again(tmp_path):
     store.path(cells[1]).write_text(json.dumps(doc), encoding='utf-8')
     again = SweepStore(tmp_path / 'out', load_sweep(path))
     assert [c.key for c in again.open()] == [cells[0].key, cells[1].key]
+
+
+def test_a_cell_file_of_another_cell_is_not_taken_for_it(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    cells = store.open()
+    store.record(cells[0], run_cell(cells[0]))
+    doc = json.loads(store.path(cells[0]).read_text(encoding='utf-8'))
+    doc['map'] = 'Door'  # what a case-insensitive file system could hand back
+    store.path(cells[0]).write_text(json.dumps(doc), encoding='utf-8')
+    assert cells[0] in SweepStore(tmp_path / 'out', load_sweep(path)).open()
+
+
+def test_a_result_that_cannot_be_recorded_is_a_failed_cell(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    cell = store.open()[0]
+    doc = run_cell(cell)
+    doc['summary']['final_mean_reward'] = float('nan')  # not JSON
+    r = store.record(cell, doc)
+    assert r['status'] == 'failed' and 'could not be recorded' in r['error']
+    assert json.loads(store.path(cell).read_text(encoding='utf-8'))['row'] == r
+
+
+def test_the_record_of_the_sweep_names_every_budget(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1)
+    edit(path, episodes={'flat-full': 1000})
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    store.open()
+    doc = json.loads((tmp_path / 'out' / 'sweep.json').read_text(encoding='utf-8'))
+    assert doc['maps'][0]['episodes'] == {'prospective': 2000, 'flat-full': 1000}
 
 
 def test_out_must_be_a_folder(tmp_path):

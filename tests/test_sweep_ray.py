@@ -15,9 +15,10 @@ import time
 import pytest
 
 from prospective_repair.cli.sweep import run_sweep
-from prospective_repair.core.sweep import load_sweep, row, run_cell
-from prospective_repair.core.sweep_store import read_table, SweepStore
+from prospective_repair.core.sweep import load_sweep, run_cell
+from prospective_repair.core.sweep_store import read_table, row, SweepStore
 from sweep_support import alive, cmdline, descendants, kill_all, without_wall, write_sweep
+
 
 @pytest.fixture(scope='module')
 def reference(tmp_path_factory):
@@ -34,9 +35,21 @@ def sweep_env() -> dict:
     return env
 
 
-def start(args: list[str], log) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'prospective_repair.cli.sweep', *args],
-                            stdout=log, stderr=subprocess.STDOUT, env=sweep_env())
+def start(args: list[str], log_path) -> subprocess.Popen:
+    with open(log_path, 'w', encoding='utf-8') as log:
+        return subprocess.Popen([sys.executable, '-m', 'prospective_repair.cli.sweep', *args],
+                                stdout=log, stderr=subprocess.STDOUT, env=sweep_env())
+
+
+def wait_and_watch(p: subprocess.Popen, seen: set[int], timeout: float) -> int:
+    """Wait for the sweep to end, noting every process it starts on the way."""
+    deadline = time.monotonic() + timeout
+    while p.poll() is None:
+        seen.update(descendants(p.pid))
+        if time.monotonic() > deadline:
+            raise AssertionError('the sweep did not end in time')
+        time.sleep(0.2)
+    return p.returncode
 
 
 def stop(p: subprocess.Popen, seen: set[int]) -> None:
@@ -65,15 +78,18 @@ def test_a_local_sweep_writes_each_row_once_and_a_rerun_runs_nothing(tmp_path, r
     path, expected = reference
     out = tmp_path / 'out'
     for run in (1, 2):
-        log = (tmp_path / f'log{run}').open('w')
-        p = start([str(path), '--out', str(out), '--workers', '2', '--quiet'], log)
+        p = start([str(path), '--out', str(out), '--workers', '2', '--quiet'],
+                  tmp_path / f'log{run}')
         seen: set[int] = set()
         try:
-            rc = p.wait(240)
+            rc = wait_and_watch(p, seen, 240)
+            time.sleep(1.0)
+            left = [q for q in seen if alive(q)]
         finally:
             stop(p, seen)
         text = (tmp_path / f'log{run}').read_text()
         assert rc == 0, text
+        assert not left, [cmdline(q) for q in left]  # the sweep ended Ray's processes
         rows = read_table(out)
         assert without_wall(rows) == expected
         if run == 1:
@@ -111,8 +127,7 @@ def test_a_two_node_cluster_gives_the_same_rows(tmp_path, reference):
 def test_a_worker_killed_mid_sweep_is_retried_and_its_row_is_there_once(tmp_path, reference):
     path, expected = reference
     out = tmp_path / 'out'
-    log = (tmp_path / 'log').open('w')
-    p = start([str(path), '--out', str(out), '--workers', '2', '--quiet'], log)
+    p = start([str(path), '--out', str(out), '--workers', '2', '--quiet'], tmp_path / 'log')
     seen: set[int] = set()
     try:
         def running() -> list[int]:
@@ -120,7 +135,7 @@ def test_a_worker_killed_mid_sweep_is_retried_and_its_row_is_there_once(tmp_path
         wait_for(lambda: running(), 120, 'a cell running', p, seen)
         victim = running()[0]
         os.kill(victim, signal.SIGKILL)
-        rc = p.wait(240)
+        rc = wait_and_watch(p, seen, 240)
     finally:
         stop(p, seen)
     text = (tmp_path / 'log').read_text()
@@ -128,16 +143,13 @@ def test_a_worker_killed_mid_sweep_is_retried_and_its_row_is_there_once(tmp_path
     assert not alive(victim)
     rows = read_table(out)
     assert without_wall(rows) == expected  # each cell once, the retried one with its result
-    pids = {json.loads(f.read_text())['pid'] for f in out.rglob('trial_*.json')}
-    assert victim not in pids
 
 
 def test_ctrl_c_keeps_every_finished_cell_and_ends_ray(tmp_path, reference):
     path, expected = reference
     by_key = {(r['map'], r['method'], r['trial']): r for r in expected}
     out = tmp_path / 'out'
-    log = (tmp_path / 'log').open('w')
-    p = start([str(path), '--out', str(out), '--workers', '1'], log)
+    p = start([str(path), '--out', str(out), '--workers', '1'], tmp_path / 'log')
     seen: set[int] = set()
     try:
         wait_for(lambda: (out / 'results.parquet').exists() and len(read_table(out)) >= 1,
@@ -157,14 +169,27 @@ def test_ctrl_c_keeps_every_finished_cell_and_ends_ray(tmp_path, reference):
     for r in without_wall(rows):
         assert r == by_key[r['map'], r['method'], r['trial']]
     # the rerun finishes the rest and keeps what was there
-    log2 = (tmp_path / 'log2').open('w')
-    p = start([str(path), '--out', str(out), '--workers', '2', '--quiet'], log2)
+    p = start([str(path), '--out', str(out), '--workers', '2', '--quiet'], tmp_path / 'log2')
     try:
-        assert p.wait(240) == 0
+        assert wait_and_watch(p, seen, 240) == 0
     finally:
         stop(p, seen)
     assert without_wall(read_table(out)) == expected
     assert f'{len(rows)} finished before' in (tmp_path / 'log2').read_text()
+
+
+def test_an_address_nothing_answers_at_is_refused_at_once(tmp_path, reference):
+    path, _ = reference
+    p = start([str(path), '--out', str(tmp_path / 'out'), '--address', '127.0.0.1:1'],
+              tmp_path / 'log')
+    seen: set[int] = set()
+    try:
+        rc = wait_and_watch(p, seen, 60)
+    finally:
+        stop(p, seen)
+    text = (tmp_path / 'log').read_text()
+    assert rc == 2, text
+    assert '--address 127.0.0.1:1' in text and 'no Ray head answers' in text
 
 
 def test_a_failing_cell_is_recorded_with_its_error_and_the_sweep_goes_on(tmp_path, reference):

@@ -21,16 +21,18 @@ from dataclasses import dataclass
 import logging
 import os
 from pathlib import Path
+import signal
+import socket
 import sys
 import time
+from types import ModuleType
 
 from tqdm import tqdm
 
 from . import quiet_on_closed_stdout
 from ..core.config import ConfigError
 from ..core.gridmap import MapError
-from ..core.methods import get_method
-from ..core.sweep import Cell, load_sweep, run_cell
+from ..core.sweep import Cell, failed, load_sweep, run_cell
 from ..core.sweep_store import SweepStore, TABLE
 
 RETRIES = 3
@@ -41,6 +43,8 @@ OBJECT_STORE_BYTES = 256 * 1024 * 1024
 
 @dataclass
 class SweepReport:
+    """What a run of ``run_sweep`` did."""
+
     cells: int
     skipped: int  # finished by an earlier run
     done: int
@@ -80,8 +84,17 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, MapError, ValueError) as exc:
         print(f'prospective-sweep: error: {exc}', file=sys.stderr)
         return 2
-    report = run_sweep(store, address=args.address, workers=args.workers, retries=args.retries,
-                       show_progress=not args.quiet)
+    try:
+        report = run_sweep(store, address=args.address, workers=args.workers,
+                           retries=args.retries, show_progress=not args.quiet)
+    except KeyboardInterrupt:  # before any cell ran (importing Ray, opening the folder)
+        print('prospective-sweep: interrupted; nothing new run', file=sys.stderr)
+        return 130
+    except (ConnectionError, RuntimeError, OSError) as exc:  # Ray, or the results folder
+        where = f'--address {args.address}' if args.address else f'--out {args.out}'
+        print(f'prospective-sweep: error: {where}: {type(exc).__name__}: {exc}',
+              file=sys.stderr)
+        return 2
     print(f'prospective-sweep: {report.cells} cells: {report.skipped} finished before, '
           f'{report.done} run now, {report.failed} failed'
           f'{", interrupted" if report.interrupted else ""}; {report.wall_s:.1f} s; '
@@ -106,13 +119,13 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     if not todo:
         return report
     started_here = not ray.is_initialized()
-    if started_here:
-        _start_ray(ray, address, workers)
+    tty = sys.stderr.isatty()
     bar = tqdm(total=len(store.cells), initial=report.skipped, unit='cell', desc='cells',
-               disable=not show_progress, dynamic_ncols=True,
-               mininterval=0.5 if sys.stderr.isatty() else 30.0)
+               disable=not show_progress, dynamic_ncols=True, mininterval=0.5 if tty else 30.0)
     inflight: dict = {}
     try:
+        if started_here:
+            _start_ray(ray, address, workers)
         slots = workers or max(1, int(ray.cluster_resources().get('CPU', 1)))
         task = ray.remote(num_cpus=1, max_retries=retries)(runner)
         queue = sorted(todo, key=_heaviest_first)
@@ -130,18 +143,22 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
                 report.done += doc['status'] == 'ok'
                 report.failed += doc['status'] != 'ok'
                 if doc['status'] != 'ok':
-                    bar.write(f'prospective-sweep: {cell.label} failed: {doc["error"]}')
+                    bar.write(f'prospective-sweep: {cell.label} failed: {doc["error"]}',
+                              file=sys.stderr)
+            bar.set_postfix_str(f'running {len(inflight)}, failed {report.failed}',
+                                refresh=False)
             if ready:
                 store.write_table()
                 bar.update(len(ready))
-            bar.set_postfix_str(f'running {len(inflight)}, failed {report.failed}',
-                                refresh=False)
+            elif tty:
+                bar.refresh()  # the elapsed time and the estimate move between finishes
     except KeyboardInterrupt:
         report.interrupted = True
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the rest
         for ref in inflight:
             ray.cancel(ref, force=True)
         bar.write(f'prospective-sweep: interrupted; {len(inflight)} running cells cancelled, '
-                  'every finished cell kept')
+                  'every finished cell kept', file=sys.stderr)
     finally:
         store.write_table()
         bar.close()
@@ -151,33 +168,49 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     return report
 
 
-def _start_ray(ray: object, address: str | None, workers: int | None) -> None:
+def _start_ray(ray: ModuleType, address: str | None, workers: int | None) -> None:
     quiet = {'logging_level': logging.WARNING, 'log_to_driver': False}
     if address:
+        _check_reachable(address)
         ray.init(address=address, **quiet)
     else:
         ray.init(address='local', num_cpus=workers or os.cpu_count() or 1,
                  include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **quiet)
 
 
+def _check_reachable(address: str) -> None:
+    """A ``HOST:PORT`` address that nothing answers at is refused at once (Ray itself would
+    retry for minutes); other forms (``auto``, ``ray://...``) are Ray's to resolve."""
+    host, sep, port = address.rpartition(':')
+    if not sep or not host or not port.isdigit() or '/' in host:
+        return
+    try:
+        socket.create_connection((host.strip('[]'), int(port)), timeout=5).close()
+    except OSError as exc:
+        raise ConnectionError(f'no Ray head answers at {address} ({exc.strerror or exc}); '
+                              'start one with ray start --head') from None
+
+
 def _heaviest_first(cell: Cell) -> tuple:
     """Cells that follow a curriculum (prospective) cost the most per episode, then maps with
     more doors; the heaviest start first so that the last cells to finish are short ones."""
-    return (not get_method(cell.method).curriculum, -cell.map.doors, -cell.episodes,
+    return (not cell.follows_curriculum, -cell.map.doors, -cell.episodes,
             cell.map.name, cell.method, cell.trial)
 
 
-def _result(ray: object, ref: object) -> dict:
+def _result(ray: ModuleType, ref: object) -> dict:
     """The cell's document, or a failed one naming Ray's error (a worker that died more often
-    than the retries allow, a task that raised)."""
+    than the retries allow, a task that raised outside the learner)."""
     try:
         doc = ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:  # the task raised: name what it raised
+        cause = exc.cause if exc.cause is not None else exc
+        return failed(f'{type(cause).__name__}: {cause}', traceback=str(exc))
     except ray.exceptions.RayError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ''
-        return {'status': 'failed', 'error': f'{type(exc).__name__}: {first}', 'wall_s': 0.0}
+        lines = str(exc).strip().splitlines()
+        return failed(f'{type(exc).__name__}: {lines[0] if lines else ""}', traceback=str(exc))
     if not isinstance(doc, dict) or doc.get('status') not in ('ok', 'failed'):
-        return {'status': 'failed', 'error': f'the cell returned {type(doc).__name__}, not a '
-                                             'cell document', 'wall_s': 0.0}
+        return failed(f'the cell returned {type(doc).__name__}, not a cell document')
     return doc
 
 

@@ -8,6 +8,7 @@ in ``methods``, which this module follows without asking which method it runs.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import multiprocessing as mp
 from multiprocessing.queues import SimpleQueue
 import os
@@ -72,12 +73,19 @@ def _init_worker(queue: SimpleQueue) -> None:
     _progress_queue = queue
 
 
-def _run_trial(args: tuple) -> tuple[int, dict]:
-    exp_method, gmap, cfg, seed, trial, episodes, extra = args
+def run_one_trial(exp: Experiment, trial: int,
+                  progress: Callable[[int], None] | None = None) -> dict:
+    """Trial ``trial`` of ``exp``: the same arrays whoever runs it and whatever else runs (its
+    random streams depend only on the seed and the trial index)."""
+    return get_method(exp.method).run_trial(exp.method, exp.gmap, exp.cfg, exp.seed, trial,
+                                            exp.episodes, progress=progress, **exp.extra)
+
+
+def _run_trial(args: tuple[Experiment, int]) -> tuple[int, dict]:
+    exp, trial = args
     queue = _progress_queue
     progress = (lambda n: queue.put(n)) if queue is not None else None
-    runner = get_method(exp_method).run_trial
-    return trial, runner(exp_method, gmap, cfg, seed, trial, episodes, progress=progress, **extra)
+    return trial, run_one_trial(exp, trial, progress)
 
 
 class Progress:
@@ -125,8 +133,7 @@ def run_experiment(exp: Experiment, workers: int | None = None,
     """Run all trials, in parallel on ``workers`` processes (all cores by default)."""
     get_method(exp.method)  # an unknown method is refused before any worker starts
     workers = max(1, min(workers or os.cpu_count() or 1, exp.trials))
-    jobs = [(exp.method, exp.gmap, exp.cfg, exp.seed, t, exp.episodes, exp.extra)
-            for t in range(exp.trials)]
+    jobs = [(exp, t) for t in range(exp.trials)]
     bar = Progress(exp.trials, exp.episodes, exp.method, show_progress)
     t0 = time.perf_counter()
     results: dict[int, dict] = {}
@@ -159,11 +166,9 @@ def run_experiment(exp: Experiment, workers: int | None = None,
                             time.perf_counter() - t0)
 
 
-def _run_trial_inline(job: tuple, bar: Progress) -> tuple[int, dict]:
-    method, gmap, cfg, seed, trial, episodes, extra = job
-    runner = get_method(method).run_trial
-    return trial, runner(method, gmap, cfg, seed, trial, episodes,
-                         progress=lambda n: bar.add(episodes=n), **extra)
+def _run_trial_inline(job: tuple[Experiment, int], bar: Progress) -> tuple[int, dict]:
+    exp, trial = job
+    return trial, run_one_trial(exp, trial, lambda n: bar.add(episodes=n))
 
 
 def _warm_up(exp: Experiment) -> None:

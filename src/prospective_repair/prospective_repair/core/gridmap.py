@@ -178,6 +178,12 @@ def parse_map(text: str, name: str = '<string>') -> GridMap:
 
 def load_map(path: str | Path) -> GridMap:
     """Load and validate a map file (UTF-8, a leading byte-order mark allowed)."""
+    return parse_map(read_map_text(path), name=str(path))
+
+
+def read_map_text(path: str | Path) -> str:
+    """A map file's text (UTF-8, a leading byte-order mark dropped); MapError names the file,
+    and the line and column of a byte that is not UTF-8."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -192,7 +198,7 @@ def load_map(path: str | Path) -> GridMap:
         column = len(before[before.rfind(b'\n') + 1:].decode('utf-8', 'replace')) + 1
         raise MapError(f'{path}:{line}:{column}: not UTF-8 text (byte '
                        f'0x{data[exc.start]:02x})') from None
-    return parse_map(text, name=str(path))
+    return text
 
 
 def _reachable(gmap: GridMap, src: int, dst: int) -> bool:

@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .measures import quantiles  # noqa: E402
-from .results import atomic_write  # noqa: E402
+from .plots import _save  # noqa: E402
 
 # The group entries of summarize_group and the row columns they summarize.
 COLUMN = {'episodes': 'episodes_to_convergence', 'agent_steps': 'agent_steps_to_convergence'}
@@ -38,6 +38,7 @@ def _ok(rows: Iterable[dict]) -> list[dict]:
 
 
 def methods_of(rows: Sequence[dict]) -> list[str]:
+    """The methods of the rows, in the order they first appear."""
     return list(dict.fromkeys(r['method'] for r in rows))
 
 
@@ -92,9 +93,10 @@ def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
 
 def growth(doors: dict[int, dict], key: str = 'agent_steps') -> dict:
     """How the median ``key`` grows with the doors (see the module's docstring)."""
-    pts = [(d, g[key]['median']) for d, g in sorted(doors.items())
+    ran = {d: g for d, g in sorted(doors.items()) if g['trials']}  # not every cell failed
+    pts = [(d, g[key]['median']) for d, g in ran.items()
            if g[key]['median'] is not None and g[key]['median'] > 0]
-    never = [d for d, g in sorted(doors.items()) if g[key]['median'] is None]
+    never = [d for d, g in ran.items() if g[key]['median'] is None]
     out = {'points': pts, 'never': never}
     if len(pts) < 3:
         out['reading'] = 'too few door counts with a median to fit'
@@ -131,6 +133,7 @@ def _f(v: float | None, fmt: str = '.3f') -> str:
 
 
 def doors_table(groups: dict[str, dict[int, dict]]) -> str:
+    """A Markdown table: one line per method and number of doors (``by_doors``)."""
     head = ('| method | doors | maps | trials | converged | episodes to convergence, median '
             '(IQR) | agent steps to convergence, median (IQR) | greedy success (mean, min) | '
             'trials at greedy >= 0.99 | greedy steps / optimum | budget (episodes) |')
@@ -147,6 +150,7 @@ def doors_table(groups: dict[str, dict[int, dict]]) -> str:
 
 
 def maps_table(maps: dict[str, dict], methods: Sequence[str]) -> str:
+    """A Markdown table: one line per map (``by_map``), a cell per method."""
     head = ('| map | doors | depth | ' + ' | '.join(
         f'{m}: converged, median episodes, median agent steps, greedy' for m in methods) + ' |')
     lines = [head, '|' + '---|' * (head.count('|') - 1)]
@@ -164,6 +168,8 @@ def maps_table(maps: dict[str, dict], methods: Sequence[str]) -> str:
 
 
 def markdown(rows: Sequence[dict], title: str = 'Scaling study') -> str:
+    """``scaling.md``: the growth readings, on every map and on the maps of depth 0, then the
+    table per number of doors and the table per map."""
     groups = by_doors(rows)
     lines = [f'# {title}', '', f'{len(rows)} cells, {len(_ok(rows))} finished, '
              f'{len(rows) - len(_ok(rows))} failed.', '',
@@ -190,12 +196,6 @@ def _never_note(never: list[int]) -> str:
 
 
 # --- figures --------------------------------------------------------------------------------
-
-def _save(fig: plt.Figure, png: Path) -> None:
-    fig.tight_layout()
-    atomic_write(Path(png), lambda p: fig.savefig(p, dpi=110, format='png'))
-    plt.close(fig)
-
 
 def convergence_figure(rows: Sequence[dict], key: str, png: Path, ylabel: str) -> None:
     """Median ``key`` ('episodes' or 'agent_steps' to convergence) against the doors, log scale:

@@ -7,7 +7,7 @@ A sweep file (YAML) names what to run::
     trials: 20                 # trials 0..19 of every map and method
     methods: [prospective, flat-full]
     episodes: {flat-full: 100000}   # optional, per method (default: as prospective-experiment)
-    learning: ../config/learning.yaml   # optional learning file (default: the shipped one)
+    learning: my_learning.yaml   # optional learning file (default: the shipped one)
     overrides: {repair: {rounds: 7}}    # optional, merged into the learning file
     curriculum: ...            # optional curriculum file for every map (default: derived)
     maps:
@@ -29,6 +29,7 @@ on the seed and the trial index).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 import glob
 import hashlib
@@ -44,10 +45,10 @@ import yaml
 
 from . import paths
 from .config import check_value, ConfigError, LearningConfig, from_mapping, load_yaml
-from .curriculum import Curriculum, load_curriculum, parse_curriculum
+from .curriculum import Curriculum, parse_curriculum
 from .experiment import (CURVE_KEYS, episode_budget, Experiment, ExperimentResult,
-                         summarize)
-from .gridmap import GridMap, load_map, parse_map
+                         run_one_trial, summarize)
+from .gridmap import GridMap, parse_map, read_map_text
 from .mapinfo import describe
 from .methods import get_method, METHODS
 from .worldgen import (generate_world, GenerationError, params_from_mapping, world_command,
@@ -87,11 +88,18 @@ class Cell:
 
     @property
     def key(self) -> tuple[str, str, int]:
+        """(map, method, trial): the cell's place in the table."""
         return self.map.name, self.method, self.trial
 
     @property
     def label(self) -> str:
+        """``map/method/trial i``, for messages."""
         return f'{self.map.name}/{self.method}/trial {self.trial}'
+
+    @property
+    def follows_curriculum(self) -> bool:
+        """Whether its method runs the teacher's curriculum (the map's curriculum is an input)."""
+        return get_method(self.method).curriculum
 
     @property
     def fingerprint(self) -> str:
@@ -99,14 +107,15 @@ class Cell:
         doc = {'format': CELL_FORMAT, 'map': self.map.text, 'method': self.method,
                'trial': self.trial, 'seed': self.seed, 'episodes': self.episodes,
                'learning': asdict(self.cfg),
-               'curriculum': (self.map.curriculum_text
-                              if get_method(self.method).curriculum else None)}
+               'curriculum': self.map.curriculum_text if self.follows_curriculum else None}
         blob = json.dumps(doc, sort_keys=True, separators=(',', ':')).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
 class Sweep:
+    """A sweep file, loaded and checked: ``cells()`` lists what it runs."""
+
     path: str
     name: str
     seed: int
@@ -116,31 +125,37 @@ class Sweep:
     cfg: LearningConfig
     maps: tuple[SweepMap, ...]
 
+    def budget(self, m: SweepMap, method: str) -> int:
+        """Episodes per trial of ``method`` on ``m``: as given, else as prospective-experiment's
+        default (the curriculum's budget for prospective)."""
+        curriculum = (_curriculum(m, parse_map(m.text, name=m.name))
+                      if get_method(method).curriculum else None)
+        return episode_budget(method, self.episodes.get(method), curriculum)
+
     def cells(self) -> list[Cell]:
         """Every cell, in the table's order: map, method, trial."""
-        out = []
-        for m in self.maps:
-            gmap = parse_map(m.text, name=m.name)
-            for method in self.methods:
-                episodes = episode_budget(method, self.episodes.get(method),
-                                          _curriculum(m, gmap) if get_method(method).curriculum
-                                          else None)
-                out += [Cell(m, method, t, self.seed, episodes, self.cfg)
-                        for t in range(self.trials)]
-        return out
+        return [Cell(m, method, t, self.seed, self.budget(m, method), self.cfg)
+                for m in self.maps for method in self.methods for t in range(self.trials)]
 
     def to_json(self) -> dict:
+        """The sweep as loaded, for ``DIR/sweep.json``."""
         return {'sweep': self.path, 'name': self.name, 'seed': self.seed,
                 'trials': self.trials, 'methods': list(self.methods),
-                'episodes': self.episodes, 'learning': asdict(self.cfg),
+                'learning': asdict(self.cfg),
                 'maps': [{'name': m.name, 'source': m.source, 'doors': m.doors,
-                          'depth': m.depth, 'curriculum': m.curriculum_path}
+                          'depth': m.depth, 'curriculum': m.curriculum_path,
+                          'episodes': {method: self.budget(m, method)
+                                       for method in self.methods}}
                          for m in self.maps]}
 
 
 def _curriculum(m: SweepMap, gmap: GridMap) -> Curriculum:
     """The map's curriculum from the text the cell carries (a worker reads no file)."""
-    return parse_curriculum(yaml.safe_load(m.curriculum_text), gmap, m.curriculum_path)
+    try:
+        data = yaml.safe_load(m.curriculum_text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{m.curriculum_path}: invalid YAML: {exc}') from None
+    return parse_curriculum(data, gmap, m.curriculum_path)
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -166,7 +181,7 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ConfigError(f'{where}.methods: expected a list of methods '
                           f'(known: {", ".join(METHODS)})')
     for i, m in enumerate(methods):
-        if m not in METHODS:
+        if not isinstance(m, str) or m not in METHODS:
             raise ConfigError(f'{where}.methods[{i}]: unknown method {m!r} '
                               f'(known: {", ".join(METHODS)})')
     if len(set(methods)) != len(methods):
@@ -188,19 +203,32 @@ def load_sweep(path: str | Path) -> Sweep:
 
 
 def _learning(data: dict, base: Path, where: str) -> LearningConfig:
+    """The learning file (checked as prospective-experiment --config checks it), then the
+    sweep's overrides merged in and the result checked again."""
     learning = (_file(base, data['learning'], f'{where}.learning')
                 if data.get('learning') is not None else paths.default_learning_config())
-    raw = load_yaml(learning) or {}
-    overrides = data.get('overrides') or {}
+    raw = load_yaml(learning)
+    cfg = from_mapping(LearningConfig, raw, str(learning))
+    overrides = data.get('overrides')
+    if overrides is None:
+        return cfg
     if not isinstance(overrides, dict):
         raise ConfigError(f"{where}.overrides: expected a mapping like the learning file's")
-    return from_mapping(LearningConfig, _merge(raw, overrides), f'{learning} + {where}.overrides')
+    return from_mapping(LearningConfig, _merge(raw or {}, overrides, f'{where}.overrides'),
+                        f'{where}.overrides (on {learning})')
 
 
-def _merge(base: object, over: dict) -> dict:
-    out = dict(base) if isinstance(base, dict) else {}
+def _merge(base: dict, over: dict, where: str) -> dict:
+    """``over`` merged into ``base``, section by section."""
+    out = dict(base)
     for k, v in over.items():
-        out[k] = _merge(out.get(k), v) if isinstance(v, dict) else v
+        if isinstance(v, dict):
+            if out.get(k) is not None and not isinstance(out[k], dict):
+                raise ConfigError(f'{where}.{k}: the learning file has no section {k!r} to '
+                                  'merge into')
+            out[k] = _merge(out.get(k) or {}, v, f'{where}.{k}')
+        else:
+            out[k] = v
     return out
 
 
@@ -233,8 +261,13 @@ def _maps(items: object, base: Path, where: str, curriculum: Path) -> list[Sweep
 
 def _entry(item: object, base: Path, key: str, curriculum: Path) -> list[SweepMap]:
     if isinstance(item, str):
-        pattern = item if os.path.isabs(item) else str(base / item)
-        files = sorted(glob.glob(pattern)) if glob.has_magic(item) else [pattern]
+        if not glob.has_magic(item):
+            path = _file(base, item, key)
+            return [_from_file(path, path.stem, key, curriculum)]
+        pattern = os.path.expanduser(item)
+        if not os.path.isabs(pattern):
+            pattern = os.path.join(glob.escape(str(base)), pattern)
+        files = sorted(glob.glob(pattern))
         if not files:
             raise ConfigError(f'{key}: no file matches {item!r}')
         return [_from_file(Path(f), Path(f).stem, key, curriculum) for f in files]
@@ -253,6 +286,8 @@ def _entry(item: object, base: Path, key: str, curriculum: Path) -> list[SweepMa
     if ('file' in item) == ('generate' in item):
         raise ConfigError(f'{key}: give file or generate (one of them)')
     if 'file' in item:
+        if 'seed' in item or 'seeds' in item:
+            raise ConfigError(f'{key}: seed and seeds belong to generate entries, not files')
         path = _file(base, item['file'], f'{key}.file')
         return [_from_file(path, name or path.stem, key, curriculum)]
     if name is None:
@@ -263,8 +298,9 @@ def _entry(item: object, base: Path, key: str, curriculum: Path) -> list[SweepMa
 def _from_file(path: Path, name: str, key: str, curriculum: Path) -> SweepMap:
     if not NAME.match(name):
         raise ConfigError(f'{key}: map {path} has no usable name; give it one with name:')
-    gmap = load_map(path)  # MapError names file:line:column
-    return _loaded(gmap, name, path.read_text(encoding='utf-8-sig'), str(path), key, curriculum)
+    text = read_map_text(path)
+    gmap = parse_map(text, name=str(path))  # MapError names file:line:column
+    return _loaded(gmap, name, text, str(path), key, curriculum)
 
 
 def _generated(item: dict, name: str, key: str, curriculum: Path) -> list[SweepMap]:
@@ -295,13 +331,15 @@ _NO_DEPTH = object()
 def _loaded(gmap: GridMap, name: str, text: str, source: str, key: str, curriculum: Path,
             depth: object = _NO_DEPTH) -> SweepMap:
     try:
-        load_curriculum(curriculum, gmap)  # checked against this map's doors now
+        curriculum_text = Path(curriculum).read_text(encoding='utf-8')
+    except OSError as exc:
+        raise ConfigError(f'{curriculum}: cannot read: {exc.strerror}') from None
+    m = SweepMap(name, text, source, str(curriculum), curriculum_text, gmap.n_doors, None)
+    try:
+        _curriculum(m, gmap)  # checked against this map's doors now
     except ConfigError as exc:
         raise ConfigError(f'{key} ({name}): {exc}') from None
-    if depth is _NO_DEPTH:
-        depth = describe(gmap).depth
-    return SweepMap(name, text, source, str(curriculum),
-                    Path(curriculum).read_text(encoding='utf-8'), gmap.n_doors, depth)
+    return dataclasses.replace(m, depth=describe(gmap).depth if depth is _NO_DEPTH else depth)
 
 
 # --- running a cell (in a worker) -----------------------------------------------------------
@@ -320,6 +358,11 @@ def trial_digest(trial: dict) -> str:
     return h.hexdigest()[:16]
 
 
+def failed(error: str, **more: object) -> dict:
+    """The document of a cell that gave no result: its error (and whatever else is known)."""
+    return {'status': 'failed', 'error': error, 'wall_s': 0.0, **more}
+
+
 def run_cell(cell: Cell) -> dict:
     """Run one cell; return its document: the table row and the summary, or the error.
 
@@ -331,25 +374,22 @@ def run_cell(cell: Cell) -> dict:
     try:
         summary, digest = _run(cell)
     except Exception as exc:  # noqa: BLE001 - any failure of the learner is the cell's result
-        return {'status': 'failed', 'error': f'{type(exc).__name__}: {exc}',
-                'traceback': traceback.format_exc(), 'wall_s': time.perf_counter() - t0,
-                **where}
+        return failed(f'{type(exc).__name__}: {exc}', traceback=traceback.format_exc(),
+                      **where, wall_s=time.perf_counter() - t0)
     return {'status': 'ok', 'summary': summary, 'digest': digest,
             'wall_s': time.perf_counter() - t0, **where}
 
 
 def _run(cell: Cell) -> tuple[dict, str]:
     gmap = parse_map(cell.map.text, name=cell.map.name)
-    method = get_method(cell.method)
-    extra = {'curriculum': _curriculum(cell.map, gmap)} if method.curriculum else {}
+    extra = {'curriculum': _curriculum(cell.map, gmap)} if cell.follows_curriculum else {}
     exp = Experiment(method=cell.method, gmap=gmap, cfg=cell.cfg, trials=1,
                      episodes=cell.episodes, seed=cell.seed, map_path=cell.map.source,
                      extra=extra)
     t0 = time.perf_counter()
-    trial = method.run_trial(cell.method, gmap, cell.cfg, cell.seed, cell.trial, cell.episodes,
-                             **extra)
+    trial = run_one_trial(exp, cell.trial)
     result = ExperimentResult(exp, [trial], time.perf_counter() - t0)
-    summary = summarize(result)
+    summary = summarize(result)  # its 'trial_0' entries are this cell's trial
     summary.pop('config')  # the sweep's record holds it once
     return summary, trial_digest(trial)
 
@@ -362,38 +402,3 @@ def _node_id() -> str | None:
     except Exception:  # noqa: BLE001 - outside Ray there is no node
         pass
     return None
-
-
-# --- the table row --------------------------------------------------------------------------
-
-ROW_COLUMNS = ('map', 'method', 'trial', 'seed', 'doors', 'depth', 'episodes', 'status',
-               'converged', 'episodes_to_convergence', 'agent_steps_to_convergence',
-               'agent_steps', 'greedy_success_rate', 'greedy_steps_over_optimum',
-               'epsilon_success_rate', 'final_mean_reward', 'curriculum_finished',
-               'contingencies', 'error', 'digest', 'cell', 'wall_s')
-
-
-def row(cell: Cell, doc: dict) -> dict:
-    """The tidy row of a finished (or failed) cell: the same for the same inputs, wall_s aside."""
-    out = dict.fromkeys(ROW_COLUMNS)
-    out.update(map=cell.map.name, method=cell.method, trial=cell.trial, seed=cell.seed,
-               doors=cell.map.doors, depth=cell.map.depth, episodes=cell.episodes,
-               status=doc['status'], cell=cell.fingerprint, wall_s=float(doc['wall_s']))
-    if doc['status'] != 'ok':
-        out['error'] = doc['error']
-        return out
-    s = doc['summary']
-    cv = s['convergence']
-    ev = s['final_evaluation']
-    out.update(converged=cv['converged_trials'] == 1,
-               episodes_to_convergence=cv['episodes_per_trial'][0],
-               agent_steps_to_convergence=cv['agent_steps_per_trial'][0],
-               agent_steps=s['agent_steps'],
-               greedy_success_rate=ev['greedy']['success_rate'],
-               greedy_steps_over_optimum=ev['greedy']['mean_steps_over_optimum'],
-               epsilon_success_rate=ev['epsilon']['success_rate'],
-               final_mean_reward=s['final_mean_reward'], digest=doc['digest'])
-    if 'trials_finishing_curriculum' in s:
-        out['curriculum_finished'] = s['trials_finishing_curriculum'] == 1
-        out['contingencies'] = s['contingencies_per_trial'][0]
-    return out

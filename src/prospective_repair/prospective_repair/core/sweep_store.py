@@ -23,9 +23,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .results import atomic_write, write_json
-from .sweep import Cell, ROW_COLUMNS, row, Sweep
+from .sweep import Cell, failed, Sweep
 
 TABLE = 'results.parquet'
+# The table's columns, one row per cell (README, "Sweeps and the scaling study").
 SCHEMA = pa.schema([
     ('map', pa.string()), ('method', pa.string()), ('trial', pa.int32()), ('seed', pa.int64()),
     ('doors', pa.int16()), ('depth', pa.int16()), ('episodes', pa.int64()),
@@ -37,7 +38,38 @@ SCHEMA = pa.schema([
     ('contingencies', pa.int32()), ('error', pa.string()), ('digest', pa.string()),
     ('cell', pa.string()), ('wall_s', pa.float64()),
 ])
-assert tuple(SCHEMA.names) == ROW_COLUMNS
+ROW_COLUMNS = tuple(SCHEMA.names)
+
+
+def row(cell: Cell, doc: dict) -> dict:
+    """The tidy row of a finished (or failed) cell from its document (``sweep.run_cell``): the
+    same for the same inputs, wall_s aside. ``episodes_to_convergence`` and
+    ``agent_steps_to_convergence`` are the common per-trial measure (the summary's
+    ``convergence``), not the summary's first reading of the same name."""
+    out = dict.fromkeys(ROW_COLUMNS)
+    out.update(map=cell.map.name, method=cell.method, trial=cell.trial, seed=cell.seed,
+               doors=cell.map.doors, depth=cell.map.depth, episodes=cell.episodes,
+               status=doc['status'], cell=cell.fingerprint, wall_s=float(doc['wall_s']))
+    if doc['status'] != 'ok':
+        out['error'] = doc['error']
+        return out
+    s = doc['summary']
+    cv = s['convergence']
+    ev = s['final_evaluation']
+    out.update(converged=cv['converged_trials'] == 1,
+               episodes_to_convergence=cv['episodes_per_trial'][0],
+               agent_steps_to_convergence=cv['agent_steps_per_trial'][0],
+               agent_steps=s['agent_steps'],
+               greedy_success_rate=ev['greedy']['success_rate'],
+               greedy_steps_over_optimum=ev['greedy']['mean_steps_over_optimum'],
+               epsilon_success_rate=ev['epsilon']['success_rate'],
+               final_mean_reward=s['final_mean_reward'], digest=doc['digest'])
+    if 'trials_finishing_curriculum' in s:
+        out['curriculum_finished'] = s['trials_finishing_curriculum'] == 1
+        out['contingencies'] = s['contingencies_per_trial'][0]
+    return out
+
+
 
 
 class SweepStore:
@@ -50,9 +82,6 @@ class SweepStore:
         self.rows: dict[tuple, dict] = {}  # key -> row, for the cells of this sweep
         if self.out.exists() and not self.out.is_dir():
             raise ValueError(f'--out {self.out} exists and is not a folder')
-
-    def path(self, cell: Cell) -> Path:
-        return self.out / 'cells' / cell.map.name / cell.method / f'trial_{cell.trial:04d}.json'
 
     def open(self) -> list[Cell]:
         """Write the sweep's record, load every earlier result of its cells, and return the
@@ -77,12 +106,27 @@ class SweepStore:
             return None
         if not isinstance(doc, dict) or doc.get('cell') != cell.fingerprint:
             return None
+        if (doc.get('map'), doc.get('method'), doc.get('trial')) != cell.key:
+            return None  # another cell's file (names that differ only in case, say)
         if not isinstance(doc.get('row'), dict) or set(doc['row']) != set(ROW_COLUMNS):
             return None
         return doc
 
+    def path(self, cell: Cell) -> Path:
+        """The cell's file."""
+        return self.out / 'cells' / cell.map.name / cell.method / f'trial_{cell.trial:04d}.json'
+
     def record(self, cell: Cell, doc: dict) -> dict:
-        """Keep a finished cell's result: its file first, then its row. Returns the row."""
+        """Keep a finished cell's result: its file first, then its row. Returns the row. A
+        document that cannot be made a row or written (a summary that is not JSON) is
+        recorded as a failed cell instead, naming why."""
+        try:
+            return self._record(cell, doc)
+        except (KeyError, TypeError, ValueError) as exc:
+            return self._record(cell, failed(f'the result could not be recorded: '
+                                             f'{type(exc).__name__}: {exc}'))
+
+    def _record(self, cell: Cell, doc: dict) -> dict:
         r = row(cell, doc)
         path = self.path(cell)
         path.parent.mkdir(parents=True, exist_ok=True)
