@@ -173,18 +173,21 @@ def markdown(rows: Sequence[dict], title: str = 'Scaling study') -> str:
     groups = by_doors(rows)
     lines = [f'# {title}', '', f'{len(rows)} cells, {len(_ok(rows))} finished, '
              f'{len(rows) - len(_ok(rows))} failed.', '',
-             '## Growth of the median agent steps to convergence with the doors', '']
+             '## Growth with the doors', '',
+             'Fitted over the door counts whose median trial converged (see '
+             '`core/scaling.py`).', '']
     flat = [r for r in rows if r['depth'] in (0, None)]
     subsets = [('every map', groups)]
     if flat and len(flat) < len(rows):
         subsets.append(('maps of nesting depth 0', by_doors(flat)))
-    for label, subset in subsets:
-        lines.append(f'On {label}:')
-        lines.append('')
-        for m, doors in subset.items():
-            g = growth(doors)
-            lines.append(f'- {m}: {g["reading"]}{_never_note(g["never"])}')
-        lines.append('')
+    for key, what in (('agent_steps', 'agent steps'), ('episodes', 'episodes')):
+        for label, subset in subsets:
+            lines.append(f'Median {what} to convergence, on {label}:')
+            lines.append('')
+            for m, doors in subset.items():
+                g = growth(doors, key)
+                lines.append(f'- {m}: {g["reading"]}{_never_note(g["never"])}')
+            lines.append('')
     lines += ['## Per number of doors', '', doors_table(groups), '',
               '## Per map', '', maps_table(by_map(rows), list(groups)), '']
     return '\n'.join(lines)
