@@ -248,6 +248,30 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, name):
         np.testing.assert_array_equal(qf, qr)
 
 
+@pytest.mark.parametrize('short_run', [0, 10 ** 9])
+def test_the_executors_back_off_changes_nothing(cfg, monkeypatch, short_run):
+    """Whether a plain step is the executor's or the Python step's does not change it: a trial
+    with the executor never backing off (0), or backing off after every hand-over (10**9:
+    most plain steps are the Python step's), equals the trial with the usual back-off."""
+    from prospective_repair.core import paths
+    from prospective_repair.core.curriculum import load_curriculum
+    from prospective_repair.core.gridmap import load_map
+    gmap = load_map(paths.config_dir() / 'maps' / 'suite' / 'd2_nested.txt')
+    cur = load_curriculum(paths.default_curriculum(), gmap)
+
+    def run() -> dict:
+        return prospective.run_prospective_trial('prospective', gmap, cfg, 0, 1, 800,
+                                                 curriculum=cur)
+    usual = run()
+    monkeypatch.setattr(prospective, 'SHORT_RUN', short_run)
+    other = run()
+    for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
+                'epsilon_steps', 'epsilon_success'):
+        np.testing.assert_array_equal(other[key], usual[key], err_msg=key)
+    assert other['details']['events'] == usual['details']['events']
+    assert usual['details']['learner']['contingencies'], 'no contingency: the test shows little'
+
+
 # --- the learner on generated worlds, no curriculum given ----------------------------------------
 
 @pytest.mark.parametrize('name', ['d1_side_room', 'd2_series', 'd2_nested', 'd3_nested_near',

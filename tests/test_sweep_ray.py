@@ -35,10 +35,17 @@ def sweep_env() -> dict:
     return env
 
 
+def _default_sigint() -> None:
+    # A test suite started in the background (nohup, a CI runner) ignores SIGINT, and a child
+    # inherits that; the sweep must see Ctrl-C as a terminal would send it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(args: list[str], log_path) -> subprocess.Popen:
     with open(log_path, 'w', encoding='utf-8') as log:
         return subprocess.Popen([sys.executable, '-m', 'prospective_repair.cli.sweep', *args],
-                                stdout=log, stderr=subprocess.STDOUT, env=sweep_env())
+                                stdout=log, stderr=subprocess.STDOUT, env=sweep_env(),
+                                preexec_fn=_default_sigint)
 
 
 def wait_and_watch(p: subprocess.Popen, seen: set[int], timeout: float) -> int:

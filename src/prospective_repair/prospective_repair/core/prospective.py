@@ -20,7 +20,7 @@ from .curriculum import Curriculum, Teacher
 from .executor import DECLINED, plain_step
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
-from .repair import ACQUIRE, Decision, EpisodeTrace, I_A, ProspectiveLearner
+from .repair import ACQUIRE, Decision, EpisodeTrace, I_A, I_N, ProspectiveLearner
 from .rules import indicator_bits, world_move
 from .results import write_json, write_npz
 from .seeding import TrialStreams
@@ -61,10 +61,21 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
     return ret
 
 
+# A hand-over to the executor that makes fewer plain steps than this is short: its cost
+# (the learner's state as arrays, and back) outweighs what it saves. After a short one the next
+# steps are the Python step's, 1, 2, 4 and at most BACKOFF_MAX of them, before the executor is
+# tried again; a long one ends the back-off. Which of the two makes a plain step does not
+# change it (the executor declines whatever is not plain), so the results are the same.
+SHORT_RUN = 2
+BACKOFF_MAX = 8
+
+
 class Executor:
     """Runs a learner's plain steps compiled in one world (batch runs): ``run`` makes as many
     as it can, from the decision the learner last returned, and returns the decision to act on
-    next and the rewards' sum; the step after that is the learner's Python step."""
+    next and the rewards' sum; the step after that is the learner's Python step. Where the
+    plain runs are short (contingencies firing and restoring at almost every step) it backs
+    off (``SHORT_RUN``)."""
 
     def __init__(self, world: GridWorld) -> None:
         gmap = world.map
@@ -77,9 +88,13 @@ class Executor:
         self.step_reward = float(world.cfg.step_reward)
         self.wst = np.zeros(4, dtype=np.int64)
         self.width = gmap.width
+        self.skip = self.backoff = 0
 
     def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
             ) -> tuple[Decision, float]:
+        if self.skip:
+            self.skip -= 1
+            return decision, ret
         run = learner.plain_run()
         if run is None:
             return decision, ret
@@ -102,6 +117,11 @@ class Executor:
                 break  # declined (not the random block running low)
         h.cell, h.closed_mask, h.step = int(wst[W_CELL]), int(wst[W_MASK]), int(wst[W_STEP])
         learner.plain_run_done(run)
+        if run.ist[I_N] < SHORT_RUN:
+            self.backoff = min(2 * self.backoff or 1, BACKOFF_MAX)
+            self.skip = self.backoff
+        else:
+            self.backoff = 0
         return Decision(int(run.ist[I_A]), w), ret
 
 
