@@ -95,3 +95,17 @@ def test_the_walk_through_map_and_curriculum_load():
                                             'close_door_3', 'random']
     from prospective_repair.core.oracle import optimal_steps
     assert list(optimal_steps(gmap)[:4]) == [17, 19, 23, 25]  # the numbers the page gives
+
+
+def test_the_walk_through_sweep_loads(tmp_path):
+    """The sweep of the walk-through, beside its map, loads: its cells are what it says."""
+    from prospective_repair.core.sweep import load_sweep
+    text = (REPO_ROOT / 'docs' / 'bring_your_own_map.md').read_text(encoding='utf-8')
+    map_text = re.search(r'<!-- byom-map -->\s*```text\n(.*?)```', text, re.S).group(1)
+    sweep_text = re.search(r'<!-- byom-sweep -->\s*```yaml\n(.*?)```', text, re.S).group(1)
+    (tmp_path / 'my_world.txt').write_text(map_text, encoding='utf-8')
+    (tmp_path / 'my_sweep.yaml').write_text(sweep_text, encoding='utf-8')
+    sweep = load_sweep(tmp_path / 'my_sweep.yaml')
+    assert [m.name for m in sweep.maps] == ['my_world', 'like_it_s1', 'like_it_s2']
+    assert [m.doors for m in sweep.maps] == [3, 3, 3]
+    assert len(sweep.cells()) == 3 * 2 * 20

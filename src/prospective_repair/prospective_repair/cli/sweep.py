@@ -123,6 +123,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     bar = tqdm(total=len(store.cells), initial=report.skipped, unit='cell', desc='cells',
                disable=not show_progress, dynamic_ncols=True, mininterval=0.5 if tty else 30.0)
     inflight: dict = {}
+    sigint = signal.getsignal(signal.SIGINT)
     try:
         if started_here:
             _start_ray(ray, address, workers)
@@ -164,6 +165,8 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
         bar.close()
         if started_here:
             ray.shutdown()
+        if report.interrupted:
+            signal.signal(signal.SIGINT, sigint)
     report.wall_s = time.perf_counter() - t0
     return report
 
