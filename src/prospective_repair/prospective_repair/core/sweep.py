@@ -364,7 +364,8 @@ def failed(error: str, **more: object) -> dict:
 
 
 def run_cell(cell: Cell) -> dict:
-    """Run one cell; return its document: the table row and the summary, or the error.
+    """Run one cell; return its document: the summary and the digest of its trial and where it
+    ran, or the error (``sweep_store.row`` makes the table's row from it).
 
     An exception of the learner is returned as a failed cell (it would fail again: Ray is not
     asked to retry it); a killed worker is Ray's to retry.
