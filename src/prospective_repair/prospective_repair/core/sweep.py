@@ -124,13 +124,11 @@ class Sweep:
     episodes: dict[str, int]  # as given; the others take the method's default
     cfg: LearningConfig
     maps: tuple[SweepMap, ...]
+    budgets: dict[tuple[str, str], int]  # (map, method) -> episodes per trial (``_budgets``)
 
     def budget(self, m: SweepMap, method: str) -> int:
-        """Episodes per trial of ``method`` on ``m``: as given, else as prospective-experiment's
-        default (the curriculum's budget for prospective)."""
-        curriculum = (_curriculum(m, parse_map(m.text, name=m.name))
-                      if get_method(method).curriculum else None)
-        return episode_budget(method, self.episodes.get(method), curriculum)
+        """Episodes per trial of ``method`` on ``m``."""
+        return self.budgets[m.name, method]
 
     def cells(self) -> list[Cell]:
         """Every cell, in the table's order: map, method, trial."""
@@ -199,7 +197,23 @@ def load_sweep(path: str | Path) -> Sweep:
                           else paths.default_curriculum())
     maps = _maps(data['maps'], base, where, default_curriculum)
     return Sweep(where, str(data.get('name') or path.stem), seed, trials, tuple(methods),
-                 dict(episodes), cfg, tuple(maps))
+                 dict(episodes), cfg, tuple(maps), _budgets(maps, methods, episodes))
+
+
+def _budgets(maps: list[SweepMap], methods: list[str], episodes: dict[str, int]
+             ) -> dict[tuple[str, str], int]:
+    """Episodes per trial of each method on each map, worked out once: as given, else as
+    prospective-experiment's default (the curriculum's budget for prospective)."""
+    out = {}
+    for m in maps:
+        curriculum = None
+        for method in methods:
+            if get_method(method).curriculum and curriculum is None:
+                curriculum = _curriculum(m, parse_map(m.text, name=m.name))
+            out[m.name, method] = episode_budget(
+                method, episodes.get(method),
+                curriculum if get_method(method).curriculum else None)
+    return out
 
 
 def _learning(data: dict, base: Path, where: str) -> LearningConfig:
