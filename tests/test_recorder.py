@@ -182,11 +182,14 @@ def test_recorder_with_the_real_nodes_drops_nothing(small_inputs, procs, tmp_pat
                  'the simulator, the learner and the recorder')
         # The run starts with the teacher's first command: by then the recorder has matched
         # the simulator's and the learner's publishers (a volatile message sent before that
-        # would not reach it; see the issue notes).
+        # would not reach it; see the issue notes). The teacher waits until the recorder
+        # subscribes to its topics (as run_stack.sh has it do): a teacher that once finished
+        # its 120 episodes before the recorder had seen it left no command in the bag.
         time.sleep(2.0)
         teacher = procs.start([str(SCRIPTS / 'run_teacher.sh'), '--map', str(inp['map']),
                                '--curriculum', str(inp['curriculum']), '--episodes', '120',
-                               *common_args], tmp_path / 'teacher.log', env)
+                               *common_args, '--', '-p', 'wait_for_subscriber:=recorder'],
+                              tmp_path / 'teacher.log', env)
         assert teacher.wait(90) == 0, (tmp_path / 'teacher.log').read_text()[-2000:]
         assert procs.stop(sim, signal.SIGINT) == 0
         assert procs.stop(learner, signal.SIGINT) == 0
@@ -201,11 +204,9 @@ def test_recorder_with_the_real_nodes_drops_nothing(small_inputs, procs, tmp_pat
     assert counts['/action'] == sim_j['actions'] >= lr_j['actions']
     assert counts['/episode_stats'] == sim_j['episodes'] + sim_j['resent_stats']
     assert counts['/learner_events'] == lr_j['episodes'] == 120
-    # The teacher's command topic keeps its last message only (LATCHED_QOS, depth 1): when
-    # the recorder matches the new teacher after command 1 was sent, command 0 is gone for it.
     commands = {int(o.data[0]) for _, o in open_bag(bag_path).decoded(['command'])}
-    assert commands in (set(range(120)), set(range(1, 120)))
-    assert counts['/command'] == sim_j['commands'] - (0 not in commands)
+    assert commands == set(range(120))
+    assert counts['/command'] == sim_j['commands']
     assert counts['/curriculum_status'] == len(t_j['stage_starts']) + 1
     assert counts['/map'] == 1 and counts['/world_markers'] > 0 and counts['/policy_markers'] > 0
     bag = open_bag(bag_path)

@@ -165,11 +165,12 @@ def test_ctrl_c_keeps_every_finished_cell_and_ends_ray(tmp_path, reference):
         ray_pids = set(seen)
         p.send_signal(signal.SIGINT)
         rc = p.wait(60)
-        wait_for(lambda: not any(alive(q) for q in ray_pids), 30, "Ray's processes to end")
+        left = [q for q in ray_pids if alive(q)]  # the sweep waits for them before it ends
     finally:
         stop(p, seen)
     text = (tmp_path / 'log').read_text()
     assert rc == 130, text
+    assert not left, [cmdline(q) for q in left]
     assert 'interrupted' in text
     rows = read_table(out)
     assert 1 <= len(rows) < len(expected)

@@ -27,6 +27,7 @@ import sys
 import time
 from types import ModuleType
 
+import psutil
 from tqdm import tqdm
 
 from . import quiet_on_closed_stdout
@@ -39,6 +40,9 @@ RETRIES = 3
 # Ray's shared object store: the cells' results are small documents, so keep it small on a
 # machine shared with other work (Ray's default is 30% of the memory).
 OBJECT_STORE_BYTES = 256 * 1024 * 1024
+# After ray.shutdown(): how long the processes Ray started here may take to end (its workers end
+# on their own once they notice the raylet is gone) before the sweep kills them.
+STOP_WAIT_S = 10.0
 
 
 @dataclass
@@ -124,6 +128,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
                disable=not show_progress, dynamic_ncols=True, mininterval=0.5 if tty else 30.0)
     inflight: dict = {}
     sigint = signal.getsignal(signal.SIGINT)
+    before = _children()
     try:
         if started_here:
             _start_ray(ray, address, workers)
@@ -158,13 +163,14 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the rest
         for ref in inflight:
             ray.cancel(ref, force=True)
+        ray.wait(list(inflight), num_returns=len(inflight), timeout=STOP_WAIT_S)
         bar.write(f'prospective-sweep: interrupted; {len(inflight)} running cells cancelled, '
                   'every finished cell kept', file=sys.stderr)
     finally:
         store.write_table()
         bar.close()
         if started_here:
-            ray.shutdown()
+            _stop_ray(ray, before)
         if report.interrupted:
             signal.signal(signal.SIGINT, sigint)
     report.wall_s = time.perf_counter() - t0
@@ -179,6 +185,30 @@ def _start_ray(ray: ModuleType, address: str | None, workers: int | None) -> Non
     else:
         ray.init(address='local', num_cpus=workers or os.cpu_count() or 1,
                  include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **quiet)
+
+
+def _children() -> dict[int, psutil.Process]:
+    return {p.pid: p for p in psutil.Process().children(recursive=True)}
+
+
+def _stop_ray(ray: ModuleType, before: dict[int, psutil.Process]) -> None:
+    """``ray.shutdown()``, then wait until every process that Ray started below this one (those
+    not there ``before`` it started) has ended: its workers end on their own once the raylet is
+    gone, which on a loaded machine once took more than 30 s. Any still there after
+    ``STOP_WAIT_S`` are killed (by pid) and named."""
+    started = [p for pid, p in _children().items()
+               if pid not in before or before[pid].create_time() != p.create_time()]
+    ray.shutdown(wait_for_processes=True)
+    _, left = psutil.wait_procs(started, timeout=STOP_WAIT_S)
+    for p in left:
+        try:
+            name = ' '.join(p.cmdline())[:80]
+            p.kill()
+        except psutil.Error:
+            continue
+        print(f'prospective-sweep: killed {p.pid} ({name}): still running '
+              f'{STOP_WAIT_S:.0f} s after Ray was stopped', file=sys.stderr)
+    psutil.wait_procs(left, timeout=5)
 
 
 def _check_reachable(address: str) -> None:
