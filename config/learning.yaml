@@ -20,6 +20,8 @@ repair:                   # prospective repair (Algorithm 1); see RepairConfig f
   check_failures: 2       #   2 failed checks of a policy in a row start its repair
   ablation_tests: 2       # a new contingency held back in 2 checks without harm is removed
   feature_strikes: 2      # a percept that armed 2 failed activations and no restore is dropped
+  undo_handoffs: 2        # two contingencies that each took over 2 times right after the
+                          #   other's restore in one activation undo each other: the newer goes
   failure_factor: 3.0     # an activation fails after 3x its policy's mean own steps (SPEC P8)
   failure_margin: 10.0    #   plus 10 steps (a few random moves cost as much on a short path)
   repeated_failures: 3    # a policy's repair starts (step 3) after 3 failures

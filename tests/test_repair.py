@@ -327,6 +327,38 @@ def test_contingency_arms_on_a_rejecting_reading_and_fires_in_its_zone(cfg):
     assert c.activations == 2
 
 
+@pytest.mark.parametrize('restore_at', [(3, 3), (4, 2)])
+def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cfg, restore_at):
+    """A merged contingency knows its button's cell (where its repair saw the percept come
+    back). Its percept restored at that cell pays R' and is replayed; restored anywhere else,
+    the feature that armed it showed another door: no R', no replay, and that feature no
+    longer arms it (the trigger's stays)."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.pi[:] = 0.0
+    learner.pi[:, R] = 1.0
+    learner.epsilon = 0.0
+    q = np.zeros((40, 4))
+    q[:, D] = 0.5
+    c = Contingency(index=0, parent=PI, reject_value=1,
+                    features={cell8(2, 1): 0, cell8(2, 2): 0}, zone=frozenset([cell8(3, 1)]),
+                    trigger=(2, 2, 0), restore_cell=(3, 3), policy=Policy(q, cfg.repair))
+    learner.contingencies.append(c)
+    learner.mode = EXECUTE
+    learner.start_episode(percept(1, 1, [0], 0))
+    learner.step(percept(2, 1, [1], 1))  # armed by (2, 1)
+    assert learner.step(percept(3, 1, [0], 2)) == Decision(D, Watch(2, 1, 0))
+    learner.step(percept(3, 2, [0], 3, watched=1))
+    before = q[cell8(3, 2)].copy()
+    learner.step(percept(*restore_at, [0], 4, watched=0))  # restored
+    raised = q[cell8(3, 2), D] - before[D]
+    dropped = [e for e in learner.events if e['event'] == 'feature_dropped']
+    if restore_at == (3, 3):
+        assert raised > 0.04 and cell8(2, 1) in c.features and not dropped
+    else:
+        assert raised < 0 and cell8(2, 1) not in c.features and cell8(2, 2) in c.features
+        assert [(e['x'], e['y'], e['restored_at']) for e in dropped] == [(2, 1, [4, 2])]
+
+
 def test_contingency_does_not_fire_when_its_percept_accepts(cfg):
     policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(2, 1), cell8(3, 1)],
                                'action': D}])
@@ -503,6 +535,128 @@ def test_a_percept_that_arms_only_failures_is_dropped(cfg):
     assert [(e['x'], e['y']) for e in dropped] == [(2, 1)]
 
 
+def contingency8(cfg, index: int, parent: int = PI, reject_value: int = 1,
+                 features: dict | None = None) -> Contingency:
+    return Contingency(index=index, parent=parent, reject_value=reject_value,
+                       features=features or {cell8(1 + index, 1): 0}, zone=frozenset(),
+                       trigger=(1 + index, 1, 0), restore_cell=(6, 3),
+                       policy=Policy(np.zeros((40, 4)), cfg.repair))
+
+
+def test_two_contingencies_that_undo_each_other_lose_the_newer(cfg):
+    """Each of two contingencies of pi takes over right after the other's restore (a button
+    that opens one's door closes the other's, or both readings of one door became percepts):
+    after ``undo_handoffs`` such hand-overs each in one activation, the newer is removed and
+    its percepts are left out of pi's later trees; the older keeps firing."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    old, new = contingency8(cfg, 0), contingency8(cfg, 1, reject_value=0)
+    learner.contingencies = [old, new]
+    frame = repair._Frame(None, None, 0)
+    removed = []
+    for _ in range(cfg.repair.undo_handoffs):
+        for fires, after in ((new, old), (old, new)):
+            frame.after = after
+            removed.append(learner._undoes(frame, fires))
+    assert removed[:-1] == [None] * (2 * cfg.repair.undo_handoffs - 1)
+    assert removed[-1] is new and new.retired and not old.retired
+    assert learner.root.futile == set(new.features.items())
+    [event] = [e for e in learner.events if e['event'] == 'contingency_removed']
+    assert event['contingency'] == 1 and event['undoes'] == 0
+    # the one about to fire is the older: the newer, which just handed back, is removed
+    frame = repair._Frame(None, None, 0)
+    a, b = contingency8(cfg, 2), contingency8(cfg, 3)
+    learner.contingencies += [a, b]
+    for _ in range(cfg.repair.undo_handoffs - 1):
+        for fires, after in ((b, a), (a, b)):
+            frame.after = after
+            assert learner._undoes(frame, fires) is None
+    frame.after = a
+    assert learner._undoes(frame, b) is None
+    frame.after = b
+    assert learner._undoes(frame, a) is b  # a, the older, fires; b is removed
+    assert b.retired and not a.retired
+
+
+def test_hand_overs_one_way_at_other_buttons_or_without_learning_remove_nothing(cfg):
+    """One contingency that follows another's restore again and again (a nested door on the
+    way) undoes nothing; nor do two that take turns but restore at different buttons (each
+    one's path crosses the other's button); nor does a frozen learner (the evaluation)."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    first, second = contingency8(cfg, 0), contingency8(cfg, 1)
+    learner.contingencies = [first, second]
+    frame = repair._Frame(None, None, 0)
+    for _ in range(10):
+        frame.after = first
+        assert learner._undoes(frame, second) is None
+    second.restore_cell = (1, 3)
+    frame = repair._Frame(None, None, 0)
+    for _ in range(10):
+        for fires, after in ((second, first), (first, second)):
+            frame.after = after
+            assert learner._undoes(frame, fires) is None
+    second.restore_cell = first.restore_cell
+    learner.learning = False
+    frame = repair._Frame(None, None, 0)
+    for _ in range(10):
+        for fires, after in ((second, first), (first, second)):
+            frame.after = after
+            assert learner._undoes(frame, fires) is None
+    assert not first.retired and not second.retired
+
+
+@pytest.mark.parametrize('restore_cell', [(6, 3), (2, 2)])
+def test_a_repair_of_a_pi_g_that_restores_at_its_own_button_is_given_up(cfg, restore_cell):
+    """A compensatory policy's repair whose percept came back at that policy's own button (or
+    the button of one it serves) would toggle the very door it opens: it is given up, and its
+    percepts are left out of that policy's later trees. At another button it is merged."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    parent = contingency8(cfg, 0)  # its button: (6, 3)
+    learner.contingencies = [parent]
+    cands = [repair.Candidate(3, 1, 0, 1.0)]
+    record = repair.RepairRecord(index=0, policy=0, failure_episodes=[], tree_episode=0,
+                                 candidates=cands)
+    child = contingency8(cfg, 1, parent=0, features={cell8(3, 1): 0})
+    child.restore_cell = None
+    learner._repair = repair._RepairState(record, child, {cell8(3, 1): 1.0}, 8, cfg.repair,
+                                          parent=0)
+    record.schedule = learner._repair.schedule  # as _start_repair has it
+    learner._repair.next_designated()
+    cands[0].restore_steps, cands[0].fire_steps, cands[0].lengths = [5, 5], [1, 1], [4, 4]
+    record.restore_cell = restore_cell
+    learner._merge()
+    if restore_cell == (6, 3):
+        assert record.abandoned and learner.contingencies == [parent]
+        assert parent.policy.futile == {(cell8(3, 1), 0)}
+        [event] = [e for e in learner.events if e['event'] == 'repair_abandoned']
+        assert event['restored_at_served_button'] == [6, 3]
+    else:
+        assert not record.abandoned and learner.contingencies == [parent, child]
+
+
+def test_a_merged_contingency_is_armed_by_its_trigger_bit(cfg):
+    """Two candidates in one cell (doors a stage closes together read alike): the merged
+    contingency arms on the chosen trigger's bit there, not on whichever candidate came first,
+    in the Python step and in the arrays the compiled executor is handed."""
+    learner = ProspectiveLearner(8, 5, 3, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    cands = [repair.Candidate(3, 1, 0, 1.0), repair.Candidate(3, 1, 2, 1.0)]
+    record = repair.RepairRecord(index=0, policy=PI, failure_episodes=[], tree_episode=0,
+                                 candidates=cands)
+    c = contingency8(cfg, 0, features={cell8(3, 1): 0})
+    learner._repair = repair._RepairState(record, c, {cell8(3, 1): 1.0}, 8, cfg.repair)
+    cands[1].restore_steps, cands[1].fire_steps, cands[1].lengths = [5, 5], [1, 1], [4, 4]
+    record.restore_cell = (5, 2)
+    assert learner._plain.features(learner._all_contingencies())[0, cell8(3, 1)] == 0
+    learner._merge()
+    assert learner.contingencies == [c]
+    assert c.trigger == (3, 1, 2) and c.features == {cell8(3, 1): 2}
+    assert c.restore_cell == (5, 2)
+    assert learner._plain.features(learner._all_contingencies())[0, cell8(3, 1)] == 2
+
+
 def repair_state(cfg, orders: list[float], **kw) -> repair._RepairState:
     cands = [repair.Candidate(x, 1, 0, o) for x, o in enumerate(orders)]
     record = repair.RepairRecord(index=0, policy=PI, failure_episodes=[], tree_episode=0,
@@ -550,16 +704,18 @@ def test_the_search_widens_backwards_then_stops_when_no_candidate_can_be_cheaper
 
 def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):
     """A repair in which no candidate ever restored its percept is abandoned; the failing
-    policy's later trees leave that percept out, so the same futile repair does not come back
-    every few hundred episodes."""
+    policy's later trees leave out the percepts pi_g was learned from, so the same futile
+    repair does not come back every few hundred episodes. A candidate never tried stays (g
+    may have shown another door, read alike in D)."""
     learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
     learner.mode = EXECUTE
-    sig = cell8(2, 1)
+    sig, other = cell8(2, 1), cell8(4, 1)
 
-    def trace(success):  # the indicator at (2, 1) reads 1 in every failure, 0 in every success
+    def trace(success):  # (2, 1) and (4, 1) read 1 in every failure, 0 in every success
+        bit = 0 if success else 1
         return EpisodeTrace(steps=5 if success else 50, success=success, failed=not success,
-                            first_step={cell8(1, 1): 0, sig: 1},
-                            first_bits={cell8(1, 1): 0, sig: 0 if success else 1})
+                            first_step={cell8(1, 1): 0, sig: 1, other: 3},
+                            first_bits={cell8(1, 1): 0, sig: bit, other: bit})
 
     def fail_repeatedly():
         learner.root.snapshot.extend(trace(True) for _ in range(20))
@@ -567,10 +723,14 @@ def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):
         learner._start_repair(learner.root, PI)
 
     fail_repeatedly()
-    tree = learner.repairs[0].tree
-    assert learner._repair is not None and (tree.x, tree.y) == (2, 1)
+    record = learner.repairs[0]
+    tried = record.candidates[learner._repair.next_designated()]  # g's own first
+    [untried] = [c for c in record.candidates if c is not tried]
+    assert tried.is_g
     learner._merge()  # no candidate was measured: given up
-    assert learner.repairs[0].abandoned and (sig, 0) in learner.root.futile
+    assert record.abandoned
+    assert learner.root.futile == {(tried.y * 8 + tried.x, tried.bit)}
+    learner.root.futile.add((untried.y * 8 + untried.x, untried.bit))
     fail_repeatedly()
     assert learner._repair is None and len(learner.repairs) == 1
     assert event_kinds(learner.events)[-1] == 'no_percept_found'

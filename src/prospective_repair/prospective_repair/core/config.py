@@ -110,6 +110,11 @@ class RepairConfig:
     feature_strikes: int = _spec(
         2, 1, None, "failed activations armed by one of a contingency's percepts, none of them "
         'restored, after which that percept no longer arms it (it shows another door)')
+    undo_handoffs: int = _spec(
+        2, 1, None, 'two contingencies serving one policy undo each other when, in one '
+        "activation of it, each took over this many times right after the other's restore "
+        '(a button that closes the door the other opened): the newer one is removed, and its '
+        "percepts are left out of that policy's later trees")
     max_repair_episodes: int = _spec(
         120, 1, None, 'most episodes one repair may take with pi_g running (and as many more '
         'in which the failing context did not occur)')

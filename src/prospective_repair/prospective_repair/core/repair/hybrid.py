@@ -54,6 +54,8 @@ class _Frame:
     phase: int = 0  # pi_g: 0 on its way to restore its percept, 1 on its way back
     route: list[int] = field(default_factory=list)  # phase 1: the cells still to retrace
     monitor: tuple[Contingency, Watch] | None = None  # pi: the last restored child, kept in view
+    # (child, the child whose restore it followed) -> how often it took over so (``_undoes``)
+    handoffs: dict[tuple[int, int], int] = field(default_factory=dict)
     path: list[tuple[int, int]] = field(default_factory=list)
     cells: list[int] = field(default_factory=list)  # pi_g: the cells of its way there
     transitions: list[tuple[int, int, float, int]] = field(default_factory=list)
@@ -198,7 +200,45 @@ class HybridPolicy:
                     break
             if fire is None:
                 return
+            if self._undoes(top, fire) is fire:
+                continue  # removed: it no longer fires
             self._push(fire, ep.armed[fire.index], p, cell)
+
+    def _undoes(self, top: _Frame, c: Contingency) -> Contingency | None:
+        """``c`` is about to take over from ``top`` right after another contingency's restore.
+        If both restore their percepts at the same cell (one button) and, in this activation
+        of ``top``, each has taken over ``undo_handoffs`` times right after the other's
+        restore, they undo each other: the button that restores one's percept spoils the
+        other's, so the two percepts are the two readings of one door and one of them was
+        learned from failures that had another cause. The newer one is removed (the older was
+        learned first and worked until then) and its percepts are left out of its parent's
+        later trees, so the same repair does not come back. Returns the one removed.
+
+        (Two contingencies whose paths cross each other's buttons also take turns, but they
+        restore at different cells, and each is needed.)"""
+        other = top.after
+        if (other is None or other is c or not self.learning or c.restore_cell is None
+                or c.restore_cell != other.restore_cell):
+            return None
+        pair = (c.index, other.index)
+        n = top.handoffs[pair] = top.handoffs.get(pair, 0) + 1
+        need = self.rc.undo_handoffs
+        if n < need or top.handoffs.get((other.index, c.index), 0) < need:
+            return None
+        newer = c if c.index > other.index else other
+        if newer is self._repair_contingency():
+            return None  # still being learned: its repair's own measures judge it
+        newer.retired = True
+        self._policy_of(newer.parent).futile |= set(newer.features.items())
+        self._event('contingency_removed', contingency=newer.index, undoes=(
+            other if newer is c else c).index, handoffs=n)
+        return newer
+
+    def _repair_contingency(self) -> Contingency | None:
+        return None if self._repair is None else self._repair.contingency
+
+    def _policy_of(self, key: int) -> Policy:
+        return self.root if key == PI else self.contingencies[key].policy
 
     def _hold_back(self, c: Contingency) -> bool:
         """In a check, hold back a contingency that is still on trial where it would fire (once
@@ -292,14 +332,29 @@ class HybridPolicy:
         return self.root if frame.contingency is None else frame.contingency.policy
 
     # -- a restore (R' paid), and handing back ----------------------------------------------------
-    def _restored(self, p: Percept, cell: int) -> None:
+    def _restored(self, p: Percept, cell: int, foreign: bool = False) -> None:
         """The watched percept of the acting contingency is restored: R' was paid. Replay the
         way there backwards so the value of restoring reaches its start; then pi_g heads back
-        to where its parent knows its way (its second half), unless it is there already."""
+        to where its parent knows its way (its second half), unless it is there already.
+
+        ``foreign``: a merged contingency's percept came back with the robot elsewhere than at
+        its button's cell, so the feature that armed it shows another door (D could not tell
+        them apart; the repair's own candidates are dropped for this too). No R' was paid, the
+        way there is not replayed (pi_g would learn that button), and the feature no longer
+        arms it (its trigger's stays)."""
         ep = self._ep
         frame = ep.stack[-1]
         c = frame.contingency
-        self._replay(c, c.q, frame.transitions)
+        if foreign:
+            watch = frame.watch
+            at = watch.y * self.width + watch.x
+            if (self.learning and c.features.get(at) == watch.bit
+                    and (watch.x, watch.y, watch.bit) != c.trigger):
+                del c.features[at]
+                self._event('feature_dropped', contingency=c.index, x=watch.x, y=watch.y,
+                            bit=watch.bit, restored_at=[p.x, p.y])
+        else:
+            self._replay(c, c.q, frame.transitions)
         frame.transitions = []
         rs = self._repair
         if frame.candidate is not None and not ep.measured and self.learning:
@@ -309,8 +364,8 @@ class HybridPolicy:
                 if rs.measuring and not frame.explored:
                     cand.restore_steps.append(p.step - ep.stack[-2].start)
                     cand.fire_steps.append(ep.fire_step)
-            else:
-                c.features.pop(cand.y * self.width + cand.x, None)
+            elif c.features.get(cand.y * self.width + cand.x) == cand.bit:
+                del c.features[cand.y * self.width + cand.x]
             ep.measured = True
         parent = self._policy(ep.stack[-2])
         route = _retrace(frame.cells, parent.knows)

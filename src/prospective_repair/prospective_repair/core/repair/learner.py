@@ -162,13 +162,16 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 self._backup(self.root, self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal)
         elif acting.phase == 0:
             restored = percept_restored(p, c)
-            r = subgoal_reward(p, restored, self.rc)  # R' (step 5)
+            # A merged pi_g's percept restored anywhere but at its button's cell was another
+            # door's (its feature read like its own in D): no R' for it (``_restored``).
+            own = restored and (c.restore_cell is None or c.restore_cell == (p.x, p.y))
+            r = subgoal_reward(p, own, self.rc)  # R' (step 5)
             if self.learning:
-                self._backup(c.policy, c.q, ep.s, ep.a, r, cell, restored or p.reached_goal)
+                self._backup(c.policy, c.q, ep.s, ep.a, r, cell, own or p.reached_goal)
                 acting.transitions.append((ep.s, ep.a, r, cell))
             acting.path.append((p.x, p.y))
             if restored:
-                self._restored(p, cell)
+                self._restored(p, cell, foreign=not own)
         else:
             if p.watched == c.reject_value:
                 acting.phase, acting.route = 0, []  # its button was pressed again (P9)
@@ -385,7 +388,9 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                     candidates=len(record.candidates))
         # Step 5: the subgoal MDP has pi's states and actions and pays R' where g accepts again
         # (``subgoal_reward``); pi_g, a new Q table on them, watches every candidate's percept.
-        features: dict[int, int] = {}
+        # One bit per cell arms it; where two candidates share a cell (doors a stage closes
+        # together read alike), g's own bit is the one kept.
+        features = {g.y * self.width + g.x: g.bit}
         for c in record.candidates:
             features.setdefault(c.y * self.width + c.x, c.bit)
         pi_g = Contingency(index=len(self.contingencies), parent=key,
@@ -406,24 +411,43 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         self._repair = None
         self.mode = EXECUTE
         best = choose_trigger(record.candidates, self.rc)
-        if best is None:
+        # A pi_g whose percept comes back at the button of a policy it would serve (its parent,
+        # or theirs) presses that policy's own button: it cannot open another door for it, only
+        # toggle the door that policy opens (both readings of one door became percepts).
+        own_button = best is not None and record.restore_cell in self._served_buttons(
+            record.policy)
+        if best is None or own_button:
             record.abandoned = True
-            # No candidate of this percept could be repaired: the failing policy's later trees
-            # leave them out (a door its pi_g could not open from there).
-            failing = (self.root if record.policy == PI
-                       else self.contingencies[record.policy].policy)
-            failing.futile |= {(c.y * self.width + c.x, c.bit) for c in record.candidates}
+            # No candidate pi_g was learned from restored the percept (or only at such a
+            # button): the failing policy's later trees leave those out (a door its pi_g could
+            # not open from there). The candidates never tried stay: g may have been another
+            # door's percept (read alike in D), and theirs may be the failure's own.
+            tried = [record.candidates[i] for i in set(record.schedule)]
+            self._policy_of(record.policy).futile |= {(c.y * self.width + c.x, c.bit)
+                                                      for c in tried}
             self._event('repair_abandoned', repair=record.index, policy=record.policy,
-                        episodes=rs.episodes)
+                        episodes=rs.episodes, **({'restored_at_served_button': list(
+                            record.restore_cell)} if own_button else {}))
             return
         record.chosen = best
         record.merged_episode = self.episode + 1
         c = rs.contingency
         merge_contingency(c, rs, best, self.rc)
+        self._plain.features_changed()
         self.contingencies.append(c)
         self._event('contingency_added', repair=record.index, contingency=c.index,
                     parent=c.parent, trigger=list(c.trigger), measured_steps=c.measured_steps,
                     measured_length=c.measured_length, zone_cells=len(c.zone))
+
+    def _served_buttons(self, key: int) -> set[tuple[int, int]]:
+        """The restore cells (buttons) of policy ``key`` and of every contingency above it."""
+        out = set()
+        while key != PI:
+            c = self.contingencies[key]
+            if c.restore_cell is not None:
+                out.add(c.restore_cell)
+            key = c.parent
+        return out
 
     def _event(self, kind: str, **data: object) -> None:
         self.events.append({'event': kind, 'episode': self.episode, **data})

@@ -42,6 +42,8 @@ def merge_contingency(c: Contingency, search: TriggerSearch, best: int,
     c.zone = search.zones[best]
     chosen = search.candidates[best]
     c.trigger = (chosen.x, chosen.y, chosen.bit)
+    c.features[chosen.y * search.width + chosen.x] = chosen.bit  # the trigger arms it
+    c.restore_cell = search.record.restore_cell
     c.measured_steps = chosen.measured(last)
     c.measured_length = (float(np.mean(chosen.lengths[-last:])) if chosen.lengths
                          else c.measured_steps - float(np.mean(chosen.fire_steps[-last:])))

@@ -66,8 +66,9 @@ PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands ba
 class PlainCache:
     """The arrays ``plain_run`` hands over that change only at rare decisions, kept while what
     they show is the same: a set of cells as a uint8 mask (while that frozenset lives), the
-    contingencies' features (features are only ever dropped, so their counts tell a change),
-    the fireable contingencies' zones, and the logs (made once)."""
+    contingencies' features (dropped one by one, so their counts tell a change, but for a
+    merge, which may set the trigger's bit: ``features_changed``), the fireable contingencies'
+    zones, and the logs (made once)."""
 
     def __init__(self, n_cells: int) -> None:
         self.n_cells = n_cells
@@ -99,6 +100,9 @@ class PlainCache:
                else np.zeros((0, self.n_cells), dtype=np.uint8))
         self._zones = (list(zones), out)
         return out
+
+    def features_changed(self) -> None:
+        self._features = None
 
     def features(self, conts: list[Contingency]) -> np.ndarray:
         """int64[contingency, cell]: the bit that arms it there, or -1."""

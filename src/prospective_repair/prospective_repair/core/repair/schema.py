@@ -119,6 +119,7 @@ class Contingency:
     policy: Policy  # pi_g
     measured_steps: float | None = None  # steps from the parent's start until restored
     measured_length: float | None = None  # pi_g's own path length from the trigger
+    restore_cell: tuple[int, int] | None = None  # (x, y) where its percept is restored
     activations: int = 0
     # The parent's own steps from this one's restore to the parent's goal, in recent successful
     # activations: what judges the parent there (pi resumes at a button it may know little of,
