@@ -327,15 +327,12 @@ def test_contingency_arms_on_a_rejecting_reading_and_fires_in_its_zone(cfg):
     assert c.activations == 2
 
 
-@pytest.mark.parametrize('restore_at, after_child', [((3, 3), False), ((4, 2), False),
-                                                     ((4, 2), True)])
-def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cfg, restore_at,
-                                                                              after_child):
+@pytest.mark.parametrize('restore_at', [(3, 3), (4, 2)])
+def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cfg, restore_at):
     """A merged contingency knows its button's cell (where its repair saw the percept come
-    back). Its percept restored at that cell pays R', is replayed and kept in view; restored
-    anywhere else, the feature that armed it showed another door: no R', no replay, not kept
-    in view, and that feature no longer arms it (the trigger's stays). Seen on the first step
-    after a child handed back, a restore is its own (the child may have pressed the button)."""
+    back). Its percept restored at that cell pays R' and is replayed; restored anywhere else,
+    the feature that armed it showed another door: no R', no replay, and that feature no
+    longer arms it (the trigger's stays)."""
     learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
     learner.pi[:] = 0.0
     learner.pi[:, R] = 1.0
@@ -351,22 +348,15 @@ def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cf
     learner.step(percept(2, 1, [1], 1))  # armed by (2, 1)
     assert learner.step(percept(3, 1, [0], 2)) == Decision(D, Watch(2, 1, 0))
     learner.step(percept(3, 2, [0], 3, watched=1))
-    if after_child:  # a child of c ran and handed back just now
-        frame = learner._ep.stack[-1]
-        frame.after, frame.segment = contingency8(cfg, 1, parent=0), 0
     before = q[cell8(3, 2)].copy()
     learner.step(percept(*restore_at, [0], 4, watched=0))  # restored
     raised = q[cell8(3, 2), D] - before[D]
     dropped = [e for e in learner.events if e['event'] == 'feature_dropped']
-    pi_frame = learner._ep.stack[0]
-    assert len(learner._ep.stack) == 1  # handed back
-    if restore_at == (3, 3) or after_child:
+    if restore_at == (3, 3):
         assert raised > 0.04 and cell8(2, 1) in c.features and not dropped
-        assert pi_frame.monitor is not None and pi_frame.after is c
     else:
         assert raised < 0 and cell8(2, 1) not in c.features and cell8(2, 2) in c.features
         assert [(e['x'], e['y'], e['restored_at']) for e in dropped] == [(2, 1, [4, 2])]
-        assert pi_frame.monitor is None and pi_frame.after is None
 
 
 def test_contingency_does_not_fire_when_its_percept_accepts(cfg):
@@ -591,8 +581,7 @@ def test_two_contingencies_that_undo_each_other_lose_the_newer(cfg):
 def test_hand_overs_one_way_at_other_buttons_or_without_learning_remove_nothing(cfg):
     """One contingency that follows another's restore again and again (a nested door on the
     way) undoes nothing; nor do two that take turns but restore at different buttons (each
-    one's path crosses the other's button) or that serve different policies; nor does a
-    frozen learner (the evaluation)."""
+    one's path crosses the other's button); nor does a frozen learner (the evaluation)."""
     learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
     learner.mode = EXECUTE
     first, second = contingency8(cfg, 0), contingency8(cfg, 1)
@@ -601,17 +590,13 @@ def test_hand_overs_one_way_at_other_buttons_or_without_learning_remove_nothing(
     for _ in range(10):
         frame.after = first
         assert learner._undoes(frame, second) is None
-    for change in ({'restore_cell': (1, 3)}, {'parent': 0}):  # another button; not siblings
-        saved = {k: getattr(second, k) for k in change}
-        for k, v in change.items():
-            setattr(second, k, v)
-        frame = repair._Frame(None, None, 0)
-        for _ in range(10):
-            for fires, after in ((second, first), (first, second)):
-                frame.after = after
-                assert learner._undoes(frame, fires) is None
-        for k, v in saved.items():
-            setattr(second, k, v)
+    second.restore_cell = (1, 3)
+    frame = repair._Frame(None, None, 0)
+    for _ in range(10):
+        for fires, after in ((second, first), (first, second)):
+            frame.after = after
+            assert learner._undoes(frame, fires) is None
+    second.restore_cell = first.restore_cell
     learner.learning = False
     frame = repair._Frame(None, None, 0)
     for _ in range(10):

@@ -62,7 +62,6 @@ class _Frame:
     first_step: dict[int, int] = field(default_factory=dict)
     first_bits: dict[int, int] = field(default_factory=dict)
     mirrored: int = 0  # first visits copied into the episode's ``seen`` row (plain_run)
-    foreign: bool = False  # pi_g: its percept came back away from its button (``_restored``)
 
     @property
     def key(self) -> int:
@@ -218,9 +217,8 @@ class HybridPolicy:
         (Two contingencies whose paths cross each other's buttons also take turns, but they
         restore at different cells, and each is needed.)"""
         other = top.after
-        # (the contingency being learned has no restore cell yet: its repair judges it)
         if (other is None or other is c or not self.learning or c.restore_cell is None
-                or c.restore_cell != other.restore_cell or c.parent != other.parent):
+                or c.restore_cell != other.restore_cell):
             return None
         pair = (c.index, other.index)
         n = top.handoffs[pair] = top.handoffs.get(pair, 0) + 1
@@ -228,13 +226,16 @@ class HybridPolicy:
         if n < need or top.handoffs.get((other.index, c.index), 0) < need:
             return None
         newer = c if c.index > other.index else other
-        if self._repair is not None and self._repair.parent == newer.index:
-            return None  # its own repair is under way: not now
+        if newer is self._repair_contingency():
+            return None  # still being learned: its repair's own measures judge it
         newer.retired = True
         self._policy_of(newer.parent).futile |= set(newer.features.items())
         self._event('contingency_removed', contingency=newer.index, undoes=(
             other if newer is c else c).index, handoffs=n)
         return newer
+
+    def _repair_contingency(self) -> Contingency | None:
+        return None if self._repair is None else self._repair.contingency
 
     def _policy_of(self, key: int) -> Policy:
         return self.root if key == PI else self.contingencies[key].policy
@@ -344,7 +345,6 @@ class HybridPolicy:
         ep = self._ep
         frame = ep.stack[-1]
         c = frame.contingency
-        frame.foreign = foreign
         if foreign:
             watch = frame.watch
             at = watch.y * self.width + watch.x
@@ -376,8 +376,7 @@ class HybridPolicy:
 
     def _returned(self, p: Percept) -> None:
         """pi_g is done (its percept restored, and where its parent knows its way): judge the
-        activation and hand control back to the policy it interrupted. One whose percept came
-        back away from its button (another door's) is neither judged nor kept in view."""
+        activation and hand control back to the policy it interrupted."""
         ep = self._ep
         frame = ep.stack.pop()
         c = frame.contingency
@@ -387,12 +386,11 @@ class HybridPolicy:
             frame.candidate.lengths.append(frame.own)  # there and back
         if rs is not None and c is rs.contingency and self.learning:
             rs.activations.append(self._trace(frame, True))
-        if not frame.foreign:
-            self._judge(frame, success=True)
+        self._judge(frame, success=True)
         ep.armed.pop(c.index, None)
         parent.segment = 0  # the parent's clock starts again where it takes over
-        parent.after = None if frame.foreign else c
-        if parent.contingency is None and not frame.foreign:
+        parent.after = c
+        if parent.contingency is None:
             parent.monitor = (c, frame.watch)  # keep the restored indicator in view
 
     def _replay(self, c: Contingency, q: np.ndarray,

@@ -163,10 +163,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         elif acting.phase == 0:
             restored = percept_restored(p, c)
             # A merged pi_g's percept restored anywhere but at its button's cell was another
-            # door's (its feature read like its own in D): no R' for it (``_restored``). Unless
-            # a child just handed back: the child may have pressed the button, out of view.
-            own = restored and (c.restore_cell is None or c.restore_cell == (p.x, p.y)
-                                or (acting.after is not None and acting.segment == 1))
+            # door's (its feature read like its own in D): no R' for it (``_restored``).
+            own = restored and (c.restore_cell is None or c.restore_cell == (p.x, p.y))
             r = subgoal_reward(p, own, self.rc)  # R' (step 5)
             if self.learning:
                 self._backup(c.policy, c.q, ep.s, ep.a, r, cell, own or p.reached_goal)
