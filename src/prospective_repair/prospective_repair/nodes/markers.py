@@ -58,7 +58,7 @@ def policy_markers(learner: ProspectiveLearner, visited: Iterable[int], width: i
         lines.points.append(cell_point(x + 0.4 * dx, y + 0.4 * dy, height, 0.2))
     out = [lines]
     for c in learner.contingencies:
-        if c.retired:  # found not needed: no longer part of the schema
+        if c.retired:  # removed (not needed, or undoing another): not in the schema
             continue
         rgb = PALETTE[c.index % len(PALETTE)]
         zone = base('contingency_zone', c.index, Marker.POINTS)

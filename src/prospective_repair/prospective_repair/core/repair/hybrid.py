@@ -217,6 +217,7 @@ class HybridPolicy:
         (Two contingencies whose paths cross each other's buttons also take turns, but they
         restore at different cells, and each is needed.)"""
         other = top.after
+        # (the contingency being learned has no restore cell yet: its repair judges it)
         if (other is None or other is c or not self.learning or c.restore_cell is None
                 or c.restore_cell != other.restore_cell):
             return None
@@ -226,16 +227,11 @@ class HybridPolicy:
         if n < need or top.handoffs.get((other.index, c.index), 0) < need:
             return None
         newer = c if c.index > other.index else other
-        if newer is self._repair_contingency():
-            return None  # still being learned: its repair's own measures judge it
         newer.retired = True
         self._policy_of(newer.parent).futile |= set(newer.features.items())
         self._event('contingency_removed', contingency=newer.index, undoes=(
             other if newer is c else c).index, handoffs=n)
         return newer
-
-    def _repair_contingency(self) -> Contingency | None:
-        return None if self._repair is None else self._repair.contingency
 
     def _policy_of(self, key: int) -> Policy:
         return self.root if key == PI else self.contingencies[key].policy

@@ -113,7 +113,7 @@ class Contingency:
     index: int
     parent: int  # PI, or the index of the contingency whose pi_g it is merged into
     reject_value: int
-    features: dict[int, int]  # cell -> indicator bit: every candidate, the percepts that arm it
+    features: dict[int, int]  # cell -> indicator bit: the candidates' percepts that arm it
     zone: frozenset[int]  # cells along the parent from the trigger onward
     trigger: tuple[int, int, int]  # (x, y, bit)
     policy: Policy  # pi_g
@@ -133,7 +133,7 @@ class Contingency:
     needed: int = 0
     not_needed: int = 0
     last_check_ok: bool = False  # the last check in which it fired reached the goal
-    retired: bool = False  # found not needed: it no longer arms or fires
+    retired: bool = False  # found not needed, or undoing another: no longer arms or fires
 
     @property
     def q(self) -> np.ndarray:
@@ -154,7 +154,7 @@ class RepairRecord:
     restore_cell: tuple[int, int] | None = None  # where the first restore happened
     chosen: int | None = None  # index into candidates
     merged_episode: int | None = None
-    abandoned: bool = False  # no candidate ever restored the percept
+    abandoned: bool = False  # given up: no restore, or only at a served policy's button
 
     def to_dict(self) -> dict:
         d = asdict(self)
