@@ -43,3 +43,5 @@ repair:                   # prospective repair (Algorithm 1); see RepairConfig f
   replay_sweeps: 3        # replay each successful pi_g sub-episode backwards 3 times
   replay_alpha: 1.0       #   at this learning rate (a deviation from the paper; see README)
   max_repair_episodes: 120  # most episodes one repair (steps 6-8) may take
+  refine_after: 20        # after 20 takeovers of a contingency, look for percepts earlier along
+  refine_lookups: 3       #   its parent that predict them (at most 3 looks): an earlier trigger

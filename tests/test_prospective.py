@@ -117,6 +117,9 @@ def test_cli_repairs_and_schema(cli_run):
         assert kinds.count('contingency_added') == 2
         assert kinds.index('general_policy_acquired') < kinds.index('tree_learned')
         for rec in t['repairs']:
+            if rec['refines'] is not None:  # a search for an earlier trigger: no tree
+                assert rec['tree'] is None and rec['refines'] in range(2)
+                continue
             assert rec['tree']['accuracy'] == 1.0
             assert rec['chosen'] in rec['schedule']
             assert rec['episodes_learn'] > 0 and rec['episodes_detect'] >= 2

@@ -217,6 +217,34 @@ def test_candidates_are_every_feature_with_the_same_signal_in_path_order():
     assert [c.order for c in candidates] == sorted(c.order for c in candidates)
 
 
+def test_earlier_triggers_predict_a_takeover_and_start_no_earlier_than_the_button():
+    """A merged contingency's parent, cut where the contingency took over (the failures' rows)
+    against its activations without a takeover: the percepts outside the zone that predict the
+    takeover are the candidates, in path order, from the last one before the place nearest
+    the button on; known percepts are left out."""
+    rng = np.random.default_rng(5)
+    far, before, at = 4 * W + 4, 3 * W + 1, 2 * W + 4  # first visits at ~1, ~2 and ~5
+    signal = {far: (0, 1), before: (2, 2), at: (1, 5), A: (1, 9)}
+    unfired, fired = synthetic_d(rng, signal, NOISE)
+    rc = RepairConfig()
+    d = repair.DataSet.of(unfired, fired, N_IND, rc)
+    zone = frozenset({A})  # the trigger's cell: its zone starts there
+    path = frozenset(d.cells)  # where the parent acts itself
+
+    def found(zone=zone, known=frozenset(), path=path, reject=1):
+        return [(c.y * W + c.x, c.bit) for c in repair.earlier_triggers(
+            d, reject, zone, W, rc, set(known), restore=(4, 2), path=path)]
+
+    # The button is at ``at``: ``before`` is the last candidate before it, ``far`` is cut.
+    assert found() == [(before, 2), (at, 1)]
+    assert found(known={(before, 2)}) == [(far, 0), (at, 1)]
+    # Only cells where the parent acts (a child's cells are in D too).
+    assert found(path=path - {before}) == [(far, 0), (at, 1)]
+    # The opposite reading does not predict a takeover; nothing is found in the zone.
+    assert found(reject=0) == []
+    assert found(zone=frozenset(signal)) == []
+
+
 def test_cells_rarely_visited_in_failures_are_not_features():
     rng = np.random.default_rng(11)
     successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)
@@ -430,6 +458,33 @@ def test_the_way_back_includes_a_nested_childs_steps(cfg):
     # Back where pi knows its way: pi acts, the restored indicator in view.
     assert policy.step(percept(1, 1, [0, 0], 6, watched=0)) == Decision(R, Watch(1, 1, 1))
     assert len(policy._ep.stack) == 1
+
+
+def test_a_policy_knows_only_the_cells_where_it_chose_a_move(cfg):
+    """A child's steps belong to its parent's activation (their percepts are in D), but they
+    are not where the parent knows its way (``Policy.passed``) nor its path (P10): on
+    ``d3_nested_near`` a child's return at its button, a cell only the child had walked, left
+    its parent there to loop greedily against a wall."""
+    policy = hand_built(cfg, [
+        {'features': {cell8(1, 2): 0}, 'zone': [cell8(1, 2), cell8(2, 2)], 'action': R},
+        {'features': {cell8(1, 1): 1}, 'zone': [cell8(1, 1)], 'action': D},
+    ], n_indicators=2)
+    c0, c1 = policy.contingencies
+    policy.start_episode(percept(1, 1, [0, 1], 0))  # contingency 1 acts at (1, 1)
+    policy.step(percept(1, 2, [1, 1], 1, watched=1))  # contingency 0 on top of it at (1, 2)
+    policy.step(percept(2, 2, [0, 0], 2, watched=0))  # restored: contingency 1 acts at (2, 2)
+    frame = policy._ep.stack[-1]
+    assert frame.contingency is c1
+    assert set(frame.first_step) == {cell8(1, 1), cell8(1, 2), cell8(2, 2)}
+    assert frame.own_cells == {cell8(1, 1), cell8(2, 2)}
+    trace = policy._trace(frame, True)
+    learned = Policy(np.zeros((40, 4)), cfg.repair)
+    learned.passed(trace)
+    assert set(learned.visited) == {cell8(1, 1), cell8(2, 2)}
+    assert repair.common_path([trace]) == frozenset({cell8(1, 1), cell8(2, 2)})
+    # An activation with no child knows every cell it passed.
+    alone = EpisodeTrace(2, True, False, {1: 0, 2: 1}, {1: 0, 2: 0})
+    assert repair.common_path([alone]) == frozenset({1, 2})
 
 
 def test_a_way_back_moved_off_by_a_child_hands_over(cfg):
@@ -900,6 +955,32 @@ def test_nested_door_off_the_path(cfg):
     assert gmap.door_labels[ind[gmap.cell(x, y), bit]] == '1'  # it watches door 1
     assert any(e['event'] == 'failure' and e['policy'] == door2.index
                for e in result['details']['events'])
+
+
+def test_a_trigger_learned_late_moves_earlier_where_that_pays(cfg):
+    """``d4_corridor``: door 4's button lies beside the path, so its first failures came of
+    the robot pressing it on its way (the door shut behind it) and its contingency was learned
+    from percepts near the door only. Later takeovers show percepts earlier along pi that
+    predict them; the search from there moves the trigger, each move cheaper than the trigger
+    it replaced and with a larger zone."""
+    from prospective_repair.core.gridmap import load_map
+    gmap = load_map(REPO_ROOT / 'config' / 'maps' / 'suite' / 'd4_corridor.txt')
+    cur = load_curriculum(REPO_ROOT / 'config' / 'curriculum' / 'derived.yaml', gmap)
+    result, learner = run_keeping_learner(gmap, cfg, 0, cur, evaluate=False)
+    events = result['details']['events']
+    moved = [e for e in events if e['event'] == 'trigger_moved']
+    assert moved, 'no trigger moved'
+    for e in moved:
+        before = [b for b in events if b['episode'] <= e['episode']
+                  and b['event'] in ('contingency_added', 'trigger_moved')
+                  and b['contingency'] == e['contingency'] and b is not e][-1]
+        assert e['measured_steps'] < before['measured_steps']
+        assert e['zone_cells'] > before['zone_cells']
+        record = learner.repairs[e['repair']]
+        assert record.refines == e['contingency'] and record.chosen is not None
+    c = learner.contingencies[moved[-1]['contingency']]
+    assert list(c.trigger) == moved[-1]['trigger']
+    assert c.features[c.trigger[1] * gmap.width + c.trigger[0]] == c.trigger[2]
 
 
 @pytest.mark.parametrize('seed', [0, 2, 3])

@@ -118,6 +118,12 @@ class RepairConfig:
     max_repair_episodes: int = _spec(
         120, 1, None, 'most episodes one repair may take with pi_g running (and as many more '
         'in which the failing context did not occur)')
+    refine_after: int = _spec(
+        20, 0, None, "a merged contingency's takeovers after which the learner looks for "
+        'percepts earlier along its parent that predict them, to move its trigger there if '
+        'that is cheaper (0: never)')
+    refine_lookups: int = _spec(
+        3, 0, None, 'most such looks per contingency (every refine_after takeovers)')
 
     def budget_for(self, mean_steps: float) -> float:
         """The failure budget of a policy whose successful activations take ``mean_steps`` of

@@ -267,7 +267,9 @@ def summarize_details(exp: RunSpec, result: RunResult) -> dict:
         per_stage.append({stages[i]: ends[i] - starts[i] for i in range(len(starts))})
     mean_per_stage = {s: float(np.mean([p.get(s, 0) for p in per_stage])) for s in stages}
     reached = {s: int(sum(s in p for p in per_stage)) for s in stages}
-    repairs = [t['details']['learner']['repairs'] for t in result.trials]
+    records = [t['details']['learner']['repairs'] for t in result.trials]
+    # (a search for an earlier trigger of a merged contingency is a record too: counted apart)
+    repairs = [[r for r in rs if r.get('refines') is None] for rs in records]
     contingencies = [t['details']['learner']['contingencies'] for t in result.trials]
     dips = find_dips(np.stack([t['reward'] for t in result.trials]),
                      [t['details']['stage_starts'] for t in result.trials], stages)
@@ -290,8 +292,10 @@ def summarize_details(exp: RunSpec, result: RunResult) -> dict:
         'nested_contingencies_per_trial': [sum(x['parent'] != -1 and not x['retired']
                                                for x in c) for c in contingencies],
         'repairs_per_trial_mean': float(np.mean([len(r) for r in repairs])),
+        'triggers_moved_per_trial': [sum(r.get('refines') is not None and r['chosen'] is not None
+                                         for r in rs) for rs in records],
         'repair_learning_episodes_mean': float(np.mean(learn_eps)) if learn_eps else None,
-        'trial_0': {'contingencies': contingencies[0], 'repairs': repairs[0],
+        'trial_0': {'contingencies': contingencies[0], 'repairs': records[0],
                     'stage_starts': result.trials[0]['details']['stage_starts']},
     }
 

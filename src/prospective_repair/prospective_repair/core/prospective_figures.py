@@ -134,11 +134,11 @@ def figure6(out: Path, map_path: Path, png: Path, repair: int = 0) -> None:
     key.legend(handles, labels, loc='upper left', fontsize=7, title='trigger: steps to restore',
                title_fontsize=7, frameon=False)
     tree = rec['tree']
-    ax.set_title(f"Figure 6: paths of pi_g from the candidate triggers (trial 0, "
-                 f"repair {repair})\n"
-                 f"g: indicator ({tree['x']},{tree['y']}) bit {tree['bit']}, depth "
-                 f"{tree['depth']}, accuracy {tree['accuracy']:.2f}; squares: all candidates",
-                 fontsize=8)
+    what = (f"an earlier trigger for contingency {rec['refines']}" if tree is None else
+            f"g: indicator ({tree['x']},{tree['y']}) bit {tree['bit']}, depth "
+            f"{tree['depth']}, accuracy {tree['accuracy']:.2f}")
+    ax.set_title(f'Figure 6: paths of pi_g from the candidate triggers (trial 0, '
+                 f'repair {repair})\n{what}; squares: all candidates', fontsize=8)
     _save(fig, png)
 
 

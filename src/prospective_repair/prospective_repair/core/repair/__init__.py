@@ -25,6 +25,9 @@ Algorithm 1, applied to every policy of the tree in the same way:
 9.   Merge pi_g into the failing policy as a contingency that fires wherever its percept rejects,
      from the chosen trigger onward along that policy (SPEC P9). Loop back to 3: a contingency
      that fails repeatedly is repaired like pi (P13), and its own contingencies interrupt it.
+     When percepts earlier along its parent turn out to predict a contingency's takeovers (D
+     showed only what its failures showed), steps 6-8 run again from there: an earlier trigger
+     if it is cheaper (``learner._search_earlier``).
 
 Every decision is returned as plain data (``events``, ``repairs``) for nodes to publish and
 tests to check. Once a policy is part of the schema it only learns what raises its values along
@@ -49,8 +52,8 @@ The names below are this package's interface; they also keep the module path tha
 written before the split pickled (``core.repair.Policy``, ``core.repair._RepairState``, ...).
 """
 
-from .classifier import (association, Candidate, candidate_triggers, DataSet, find_percept,
-                         fit_classifier, TreeResult)
+from .classifier import (association, Candidate, candidate_triggers, DataSet,
+                         earlier_triggers, find_percept, fit_classifier, TreeResult)
 from .compensatory import percept_restored, subgoal_reward, TriggerSearch
 from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy  # noqa: F401 (old paths)
 from .learner import ProspectiveLearner
@@ -66,7 +69,8 @@ _RepairState = TriggerSearch  # its name before the split (old checkpoints, test
 
 __all__ = [
     'ACQUIRE', 'association', 'Candidate', 'candidate_triggers', 'choose_trigger',
-    'common_path', 'Contingency', 'DataSet', 'Decision', 'EpisodeTrace', 'EXECUTE',
+    'common_path', 'Contingency', 'DataSet', 'Decision', 'earlier_triggers', 'EpisodeTrace',
+    'EXECUTE',
     'F_ALPHA', 'F_BUDGET', 'F_EPSILON', 'F_GAMMA', 'F_LIMIT', 'find_percept', 'fit_classifier',
     'HybridPolicy', 'I_A', 'I_ACTING_G', 'I_ARMED_REPAIR', 'I_CHECK_BUDGET', 'I_HELD_REJECT',
     'I_HELD_REJECTING', 'I_LEARN', 'I_LIMITED', 'I_MON_REJECT', 'I_N', 'I_NV', 'I_OWN',

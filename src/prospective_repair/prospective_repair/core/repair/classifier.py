@@ -201,6 +201,43 @@ def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
     return candidates
 
 
+def earlier_triggers(d: DataSet, reject_value: int, zone: frozenset[int], width: int,
+                     rc: RepairConfig, known: set[tuple[int, int]],
+                     restore: tuple[int, int], path: frozenset[int]) -> list[Candidate]:
+    """Percepts that predict a merged contingency's takeover before it happens: D here holds
+    its parent's successful activations, those it took over in (the failures' rows, cut where
+    it did) and those it did not. A candidate is a (cell, bit) on the parent's ``path`` (where
+    it acts itself: a child's cells are in D too) and outside the contingency's zone, whose
+    ``reject_value`` reading raises the rate of takeovers significantly (the test of g's
+    split), not in ``known`` (its features, the percepts its repair already weighed), in path
+    order. None lies before the last one before the place along the parent nearest to the
+    ``restore`` cell (its button): from earlier, pi_g would only walk the parent's way under
+    another name, across doors whose contingencies cannot serve it. The trigger search then
+    measures whether pi_g is cheaper from there."""
+    X, y = d.X, d.y
+    order = {cell: o for cell, o in d.places().items() if cell in path}
+    if not order:
+        return []
+    bx, by = restore
+    near = min(order, key=lambda cell: (abs(cell % width - bx) + abs(cell // width - by),
+                                        order[cell]))
+    candidates = []
+    for j in range(X.shape[1]):
+        cell, bit = d.cells[j // d.n_indicators], j % d.n_indicators
+        if cell in zone or cell not in order or (cell, bit) in known:
+            continue
+        col = X[:, j]
+        ok = ~np.isnan(col)
+        if (y[ok] == 0).sum() < 2 or (y[ok] == 1).sum() < 2:
+            continue  # seen before the takeover (where the rows are cut) and without one
+        rise, p_value = association(col, y, reject_value)
+        if rise > 0 and p_value <= rc.significance / max(d.varying, 1):
+            candidates.append(Candidate(cell % width, cell // width, bit, order[cell]))
+    candidates.sort(key=lambda c: (c.order, c.y, c.x, c.bit))
+    before = [i for i, c in enumerate(candidates) if c.order < order[near]]
+    return candidates[before[-1]:] if before else candidates
+
+
 def fit_classifier(successes: list[EpisodeTrace], failures: list[EpisodeTrace], width: int,
                    n_indicators: int, rc: RepairConfig, rng: np.random.Generator,
                    exclude: set[tuple[int, int]] | frozenset = frozenset()

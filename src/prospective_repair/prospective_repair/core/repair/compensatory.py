@@ -89,6 +89,12 @@ class TriggerSearch:
         if self._restore is not None:
             self._bound_all()
 
+    def restore_known(self, cell: tuple[int, int]) -> None:
+        """The search is for an earlier trigger of a merged contingency: where its percept is
+        restored is known, so every run measures from the start."""
+        self._restore = cell
+        self.record.restore_cell = cell
+
     def restored_at(self, x: int, y: int, cand: Candidate) -> bool:
         """A restore of ``cand``'s percept happened with the robot at (x, y) (a button's cell).
         The first one fixes the bound's target; a candidate restored anywhere else shows

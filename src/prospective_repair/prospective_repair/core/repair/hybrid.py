@@ -62,6 +62,9 @@ class _Frame:
     first_step: dict[int, int] = field(default_factory=dict)
     first_bits: dict[int, int] = field(default_factory=dict)
     mirrored: int = 0  # first visits copied into the episode's ``seen`` row (plain_run)
+    own_cells: set[int] = field(default_factory=set)  # where its policy chose a move itself
+    # child contingency index -> this activation as it was when that child first took over
+    took_over: dict[int, EpisodeTrace] = field(default_factory=dict)
 
     @property
     def key(self) -> int:
@@ -123,6 +126,7 @@ class HybridPolicy:
             self._returned(p)  # a child moved it off its way back: hand over here
             top = ep.stack[-1]
         c = top.contingency
+        top.own_cells.add(cell)
         if top.phase == 1:
             a = _move_towards(cell, top.route[0], self.width)
         else:
@@ -282,6 +286,13 @@ class HybridPolicy:
             ep.fire_step = p.step - parent.start
             if self.learning:
                 rs.greedy_path(parent.first_step)
+        if (c.parent == parent.key and c.index not in parent.took_over and self.learning
+                and c.restore_cell is not None):
+            # What its parent had seen when it took over: percepts there that predict its
+            # takeovers may let it take over earlier (``learner._look_earlier``).
+            parent.took_over[c.index] = EpisodeTrace(
+                p.step - parent.start, False, True, dict(parent.first_step),
+                dict(parent.first_bits))
         self._end_segment(parent, goal=False)
         c.activations += 1
         parent.monitor = None
@@ -312,8 +323,9 @@ class HybridPolicy:
 
     def _all_contingencies(self) -> list[Contingency]:
         live = [c for c in self.contingencies if not c.retired]
-        if self._repair is not None:
-            live.append(self._repair.contingency)
+        rs = self._repair
+        if rs is not None and not any(k is rs.contingency for k in live):
+            live.append(rs.contingency)  # (a search for an earlier trigger has it merged)
         return live
 
     def _children(self, key: int) -> list[Contingency]:
@@ -415,7 +427,7 @@ class HybridPolicy:
         ep = self._ep
         greedy = frame.greedy_failure or (ep.check and not ep.check_over)
         return EpisodeTrace(frame.own, success, frame.failed or not success, frame.first_step,
-                            frame.first_bits, greedy)
+                            frame.first_bits, greedy, frame.own_cells)
 
 
 def _retrace(cells: list[int], known: Callable[[int], bool]) -> list[int]:

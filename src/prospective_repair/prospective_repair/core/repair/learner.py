@@ -8,7 +8,9 @@ end. Steps 4-5 (``_start_repair``): its data set D (``classifier.DataSet``), the
 (``classifier.find_percept``), the candidate triggers, and a new pi_g for the subgoal MDP whose
 reward R' is ``compensatory.subgoal_reward``. Steps 6-8 run inside the episodes that follow
 (``compensatory.TriggerSearch``). Step 9 (``_merge``): pi_g joins the schema
-(``merge.choose_trigger``, ``merge.merge_contingency``), and step 3 goes on.
+(``merge.choose_trigger``, ``merge.merge_contingency``), and step 3 goes on; a merged
+contingency's later takeovers may send it through steps 6-8 again for an earlier trigger
+(``_search_earlier``).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from ..draws import DrawBlock
 from ..qlearning import init_q
 from ..rules import backup_py
 from ..world import Percept, Watch
-from .classifier import candidate_triggers, DataSet, find_percept
+from .classifier import Candidate, candidate_triggers, DataSet, earlier_triggers, find_percept
 from .compensatory import percept_restored, subgoal_reward, TriggerSearch
 from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy
 from .merge import choose_trigger, merge_contingency
@@ -232,6 +234,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             self._end_segment(frame, goal=True)
         if not self.judging:
             return
+        if success:
+            self._note_takeovers(frame)
         c = frame.contingency
         if c is not None:
             self._vote(c, frame.watch, success)
@@ -285,6 +289,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             self._pending = None
             if self._repair is None:
                 self._start_repair(policy, key)
+        if self._repair is None and self.mode == EXECUTE and self.learning:
+            self._look_earlier()
 
     def _close_episode(self, p: Percept) -> None:
         """The episode's end: during a repair it is one more episode of steps 6-8 (and may end
@@ -402,12 +408,130 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         record.schedule = self._repair.schedule
         self.mode = REPAIR
 
+    # -- steps 6-8 again: an earlier trigger for a merged contingency ---------------------------
+    def _note_takeovers(self, frame: _Frame) -> None:
+        """A successful activation of a policy, kept by each of its contingencies: cut where it
+        first took over, or whole if it did not take over."""
+        if not self.rc.refine_after:
+            return
+        whole = None
+        for c in self.contingencies:
+            if c.parent != frame.key or c.retired or c.lookups >= self.rc.refine_lookups:
+                continue
+            cut = frame.took_over.get(c.index)
+            if cut is not None:
+                c.fired.append(cut)
+                c.new_firings += 1
+            else:
+                if whole is None:
+                    whole = EpisodeTrace(frame.own, True, False, frame.first_step,
+                                         frame.first_bits)
+                c.unfired.append(whole)
+
+    def _look_earlier(self) -> None:
+        """Every ``refine_after`` takeovers of a contingency (``refine_lookups`` times at most),
+        look for an earlier trigger (``_search_earlier``); one search at a time."""
+        if not self.rc.refine_after:
+            return
+        for c in self.contingencies:
+            if (not c.retired and c.new_firings >= self.rc.refine_after
+                    and c.lookups < self.rc.refine_lookups):
+                c.new_firings = 0
+                c.lookups += 1
+                if self._search_earlier(c):
+                    return
+
+    def _search_earlier(self, c: Contingency) -> bool:
+        """The trigger search (steps 6-8) widened past what D showed. A contingency learned
+        from failures that began late along its parent (a door the robot closed itself on
+        its way, P12) knows only the percepts after that point, so it may take over long
+        after the door could be seen shut. Its parent's activations since the merge tell
+        more: the percepts that predict its takeover before it happens
+        (``classifier.earlier_triggers``) are candidates, measured against the trigger it has
+        (greedy runs, the same measure as step 8); pi_g goes on learning from them. True if a
+        search started."""
+        w = self.width
+        parent = self._policy_of(c.parent)
+        known = set(c.features.items()) | parent.futile
+        for k in self._handlers(c.parent):
+            known |= set(k.features.items())
+        for r in self.repairs:
+            if r.policy == c.parent:
+                known |= {(k.y * w + k.x, k.bit) for k in r.candidates}
+        if len(c.fired) < 2 or len(c.unfired) < 2 or c.restore_cell is None:
+            return False
+        d = DataSet.of(list(c.unfired), list(c.fired), self.n_indicators, self.rc,
+                       exclude=known)
+        found = [k for k in earlier_triggers(d, c.reject_value, c.zone, w, self.rc, known,
+                                                    c.restore_cell, parent.path)
+                 if k.y * w + k.x not in c.features]
+        if not found:
+            return False
+        last = self.rc.measure_last
+        now = Candidate(*c.trigger, order=max(k.order for k in found) + 1.0, is_g=True,
+                        restore_steps=[c.measured_steps] * last,
+                        fire_steps=[c.fire_step] * last,
+                        lengths=[c.measured_length] * last)
+        record = RepairRecord(index=len(self.repairs), policy=c.parent, failure_episodes=[],
+                              tree_episode=self.episode, refines=c.index)
+        record.candidates = [*found, now]
+        for k in found:
+            c.features[k.y * w + k.x] = k.bit  # they arm it while measured
+        self._plain.features_changed()
+        rs = TriggerSearch(record, c, d.places(), w, self.rc, good_enough=parent.budget(),
+                           parent=c.parent)
+        rs.zones = [z | c.zone for z in rs.zones[:-1]] + [c.zone]
+        rs.restore_known(c.restore_cell)
+        record.schedule = rs.schedule
+        self.repairs.append(record)
+        self._repair = rs
+        self.mode = REPAIR
+        self._event('trigger_search', repair=record.index, contingency=c.index,
+                    candidates=len(found))
+        return True
+
+    def _end_search_earlier(self) -> None:
+        """Step 9 for a search for an earlier trigger: the cheapest measured trigger (with the
+        same slack as step 9) becomes the contingency's, with its zone; else it keeps its own.
+        The new candidates' percepts stay among its features unless they were another door's."""
+        rs = self._repair
+        record, c = rs.record, rs.contingency
+        self._repair = None
+        self.mode = EXECUTE
+        best = choose_trigger(record.candidates, self.rc)
+        if best is None or best == len(record.candidates) - 1:
+            self._event('trigger_kept', repair=record.index, contingency=c.index,
+                        episodes=rs.episodes)
+            return
+        last = self.rc.measure_last
+        chosen = record.candidates[best]
+        record.chosen = best
+        record.merged_episode = self.episode + 1
+        c.zone = rs.zones[best]
+        c.trigger = (chosen.x, chosen.y, chosen.bit)
+        c.features[chosen.y * self.width + chosen.x] = chosen.bit
+        self._plain.features_changed()
+        c.measured_steps = chosen.measured(last)
+        c.fire_step = float(np.mean(chosen.fire_steps[-last:]))
+        if chosen.lengths:
+            c.measured_length = float(np.mean(chosen.lengths[-last:]))
+            c.policy.baseline.extend(chosen.lengths[-last:])
+        c.policy.designed = c.measured_length
+        c.fired.clear()
+        c.unfired.clear()
+        self._event('trigger_moved', repair=record.index, contingency=c.index,
+                    trigger=list(c.trigger), measured_steps=c.measured_steps,
+                    zone_cells=len(c.zone))
+
     # -- step 9: choose the trigger, merge pi_g into the failing policy -------------------------
     def _merge(self) -> None:
         """Keep the trigger whose measured path is shortest and merge pi_g as a contingency of
         the policy that failed; without any restore, give the repair up. Back to step 3."""
         rs = self._repair
         record = rs.record
+        if record.refines is not None:
+            self._end_search_earlier()
+            return
         self._repair = None
         self.mode = EXECUTE
         best = choose_trigger(record.candidates, self.rc)

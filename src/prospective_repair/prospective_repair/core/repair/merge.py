@@ -45,6 +45,7 @@ def merge_contingency(c: Contingency, search: TriggerSearch, best: int,
     c.features[chosen.y * search.width + chosen.x] = chosen.bit  # the trigger arms it
     c.restore_cell = search.record.restore_cell
     c.measured_steps = chosen.measured(last)
+    c.fire_step = float(np.mean(chosen.fire_steps[-last:]))
     c.measured_length = (float(np.mean(chosen.lengths[-last:])) if chosen.lengths
                          else c.measured_steps - float(np.mean(chosen.fire_steps[-last:])))
     # pi_g's own context: its restores during the repair are its reference successes, its

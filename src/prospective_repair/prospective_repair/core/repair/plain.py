@@ -201,6 +201,7 @@ class PlainRuns:
             return
         top.own, top.segment = int(ist[I_OWN]), int(ist[I_SEG])
         cells = run.cells[:n].tolist()
+        top.own_cells.update(cells)  # it chose the next move at each
         for frame in ep.stack:
             if frame.contingency is not None and frame.phase == 0:
                 frame.cells.extend(cells)  # the way there, a nested child's steps included

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 # judged), steps 4-8 (a repair under way).
 ACQUIRE, EXECUTE, REPAIR = 'acquire', 'execute', 'repair'
 PI = -1  # the parent of a contingency merged into pi itself
+TRIGGER_MEMORY = 60  # parent activations a contingency keeps to move its trigger earlier
 
 
 @dataclass
@@ -40,6 +41,13 @@ class EpisodeTrace:
     first_step: dict[int, int]  # cell -> step of first visit
     first_bits: dict[int, int]  # cell -> packed indicator bits seen on that visit
     greedy: bool = False  # it ran without exploring (a check of pi')
+    # The cells where the policy itself chose a move (not a child it handed control to); None:
+    # every cell of ``first_step`` (an activation with no child). Where it knows its way.
+    own: set[int] | frozenset[int] | None = None
+
+    @property
+    def own_cells(self) -> Iterable[int]:
+        return self.first_step if self.own is None else self.own
 
 
 @dataclass
@@ -61,7 +69,7 @@ class Policy:
         return self.visited.get(cell, 0) >= self.rc.known_visits
 
     def passed(self, trace: EpisodeTrace) -> None:
-        for cell in trace.first_step:
+        for cell in trace.own_cells:
             self.visited[cell] = self.visited.get(cell, 0) + 1
     baseline: deque = field(default=None)  # own steps of recent successful activations
     outcomes: deque = field(default=None)  # recent judged activations: True = failed
@@ -134,6 +142,14 @@ class Contingency:
     not_needed: int = 0
     last_check_ok: bool = False  # the last check in which it fired reached the goal
     retired: bool = False  # found not needed, or undoing another: no longer arms or fires
+    fire_step: float | None = None  # the parent's steps until it took over (greedy runs)
+    # Its parent's successful activations since the merge, for moving its trigger earlier
+    # (``classifier.earlier_triggers``): those it took over in, cut where it did (the first
+    # time), and those it did not take over in; and its firings since the last look.
+    fired: deque = field(default_factory=lambda: deque(maxlen=TRIGGER_MEMORY))
+    unfired: deque = field(default_factory=lambda: deque(maxlen=TRIGGER_MEMORY))
+    new_firings: int = 0
+    lookups: int = 0  # looks for earlier triggers so far (``refine_lookups`` at most)
 
     @property
     def q(self) -> np.ndarray:
@@ -155,6 +171,7 @@ class RepairRecord:
     chosen: int | None = None  # index into candidates
     merged_episode: int | None = None
     abandoned: bool = False  # given up: no restore, or only at a served policy's button
+    refines: int | None = None  # a search for an earlier trigger of this contingency
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -167,9 +184,10 @@ class RepairRecord:
 
 
 def common_path(traces: Iterable[EpisodeTrace]) -> frozenset[int]:
-    """The cells at least half of ``traces`` passed: a policy's path (P10)."""
+    """The cells at least half of ``traces`` passed, acting there itself: a policy's path
+    (P10)."""
     counts: dict[int, int] = {}
     for t in traces:
-        for cell in t.first_step:
+        for cell in t.own_cells:
             counts[cell] = counts.get(cell, 0) + 1
     return frozenset(cell for cell, n in counts.items() if 2 * n >= len(traces))
