@@ -34,8 +34,32 @@ def test_report_tabulates_prospective_against_flat_full(tmp_path, capsys):
     assert saved['map'] == 'd1_side_room' and saved['flat_full']['budget'] == 3000
     if saved['episodes']['median'] and saved['flat_full']['episodes']['median']:
         ratio = saved['flat_full']['episodes']['median'] / saved['episodes']['median']
-        assert row[-2] == f'{ratio:.1f}'
+        assert row[-3] == f'{ratio:.1f}'
+    assert row[-1] == ('met' if not saved['missed_targets']
+                       else 'missed: ' + ', '.join(saved['missed_targets']))
     empty = tmp_path / 'empty'
     empty.mkdir()
     assert worlds.main(['report', str(empty)]) == 2
     assert 'no MAP/prospective/summary.json' in capsys.readouterr().err
+
+
+def test_missed_targets_names_each_target_a_row_misses():
+    """The generality issue's targets on report rows: greedy success in the worst trial, mean
+    steps over the optimum, every trial converged (within 2,000 episodes up to 6 doors), and
+    on the paper map its median and the ratios to flat-full."""
+    from prospective_repair.cli.worlds import missed_targets
+    ok = {'greedy_success_min': 1.0, 'steps_over_optimum': 1.05, 'trials': 2,
+          'converged_trials': 2, 'episodes_per_trial': [900, 950], 'doors': 6,
+          'episodes': {'median': 925}, 'agent_steps': {'median': 5e5},
+          'flat_full': {'episodes': {'median': 18000}, 'agent_steps': {'median': 2e7}}}
+    assert missed_targets(ok, paper=True) == []
+    assert missed_targets({**ok, 'greedy_success_min': 0.98, 'steps_over_optimum': None},
+                          paper=False) == ['greedy', 'steps']
+    assert missed_targets({**ok, 'converged_trials': 1}, paper=False) == ['convergence']
+    late = {**ok, 'episodes_per_trial': [900, 2100]}
+    assert missed_targets(late, paper=False) == ['2,000 episodes']
+    assert missed_targets({**late, 'doors': 7}, paper=False) == []
+    slow = {**ok, 'episodes': {'median': 1900}}  # 18,000 is under 10 times that
+    assert missed_targets(slow, paper=True) == ['1,500 episodes', '10x flat-full']
+    assert missed_targets(slow, paper=False) == []
+    assert missed_targets({**ok, 'flat_full': None}, paper=True) == ['10x flat-full']

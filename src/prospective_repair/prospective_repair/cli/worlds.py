@@ -163,6 +163,39 @@ def _fmt(v: float | None, spec: str = ',') -> str:
     return 'never' if v is None else format(v, spec)
 
 
+# The generality issue's targets, as the report checks them (README, *Any world, measured*).
+GREEDY_LEVEL = 0.99  # greedy success over every door configuration, in every trial
+STEPS_LEVEL = 1.15  # mean greedy steps over the optimum
+EPISODES_UP_TO_6_DOORS = 2000  # every trial converged within, on maps with up to 6 doors
+PAPER_EPISODES = 1500  # the paper map: median episodes to convergence
+PAPER_RATIO = 10.0  # the paper map: flat-full's median episodes and agent steps over these
+
+
+def missed_targets(row: dict, paper: bool) -> list[str]:
+    """The targets a report row misses (empty: it meets them all). ``paper``: the row is the
+    paper map's, which has targets of its own against flat-full."""
+    missed = []
+    if row['greedy_success_min'] < GREEDY_LEVEL:
+        missed.append('greedy')
+    if row['steps_over_optimum'] is None or row['steps_over_optimum'] > STEPS_LEVEL:
+        missed.append('steps')
+    per_trial = row['episodes_per_trial']
+    if row['converged_trials'] < row['trials']:
+        missed.append('convergence')
+    elif row['doors'] <= 6 and max(per_trial) > EPISODES_UP_TO_6_DOORS:
+        missed.append('2,000 episodes')
+    if paper:
+        e, a = row['episodes']['median'], row['agent_steps']['median']
+        ff = row.get('flat_full')
+        if e is None or e > PAPER_EPISODES:
+            missed.append('1,500 episodes')
+        if (ff is None or e is None or ff['episodes']['median'] is None
+                or ff['episodes']['median'] < PAPER_RATIO * e
+                or ff['agent_steps']['median'] < PAPER_RATIO * a):
+            missed.append('10x flat-full')
+    return missed
+
+
 def report_rows(results: Path) -> list[dict]:
     """One row per map folder of a results folder: what the targets of the generality issue
     ask, for prospective and flat-full."""
@@ -183,6 +216,7 @@ def report_rows(results: Path) -> list[dict]:
                'steps_over_optimum_max': max((t['mean_steps_over_optimum'] or float('inf'))
                                              for t in per),
                'episodes': pr['convergence']['episodes'],
+               'episodes_per_trial': pr['convergence']['episodes_per_trial'],
                'agent_steps': pr['convergence']['agent_steps'],
                'converged_trials': pr['convergence']['converged_trials'],
                'budget': pr['episodes'],
@@ -196,6 +230,8 @@ def report_rows(results: Path) -> list[dict]:
                 'steps_over_optimum':
                     ff['final_evaluation']['greedy']['mean_steps_over_optimum'],
                 'budget': ff['episodes']}
+        paper = Path(pr['map']).resolve() == paths.default_map().resolve()
+        row['missed_targets'] = missed_targets(row, paper)
         rows.append(row)
     return rows
 
@@ -204,7 +240,7 @@ def report_table(rows: list[dict]) -> str:
     head = ('| map | size | doors | depth | trials | greedy success (min trial) | steps / optimum '
             '(worst trial) | converged trials | episodes to convergence (median, IQR) | agent '
             'steps to convergence | flat-full episodes | flat-full agent steps | flat-full '
-            'greedy success | ratio episodes | ratio agent steps |')
+            'greedy success | ratio episodes | ratio agent steps | targets |')
     lines = [head, '|' + '---|' * (head.count('|') - 1)]
     for r in rows:
         e, a = r['episodes'], r['agent_steps']
@@ -225,7 +261,8 @@ def report_table(rows: list[dict]) -> str:
             f"{'n/a' if sm is None else format(sm, '.3f')} "
             f"({r['steps_over_optimum_max']:.3f}) | {r['converged_trials']}/{r['trials']} | "
             f"{_fmt(e['median'])} ({_fmt(e['q25'])}-{_fmt(e['q75'])}) | "
-            f"{_fmt(a['median'], '.3g')} | {fe} | {fs} | {fg} | {ratio_e} | {ratio_s} |")
+            f"{_fmt(a['median'], '.3g')} | {fe} | {fs} | {fg} | {ratio_e} | {ratio_s} | "
+            f"{'missed: ' + ', '.join(r['missed_targets']) if r['missed_targets'] else 'met'} |")
     return '\n'.join(lines) + '\n'
 
 
