@@ -633,6 +633,80 @@ def test_two_contingencies_that_undo_each_other_lose_the_newer(cfg):
     assert b.retired and not a.retired
 
 
+def searching_earlier(cfg):
+    """A learner on the 8 x 5 grid whose contingency 1 (pi's, trigger (5, 1), zone (5, 1) and
+    (6, 1), button (6, 3)) took over in 10 of pi's activations and not in 10 others; in the
+    first, cell (2, 1) read 1 on bit 0 before the takeover, in the others 0. Its search for an
+    earlier trigger has started."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode = EXECUTE
+    path = [cell8(x, 1) for x in range(7)]
+    learner.root.path = frozenset(path)
+    older = contingency8(cfg, 0)
+    c = contingency8(cfg, 1, features={cell8(5, 1): 0})
+    c.trigger, c.zone = (5, 1, 0), frozenset({cell8(5, 1), cell8(6, 1)})
+    c.measured_steps, c.fire_step, c.measured_length = 9.0, 5.0, 4.0
+    learner.contingencies = [older, c]
+    for took_over in (True, False):
+        for _ in range(10):
+            cells = path[:5] if took_over else path
+            bits = {cell: int(took_over and cell == cell8(2, 1)) for cell in cells}
+            trace = EpisodeTrace(len(cells), True, False, {cell: i for i, cell in
+                                                            enumerate(cells)}, bits)
+            (c.fired if took_over else c.unfired).append(trace)
+    assert learner._search_earlier(c)
+    return learner, older, c
+
+
+def test_a_search_for_an_earlier_trigger_measures_new_percepts_and_keeps_its_own(cfg):
+    """The percept at (2, 1) predicts the takeovers: it arms the contingency while the search
+    measures it (not in an evaluation's copy), the trigger the contingency has is the last
+    candidate, already measured, and neither a restore elsewhere while it is designated nor
+    the undo rule removes it. A search that finds nothing cheaper leaves its features as
+    they were."""
+    learner, older, c = searching_earlier(cfg)
+    rs = learner._repair
+    assert learner.mode == repair.REPAIR and rs.record.refines == 1 and rs.contingency is c
+    assert [(k.x, k.y, k.bit) for k in rs.candidates] == [(2, 1, 0), (5, 1, 0)]
+    now = rs.candidates[-1]
+    assert now.is_g and now.measured(cfg.repair.measure_last) == 9.0
+    assert c.features == {cell8(5, 1): 0, cell8(2, 1): 0}
+    assert learner.frozen(np.random.default_rng(0), 0.0).contingencies[1].features == {
+        cell8(5, 1): 0}
+    assert rs.measuring and not rs.restored_at(1, 1, now) and not now.foreign
+    assert sum(c is k for k in learner._all_contingencies()) == 1
+    frame = repair._Frame(None, None, 0)
+    for _ in range(cfg.repair.undo_handoffs):
+        for fires, after in ((c, older), (older, c)):
+            frame.after = after
+            assert learner._undoes(frame, fires) is None
+    assert not c.retired
+    learner._merge()  # the search ends with nothing measured cheaper
+    assert learner.mode == EXECUTE and learner._repair is None
+    assert c.features == {cell8(5, 1): 0} and c.trigger == (5, 1, 0)
+    assert learner.events[-1]['event'] == 'trigger_kept'
+
+
+def test_a_cheaper_earlier_trigger_becomes_the_contingencys(cfg):
+    """Measured cheaper, the earlier percept becomes the trigger, with its zone (which takes in
+    the old one); of the new percepts only the chosen one stays a feature."""
+    learner, _, c = searching_earlier(cfg)
+    rs = learner._repair
+    first = rs.candidates[0]
+    first.restore_steps += [6, 6]
+    first.fire_steps += [2, 2]
+    first.lengths += [5, 5]
+    old_zone = c.zone
+    learner._merge()
+    assert c.trigger == (2, 1, 0) and c.measured_steps == 6.0 and c.fire_step == 2.0
+    assert c.zone > old_zone and cell8(2, 1) in c.zone
+    assert c.features == {cell8(5, 1): 0, cell8(2, 1): 0}
+    assert c.policy.designed == 5.0 and not c.fired and not c.unfired
+    event = learner.events[-1]
+    assert event['event'] == 'trigger_moved' and event['trigger'] == [2, 1, 0]
+    assert learner.repairs[event['repair']].chosen == 0
+
+
 def test_hand_overs_one_way_at_other_buttons_or_without_learning_remove_nothing(cfg):
     """One contingency that follows another's restore again and again (a nested door on the
     way) undoes nothing; nor do two that take turns but restore at different buttons (each

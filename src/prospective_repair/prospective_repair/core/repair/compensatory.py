@@ -70,6 +70,8 @@ class TriggerSearch:
         self.episodes = 0  # episodes in which pi_g ran
         self.idle = 0  # episodes in which its percept never rejected (the context was absent)
         self.explore_parent = False  # the failing policy explores up to the trigger
+        # a search for an earlier trigger: the contingency's features before it (restored after)
+        self.saved_features: dict[int, int] | None = None
         self.unfired = 0  # episodes in which it rejected but pi_g did not take over
         self._done = not self.candidates
 
@@ -105,8 +107,9 @@ class TriggerSearch:
             self._bound_all()
             return True
         if (x, y) != self._restore:
-            cand.foreign = True
-            return False
+            if self.record.refines is None or not cand.is_g:
+                cand.foreign = True  # (the trigger a searched contingency has stays its own:
+            return False  # another of its percepts armed this run)
         return True
 
     def _bound_all(self) -> None:

@@ -231,6 +231,8 @@ class HybridPolicy:
         if n < need or top.handoffs.get((other.index, c.index), 0) < need:
             return None
         newer = c if c.index > other.index else other
+        if self._repair is not None and newer is self._repair.contingency:
+            return None  # its search for an earlier trigger is under way: that search judges it
         newer.retired = True
         self._policy_of(newer.parent).futile |= set(newer.features.items())
         self._event('contingency_removed', contingency=newer.index, undoes=(
@@ -286,13 +288,15 @@ class HybridPolicy:
             ep.fire_step = p.step - parent.start
             if self.learning:
                 rs.greedy_path(parent.first_step)
-        if (c.parent == parent.key and c.index not in parent.took_over and self.learning
-                and c.restore_cell is not None):
-            # What its parent had seen when it took over: percepts there that predict its
-            # takeovers may let it take over earlier (``learner._look_earlier``).
-            parent.took_over[c.index] = EpisodeTrace(
-                p.step - parent.start, False, True, dict(parent.first_step),
-                dict(parent.first_bits))
+        if self.learning and c.restore_cell is not None:
+            # What its parent had seen when it took over (on top of the parent, or of a policy
+            # the parent's activation runs): percepts there that predict its takeovers may let
+            # it take over earlier (``learner._look_earlier``).
+            owner = next((f for f in reversed(ep.stack) if f.key == c.parent), None)
+            if owner is not None and c.index not in owner.took_over:
+                owner.took_over[c.index] = EpisodeTrace(
+                    p.step - owner.start, False, True, dict(owner.first_step),
+                    dict(owner.first_bits))
         self._end_segment(parent, goal=False)
         c.activations += 1
         parent.monitor = None
@@ -372,7 +376,7 @@ class HybridPolicy:
                 if rs.measuring and not frame.explored:
                     cand.restore_steps.append(p.step - ep.stack[-2].start)
                     cand.fire_steps.append(ep.fire_step)
-            elif c.features.get(cand.y * self.width + cand.x) == cand.bit:
+            elif cand.foreign and c.features.get(cand.y * self.width + cand.x) == cand.bit:
                 del c.features[cand.y * self.width + cand.x]
             ep.measured = True
         parent = self._policy(ep.stack[-2])

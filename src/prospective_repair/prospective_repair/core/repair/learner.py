@@ -462,9 +462,12 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             return False
         d = DataSet.of(list(c.unfired), list(c.fired), self.n_indicators, self.rc,
                        exclude=known)
-        found = [k for k in earlier_triggers(d, c.reject_value, c.zone, w, self.rc, known,
-                                                    c.restore_cell, parent.path)
-                 if k.y * w + k.x not in c.features]
+        found, cells = [], set(c.features)
+        for k in earlier_triggers(d, c.reject_value, c.zone, w, self.rc, known,
+                                  c.restore_cell, parent.path):
+            if k.y * w + k.x not in cells:  # one bit per cell arms it
+                cells.add(k.y * w + k.x)
+                found.append(k)
         if not found:
             return False
         last = self.rc.measure_last
@@ -475,11 +478,12 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         record = RepairRecord(index=len(self.repairs), policy=c.parent, failure_episodes=[],
                               tree_episode=self.episode, refines=c.index)
         record.candidates = [*found, now]
+        rs = TriggerSearch(record, c, d.places(), w, self.rc, good_enough=parent.budget(),
+                           parent=c.parent)
+        rs.saved_features = dict(c.features)
         for k in found:
             c.features[k.y * w + k.x] = k.bit  # they arm it while measured
         self._plain.features_changed()
-        rs = TriggerSearch(record, c, d.places(), w, self.rc, good_enough=parent.budget(),
-                           parent=c.parent)
         rs.zones = [z | c.zone for z in rs.zones[:-1]] + [c.zone]
         rs.restore_known(c.restore_cell)
         record.schedule = rs.schedule
@@ -493,12 +497,17 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
     def _end_search_earlier(self) -> None:
         """Step 9 for a search for an earlier trigger: the cheapest measured trigger (with the
         same slack as step 9) becomes the contingency's, with its zone; else it keeps its own.
-        The new candidates' percepts stay among its features unless they were another door's."""
+        Of the new candidates' percepts only the chosen one's is kept among its features (they
+        were not checked against its own reading: one may show another door)."""
         rs = self._repair
         record, c = rs.record, rs.contingency
         self._repair = None
         self.mode = EXECUTE
         best = choose_trigger(record.candidates, self.rc)
+        # (its own percepts as before the search, less any the search found to show another door)
+        c.features = {cell: bit for cell, bit in rs.saved_features.items()
+                      if c.features.get(cell) == bit}
+        self._plain.features_changed()
         if best is None or best == len(record.candidates) - 1:
             self._event('trigger_kept', repair=record.index, contingency=c.index,
                         episodes=rs.episodes)
@@ -585,6 +594,10 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         twin.mode = EXECUTE if self.mode == REPAIR else self.mode
         twin._repair = twin._pending = None
         twin.contingencies = [copy.copy(c) for c in self.contingencies]
+        rs = self._repair
+        if rs is not None and rs.saved_features is not None:
+            # (a search for an earlier trigger under way: the contingency as it was before)
+            twin.contingencies[rs.contingency.index].features = dict(rs.saved_features)
         twin._plain = PlainCache(self.n_cells)
         return twin
 
