@@ -288,7 +288,8 @@ class HybridPolicy:
             ep.fire_step = p.step - parent.start
             if self.learning:
                 rs.greedy_path(parent.first_step)
-        if self.learning and c.restore_cell is not None:
+        if (self.learning and self.rc.refine_after and c.lookups < self.rc.refine_lookups
+                and c.restore_cell is not None):
             # What its parent had seen when it took over (on top of the parent, or of a policy
             # the parent's activation runs): percepts there that predict its takeovers may let
             # it take over earlier (``learner._look_earlier``).

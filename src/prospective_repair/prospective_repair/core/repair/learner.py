@@ -29,7 +29,7 @@ from ..world import Percept, Watch
 from .classifier import Candidate, candidate_triggers, DataSet, earlier_triggers, find_percept
 from .compensatory import percept_restored, subgoal_reward, TriggerSearch
 from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy
-from .merge import choose_trigger, merge_contingency
+from .merge import choose_trigger, merge_contingency, set_trigger
 from .plain import PlainCache, PlainRuns
 from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy,
                      REPAIR, RepairRecord)
@@ -450,6 +450,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         (``classifier.earlier_triggers``) are candidates, measured against the trigger it has
         (greedy runs, the same measure as step 8); pi_g goes on learning from them. True if a
         search started."""
+        if len(c.fired) < 2 or len(c.unfired) < 2 or c.restore_cell is None:
+            return False
         w = self.width
         parent = self._policy_of(c.parent)
         known = set(c.features.items()) | parent.futile
@@ -458,8 +460,6 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         for r in self.repairs:
             if r.policy == c.parent:
                 known |= {(k.y * w + k.x, k.bit) for k in r.candidates}
-        if len(c.fired) < 2 or len(c.unfired) < 2 or c.restore_cell is None:
-            return False
         d = DataSet.of(list(c.unfired), list(c.fired), self.n_indicators, self.rc,
                        exclude=known)
         found, cells = [], set(c.features)
@@ -507,25 +507,16 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         # (its own percepts as before the search, less any the search found to show another door)
         c.features = {cell: bit for cell, bit in rs.saved_features.items()
                       if c.features.get(cell) == bit}
+        moved = best is not None and best != len(record.candidates) - 1
+        if moved:
+            record.chosen = best
+            record.merged_episode = self.episode + 1
+            set_trigger(c, rs, best, self.rc)
         self._plain.features_changed()
-        if best is None or best == len(record.candidates) - 1:
+        if not moved:
             self._event('trigger_kept', repair=record.index, contingency=c.index,
                         episodes=rs.episodes)
             return
-        last = self.rc.measure_last
-        chosen = record.candidates[best]
-        record.chosen = best
-        record.merged_episode = self.episode + 1
-        c.zone = rs.zones[best]
-        c.trigger = (chosen.x, chosen.y, chosen.bit)
-        c.features[chosen.y * self.width + chosen.x] = chosen.bit
-        self._plain.features_changed()
-        c.measured_steps = chosen.measured(last)
-        c.fire_step = float(np.mean(chosen.fire_steps[-last:]))
-        if chosen.lengths:
-            c.measured_length = float(np.mean(chosen.lengths[-last:]))
-            c.policy.baseline.extend(chosen.lengths[-last:])
-        c.policy.designed = c.measured_length
         c.fired.clear()
         c.unfired.clear()
         self._event('trigger_moved', repair=record.index, contingency=c.index,

@@ -34,27 +34,33 @@ def choose_trigger(candidates: list[Candidate], rc: RepairConfig) -> int | None:
                                     candidates[i].order))
 
 
-def merge_contingency(c: Contingency, search: TriggerSearch, best: int,
-                      rc: RepairConfig) -> None:
-    """Make the searched pi_g ``c`` a contingency triggered from candidate ``best``: its zone,
-    its trigger, what it measured, and its own context as a policy of the schema."""
+def set_trigger(c: Contingency, search: TriggerSearch, best: int, rc: RepairConfig) -> None:
+    """Give contingency ``c`` the searched candidate ``best`` as its trigger: its zone, the
+    percept that arms it there, and what its greedy runs measured from it (the cost, where it
+    took over, pi_g's length, which seeds pi_g's budget)."""
     last = rc.measure_last
     c.zone = search.zones[best]
     chosen = search.candidates[best]
     c.trigger = (chosen.x, chosen.y, chosen.bit)
     c.features[chosen.y * search.width + chosen.x] = chosen.bit  # the trigger arms it
-    c.restore_cell = search.record.restore_cell
     c.measured_steps = chosen.measured(last)
     c.fire_step = float(np.mean(chosen.fire_steps[-last:]))
     c.measured_length = (float(np.mean(chosen.lengths[-last:])) if chosen.lengths
-                         else c.measured_steps - float(np.mean(chosen.fire_steps[-last:])))
-    # pi_g's own context: its restores during the repair are its reference successes, its
-    # length from the chosen trigger seeds its budget, and the cells most of those runs passed
-    # are its path.
+                         else c.measured_steps - c.fire_step)
+    c.policy.baseline.extend(chosen.lengths[-last:])
+    c.policy.designed = c.measured_length
+
+
+def merge_contingency(c: Contingency, search: TriggerSearch, best: int,
+                      rc: RepairConfig) -> None:
+    """Make the searched pi_g ``c`` a contingency triggered from candidate ``best``: its zone,
+    its trigger, what it measured, and its own context as a policy of the schema."""
+    set_trigger(c, search, best, rc)
+    c.restore_cell = search.record.restore_cell
+    # pi_g's own context: its restores during the repair are its reference successes, and the
+    # cells most of those runs passed are its path.
     runs = [t for t in search.activations if t.success]
     c.policy.snapshot.extend(runs)
     c.policy.path = common_path(runs)
     for trace in runs:
         c.policy.passed(trace)
-    c.policy.baseline.extend(chosen.lengths[-last:])
-    c.policy.designed = c.measured_length
