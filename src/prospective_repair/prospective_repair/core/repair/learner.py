@@ -214,7 +214,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             return self._policy(frame).budget()
         if not frame.after.returns:
             return math.inf
-        return self.rc.budget_for(float(np.mean(frame.after.returns)))
+        returns = frame.after.returns  # whole numbers of steps (see ``Policy.budget``)
+        return self.rc.budget_for(sum(returns) / len(returns))
 
     @property
     def judging(self) -> bool:

@@ -68,13 +68,14 @@ class PlainCache:
     they show is the same: a set of cells as a uint8 mask (while that frozenset lives), the
     contingencies' features (dropped one by one, so their counts tell a change, but for a
     merge, which may set the trigger's bit: ``features_changed``), the fireable contingencies'
-    zones, and the logs (made once)."""
+    zones (one stack per set of zones: the policy on top changes which fire), and the logs
+    (made once)."""
 
     def __init__(self, n_cells: int) -> None:
         self.n_cells = n_cells
         self._sets: dict[int, tuple[frozenset, np.ndarray]] = {}
         self._features: tuple[list, list[int], np.ndarray] | None = None
-        self._zones: tuple[list, np.ndarray] | None = None
+        self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
 
@@ -93,12 +94,15 @@ class PlainCache:
 
     def zones(self, zones: list[frozenset]) -> np.ndarray:
         """uint8[k, cell]: the masks of ``zones`` stacked."""
-        hit = self._zones
+        key = tuple(map(id, zones))  # (the entry holds the sets, so their ids stay theirs)
+        hit = self._zones.get(key)
         if hit is not None and _same(hit[0], zones):
             return hit[1]
         out = (np.stack([self.mask(z) for z in zones]) if zones
                else np.zeros((0, self.n_cells), dtype=np.uint8))
-        self._zones = (list(zones), out)
+        if len(self._zones) > 64:
+            self._zones.clear()
+        self._zones[key] = (list(zones), out)
         return out
 
     def features_changed(self) -> None:

@@ -97,8 +97,9 @@ class Policy:
             return math.inf
         # Activations that fire elsewhere than the chosen trigger (the monitor's re-fire right
         # at the button, say) are short; they must not shrink the budget below what the
-        # activation it was designed for costs.
-        mean = max(float(np.mean(self.baseline)), self.designed)
+        # activation it was designed for costs. (Own steps are whole numbers: their sum is
+        # exact, and the mean the same float as numpy's, at a tenth of its cost.)
+        mean = max(sum(self.baseline) / len(self.baseline), self.designed)
         return self.rc.budget_for(mean)
 
     def failing(self) -> bool:
