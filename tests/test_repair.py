@@ -217,6 +217,29 @@ def test_candidates_are_every_feature_with_the_same_signal_in_path_order():
     assert [c.order for c in candidates] == sorted(c.order for c in candidates)
 
 
+def test_a_percept_that_reads_shut_in_a_few_failures_only_is_another_doors():
+    """Many successes, where every door reads open, and a few failures: a percept that reads
+    shut in two of the eight failures (another door, closed by a button the robot pressed
+    while wandering after failing) agrees with g on 152 of 158 rows, but on only 2 of the 8
+    where g rejects. It is not a candidate; a percept of g's door (agreeing there too) is."""
+    rng = np.random.default_rng(3)
+    same, other = 2 * W + 4, 3 * W + 1
+    successes, failures = synthetic_d(rng, {A: (1, 6), same: (0, 4)}, NOISE, n_success=150,
+                                      n_failure=8)
+    for t in successes:
+        t.first_bits[other], t.first_step[other] = 0, 2
+    for i, t in enumerate(failures):
+        t.first_bits[other], t.first_step[other] = int(i < 2), 2
+    tree, candidates, _ = fit_classifier(successes, failures, W, N_IND, RepairConfig(),
+                                         np.random.default_rng(0))
+    assert (tree.y * W + tree.x, tree.bit) in {(A, 1), (same, 0)}
+    assert [(c.y * W + c.x, c.bit) for c in candidates] == [(same, 0), (A, 1)]
+    # With a looser agreement it is one: the rule leaves it out, not the data.
+    loose = RepairConfig(candidate_agreement=0.25)
+    assert (other, 0) in {(c.y * W + c.x, c.bit) for c in fit_classifier(
+        successes, failures, W, N_IND, loose, np.random.default_rng(0))[1]}
+
+
 def test_earlier_triggers_predict_a_takeover_and_start_no_earlier_than_the_button():
     """A merged contingency's parent, cut where the contingency took over (the failures' rows)
     against its activations without a takeover: the percepts outside the zone that predict the
@@ -967,9 +990,12 @@ def check_both_closed(gmap, c, result, learner):
     # Both percepts were watched on the way: each contingency fired.
     for frozen, learned in zip(run.policy.contingencies, learner.contingencies):
         assert frozen.activations > learned.activations
-    # Each repair's classifier g watches an indicator of its own door (doors 1, 2 in order).
+    # Each repair's classifier g watches an indicator of its own door (doors 1, 2 in order;
+    # a search for an earlier trigger of a merged contingency is a record without a tree).
     ind = result['details']['indicators']
-    for k, rec in enumerate(learner.repairs):
+    repairs = [rec for rec in learner.repairs if rec.refines is None]
+    assert len(repairs) == 2
+    for k, rec in enumerate(repairs):
         assert ind[gmap.cell(rec.tree.x, rec.tree.y), rec.tree.bit] == k
         assert rec.tree.reject_value == 1
     assert result['greedy_success'].all()  # every door configuration, greedy

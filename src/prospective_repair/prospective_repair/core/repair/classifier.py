@@ -189,9 +189,14 @@ def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
         if (y[ok] == 0).sum() < min(2, len(d.failures)) or (y[ok] == 1).sum() < 2:
             continue
         # The same door as g: its reading agrees with g's wherever both were seen (P12: a door
-        # the robot closed itself may fail the policy too; its percepts are another repair's).
+        # the robot closed itself may fail the policy too; its percepts are another repair's),
+        # and where g rejects too: successes, where every door reads open, outnumber the
+        # failures, so on all rows alone a percept of another door that reads shut in a few
+        # failures (a button pressed while the robot wandered after failing) would agree.
         both = ok & ~np.isnan(gcol)
-        if both.any() and np.mean(col[both] == gcol[both]) < rc.candidate_agreement:
+        rejecting = both & (gcol == g.reject_value)
+        if any(m.any() and np.mean(col[m] == gcol[m]) < rc.candidate_agreement
+               for m in (both, rejecting)):
             continue
         if association(col, y, g.reject_value)[0] > 0:
             cell, bit = d.cells[j // d.n_indicators], j % d.n_indicators
