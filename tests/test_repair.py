@@ -376,6 +376,11 @@ def test_contingency_arms_on_a_rejecting_reading_and_fires_in_its_zone(cfg):
     # Lost again (a step back onto the button, P9): the contingency fires again.
     assert policy.step(percept(4, 3, [0], 5, watched=1)) == Decision(D, Watch(2, 1, 0))
     assert c.activations == 2
+    # Restored by that re-fire: pi acts, and the percept is not kept in view a second time
+    # (pi's way crosses the button; fired again, it would toggle that door for ever).
+    assert policy.step(percept(4, 4, [0], 6, watched=0)) == Decision(R, None)
+    assert policy.step(percept(5, 4, [0], 7)) == Decision(R, None)
+    assert c.activations == 2
 
 
 @pytest.mark.parametrize('restore_at', [(3, 3), (4, 2)])

@@ -54,6 +54,7 @@ class _Frame:
     phase: int = 0  # pi_g: 0 on its way to restore its percept, 1 on its way back
     route: list[int] = field(default_factory=list)  # phase 1: the cells still to retrace
     monitor: tuple[Contingency, Watch] | None = None  # pi: the last restored child, kept in view
+    refired: bool = False  # the monitor fired it again (its parent lost the restored percept)
     # (child, the child whose restore it followed) -> how often it took over so (``_undoes``)
     handoffs: dict[tuple[int, int], int] = field(default_factory=dict)
     path: list[tuple[int, int]] = field(default_factory=list)
@@ -196,6 +197,7 @@ class HybridPolicy:
                 # The percept it restored was lost again (a step back onto the button, P9).
                 top.monitor = None
                 self._push(mon[0], mon[1], p, cell)
+                ep.stack[-1].refired = True
                 continue
             fire = None
             for c in self._fireable(ep.stack):
@@ -403,8 +405,12 @@ class HybridPolicy:
         ep.armed.pop(c.index, None)
         parent.segment = 0  # the parent's clock starts again where it takes over
         parent.after = c
-        if parent.contingency is None:
-            parent.monitor = (c, frame.watch)  # keep the restored indicator in view
+        if parent.contingency is None and not frame.refired:
+            # Keep the restored indicator in view, once: if pi loses it again right after the
+            # monitor's re-fire restored it, pi walks over the button on its way (the door it
+            # toggles is not in its way), and firing again would only toggle it back and forth
+            # for ever; the contingency's own features still arm it in its zone.
+            parent.monitor = (c, frame.watch)
 
     def _replay(self, c: Contingency, q: np.ndarray,
                 transitions: list[tuple[int, int, float, int]]) -> None:
