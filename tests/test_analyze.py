@@ -258,6 +258,25 @@ def test_a_lost_action_and_a_lost_report_are_found(tmp_path, capsys):
     assert '/command: 1 of 200 missing, episode 7' in out
 
 
+def test_a_lost_end_of_the_run_is_missing_not_a_shorter_run(tmp_path, capsys):
+    """The recording stops at message 12,000 of 16,039 (a restarted recorder that never caught
+    up, say), but the teacher's last curriculum_status (latched: such a recorder still gets
+    it) says 200 episodes ended: the episodes after the cut are missing, the bag is not a
+    complete recording of fewer episodes."""
+    count = iter(range(10 ** 6))
+    cut = copy_bag(SAMPLE_BAG, tmp_path / 'tail.mcap', keep=lambda m: (
+        next(count) < 12000 or m.topic == '/curriculum_status'))
+    code, out, err = run_cli(capsys, str(cut), '--no-plot', '--json', str(tmp_path / 't.json'))
+    assert code == 0 and err == ''
+    rep = json.loads((tmp_path / 't.json').read_text())['completeness']
+    assert rep['episodes'] == 200 and not rep['complete']
+    for topic in ('command', 'episode_stats', 'learner_events'):
+        t = rep['topics'][topic]
+        assert t['expected'] == 200 and t['missing'] == 200 - t['present'] > 0
+        assert t['missing_ranges'][-1][1] == 199 and t['unexplained'] == t['missing']
+    assert 'INCOMPLETE' in out and 'not explained by a reported fault' in out
+
+
 def split_run(tmp_path: Path, gap: tuple[int, int] = (6000, 6400)) -> list[Path]:
     """The sample as a run in two files, as run_stack.sh leaves it after a recorder restart:
     part 0 ends at message ``gap[0]``, part 1 starts at ``gap[1]`` (what was between is lost)."""

@@ -18,6 +18,11 @@ killed between an episode's last step and its report leaves that report missing 
 records the episode without events after ``report_timeout``). Each such range is marked with
 the fault that explains it; ``complete`` is true only when nothing at all is missing.
 
+How many episodes the run had is the last episode seen, or more if a ``curriculum_status``
+message (latched: a late or restarted recorder receives the last one) says more had ended: a
+recording that lost the end of a run (a restarted recorder that never caught up, say) misses
+those episodes' messages, it is not a complete recording of fewer episodes.
+
 The observation and action fields are read from the CDR bytes by the label of their layout
 (``seq,episode,step,...``), so any layout the nodes send is read, without ROS.
 """
@@ -33,6 +38,7 @@ from . import BagError
 from .reader import RunBags
 
 CHECKED = ('observation', 'action', 'command', 'episode_stats', 'learner_events')
+STATUS = 'curriculum_status'  # read for how many episodes had ended, not checked
 # How far outside a fault's reported time a loss still counts as its cost: the supervisor
 # notices a death within its 0.5 s poll; a learner's missing report shows after the
 # teacher's report_timeout (10 s) plus the new learner's start.
@@ -167,10 +173,20 @@ def check_run(run: RunBags) -> dict:
     prev_episode = -1
     prev_seq = -1
     prev_step = 0
+    told = 0  # episodes that had ended, as the teacher's curriculum_status said
     bad = dict.fromkeys(CHECKED, 0)
-    for part, m in run.messages(['/' + t for t in CHECKED]):
+    for part, m in run.messages(['/' + t for t in (*CHECKED, STATUS)]):
         topic = m.topic.lstrip('/')
-        if topic == 'observation':
+        if topic == STATUS:
+            text = _string(m.data)
+            try:
+                doc = json.loads(text) if text is not None else None
+            except ValueError:
+                doc = None
+            e = doc.get('episode') if isinstance(doc, dict) else None
+            if isinstance(e, int) and not isinstance(e, bool):
+                told = max(told, e)
+        elif topic == 'observation':
             v = _OBS(m.data)
             if v is None:
                 bad[topic] += 1
@@ -217,7 +233,7 @@ def check_run(run: RunBags) -> dict:
                     ends.add(last)
     obs = seen['observation']
     last_seq = max(obs.present | seen['action'].present | {s for s in ends}, default=-1)
-    last_episode = max(ended, default=-1)
+    last_episode = max(max(ended, default=-1), told - 1)
     expected = {
         'observation': set(range(last_seq + 1)),
         # the last observation of a run may be the one a stopped run left unanswered
