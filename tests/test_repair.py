@@ -268,6 +268,30 @@ def test_earlier_triggers_predict_a_takeover_and_start_no_earlier_than_the_butto
     assert found(zone=frozenset(signal)) == []
 
 
+def test_an_earlier_trigger_reads_like_the_contingencys_own_trigger():
+    """A percept of another door that predicts the takeovers as well (it reads shut in 8 of
+    the 12 takeovers, open in every activation without one) agrees with the contingency's
+    trigger on 48 of 52 rows, but on only 8 of the 12 where the trigger rejects: it is not a
+    candidate once the trigger is given; the trigger's own door's percepts are."""
+    rng = np.random.default_rng(5)
+    before, at, other = 3 * W + 1, 2 * W + 4, 3 * W + 3
+    unfired, fired = synthetic_d(rng, {before: (2, 2), at: (1, 5), A: (1, 9)}, NOISE)
+    for t in unfired:
+        t.first_bits[other], t.first_step[other] = 0, 3
+    for i, t in enumerate(fired):
+        t.first_bits[other], t.first_step[other] = int(i < 8), 3
+    rc = RepairConfig()
+    d = repair.DataSet.of(unfired, fired, N_IND, rc, exclude={(A, 1)})
+
+    def found(trigger):
+        return [(c.y * W + c.x, c.bit) for c in repair.earlier_triggers(
+            d, 1, frozenset({A}), W, rc, {(A, 1)}, restore=(4, 2), path=frozenset(d.cells),
+            trigger=trigger)]
+
+    assert (other, 0) in found(None)
+    assert found((A % W, A // W, 1)) == [(before, 2), (at, 1)]
+
+
 def test_cells_rarely_visited_in_failures_are_not_features():
     rng = np.random.default_rng(11)
     successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)

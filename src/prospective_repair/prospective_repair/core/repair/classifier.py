@@ -174,6 +174,18 @@ class Candidate:
         return float(np.mean(self.restore_steps[-last:]))
 
 
+def reads_like(col: np.ndarray, own: np.ndarray, reject_value: int, rc: RepairConfig) -> bool:
+    """A percept's column of D reads like another's (the same door, as far as D can tell): it
+    agrees with ``own`` on ``candidate_agreement`` of the rows where both were seen, and of
+    those where ``own`` reads ``reject_value``. Successes, where every door reads open,
+    outnumber the failures, so on all rows alone a percept of another door that reads shut in
+    a few failures (a button pressed while the robot wandered after failing) would agree."""
+    both = ~np.isnan(col) & ~np.isnan(own)
+    rejecting = both & (own == reject_value)
+    return not any(m.any() and np.mean(col[m] == own[m]) < rc.candidate_agreement
+                   for m in (both, rejecting))
+
+
 def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
                        ) -> list[Candidate]:
     """The states where g rejects: every feature along the policy that reads like g (the same
@@ -188,15 +200,9 @@ def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
         ok = ~np.isnan(col)
         if (y[ok] == 0).sum() < min(2, len(d.failures)) or (y[ok] == 1).sum() < 2:
             continue
-        # The same door as g: its reading agrees with g's wherever both were seen (P12: a door
-        # the robot closed itself may fail the policy too; its percepts are another repair's),
-        # and where g rejects too: successes, where every door reads open, outnumber the
-        # failures, so on all rows alone a percept of another door that reads shut in a few
-        # failures (a button pressed while the robot wandered after failing) would agree.
-        both = ok & ~np.isnan(gcol)
-        rejecting = both & (gcol == g.reject_value)
-        if any(m.any() and np.mean(col[m] == gcol[m]) < rc.candidate_agreement
-               for m in (both, rejecting)):
+        # The same door as g (P12: a door the robot closed itself may fail the policy too; its
+        # percepts are another repair's).
+        if not reads_like(col, gcol, g.reject_value, rc):
             continue
         if association(col, y, g.reject_value)[0] > 0:
             cell, bit = d.cells[j // d.n_indicators], j % d.n_indicators
@@ -208,7 +214,8 @@ def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
 
 def earlier_triggers(d: DataSet, reject_value: int, zone: frozenset[int], width: int,
                      rc: RepairConfig, known: set[tuple[int, int]],
-                     restore: tuple[int, int], path: frozenset[int]) -> list[Candidate]:
+                     restore: tuple[int, int], path: frozenset[int],
+                     trigger: tuple[int, int, int] | None = None) -> list[Candidate]:
     """Percepts that predict a merged contingency's takeover before it happens: D here holds
     its parent's successful activations, those it took over in (the failures' rows, cut where
     it did) and those it did not. A candidate is a (cell, bit) on the parent's ``path`` (where
@@ -217,9 +224,18 @@ def earlier_triggers(d: DataSet, reject_value: int, zone: frozenset[int], width:
     split), not in ``known`` (its features, the percepts its repair already weighed), in path
     order. None lies before the last one before the place along the parent nearest to the
     ``restore`` cell (its button): from earlier, pi_g would only walk the parent's way under
-    another name, across doors whose contingencies cannot serve it. The trigger search then
-    measures whether pi_g is cheaper from there."""
+    another name, across doors whose contingencies cannot serve it. A candidate must also read
+    like the contingency's own ``trigger`` (x, y, bit) where D saw both (``reads_like``): a
+    percept of another door can predict the takeovers too (doors a stage closes together), and
+    would fire the contingency where its own door is open. The trigger search then measures
+    whether pi_g is cheaper from there."""
     X, y = d.X, d.y
+    own = None
+    if trigger is not None:  # (its column is left out of D: ``known`` holds the trigger)
+        tx, ty, tbit = trigger
+        tcell = ty * width + tx
+        own = np.array([np.nan if tcell not in t.first_bits else (t.first_bits[tcell] >> tbit) & 1
+                        for t in (*d.successes, *d.failures)], dtype=float)
     order = {cell: o for cell, o in d.places().items() if cell in path}
     if not order:
         return []
@@ -235,6 +251,8 @@ def earlier_triggers(d: DataSet, reject_value: int, zone: frozenset[int], width:
         ok = ~np.isnan(col)
         if (y[ok] == 0).sum() < 2 or (y[ok] == 1).sum() < 2:
             continue  # seen before the takeover (where the rows are cut) and without one
+        if own is not None and not reads_like(col, own, reject_value, rc):
+            continue
         rise, p_value = association(col, y, reject_value)
         if rise > 0 and p_value <= rc.significance / max(d.varying, 1):
             candidates.append(Candidate(cell % width, cell // width, bit, order[cell]))

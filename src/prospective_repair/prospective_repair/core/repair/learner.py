@@ -465,7 +465,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                        exclude=known)
         found, cells = [], set(c.features)
         for k in earlier_triggers(d, c.reject_value, c.zone, w, self.rc, known,
-                                  c.restore_cell, parent.path):
+                                  c.restore_cell, parent.path, c.trigger):
             if k.y * w + k.x not in cells:  # one bit per cell arms it
                 cells.add(k.y * w + k.x)
                 found.append(k)
