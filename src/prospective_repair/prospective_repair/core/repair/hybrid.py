@@ -266,12 +266,15 @@ class HybridPolicy:
         way). None that is running already."""
         top = stack[-1]
         running = {f.key for f in stack}
-        out = [c for c in self._children(top.key) if c.index not in running]
+        conts = self._all_contingencies()  # (once: it runs at every step)
+        key = top.key
+        out = [c for c in conts if c.parent == key and c.index not in running]
         if top.contingency is not None:
             below = top.contingency.index
             for frame in reversed(stack[:-1]):
-                out += [c for c in self._children(frame.key)
-                        if c.index not in running and c.index < below]
+                key = frame.key
+                out += [c for c in conts
+                        if c.parent == key and c.index not in running and c.index < below]
         return out
 
     def _push(self, c: Contingency, watch: Watch, p: Percept, cell: int) -> None:
@@ -334,9 +337,6 @@ class HybridPolicy:
         if rs is not None and not any(k is rs.contingency for k in live):
             live.append(rs.contingency)  # (a search for an earlier trigger has it merged)
         return live
-
-    def _children(self, key: int) -> list[Contingency]:
-        return [c for c in self._all_contingencies() if c.parent == key]
 
     def _zone(self, c: Contingency) -> frozenset[int]:
         if self._repair is not None and c is self._repair.contingency:

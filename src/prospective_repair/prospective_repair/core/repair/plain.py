@@ -8,7 +8,7 @@ step (``learner.ProspectiveLearner.step``) is the reference they equal.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import islice
 from typing import TYPE_CHECKING
 
@@ -48,6 +48,7 @@ class PlainRun:
     visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
     draws: DrawBlock  # the learner's random numbers, drawn ahead
     contingencies: list  # the Contingency of each row of ``features``
+    armed_at: list = field(default_factory=list)  # ``armed`` as handed over (plain_run_done)
 
     @property
     def source(self) -> tuple[np.ndarray, np.ndarray]:
@@ -68,8 +69,8 @@ class PlainCache:
     they show is the same: a set of cells as a uint8 mask (while that frozenset lives), the
     contingencies' features (dropped one by one, so their counts tell a change, but for a
     merge, which may set the trigger's bit: ``features_changed``), the fireable contingencies'
-    zones (one stack per set of zones: the policy on top changes which fire), and the logs
-    (made once)."""
+    zones (one stack per set of zones: the policy on top changes which fire), and the slot
+    arrays and logs (made once)."""
 
     def __init__(self, n_cells: int) -> None:
         self.n_cells = n_cells
@@ -78,6 +79,8 @@ class PlainCache:
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
+        self.ist = np.full(16, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
+        self.fst = np.zeros(5)
 
     def mask(self, cells: frozenset) -> np.ndarray:
         """uint8[cell], 1 in ``cells``."""
@@ -134,54 +137,63 @@ class PlainRuns:
     def plain_run(self) -> PlainRun | None:
         """The state for the compiled executor's plain steps from here (``PlainRun``), or None
         when the next step cannot be one (no episode under way, or pi_g on its way back).
-        Hand it back with ``plain_run_done`` before anything else steps the learner."""
+        Hand it back with ``plain_run_done`` before anything else steps the learner: its slot
+        arrays (``ist``, ``fst``) and logs are the learner's own, reused by the next run."""
         ep = self._ep
         if ep is None or ep.s < 0 or ep.stack[-1].phase != 0:
             return None
         top = ep.stack[-1]
         c = top.contingency
         policy = self._policy(top)
-        ist = np.full(16, -1, dtype=np.int64)
-        fst = np.zeros(5)
-        ist[I_S], ist[I_A], ist[I_OWN], ist[I_SEG] = ep.s, ep.a, top.own, top.segment
-        ist[I_ACTING_G] = c is not None
-        ist[I_TOP_REJECT] = -1 if c is None else c.reject_value
-        ist[I_LEARN] = self.learning and (c is not None or not ep.probe)
+        cache = self._plain
+        # The slots, set in a list and copied into the arrays at once (a numpy item set costs
+        # as much as the whole copy); whole numbers only (a bool makes numpy's copy slower).
+        v = [-1] * 16
+        v[I_S], v[I_A], v[I_OWN], v[I_SEG] = ep.s, ep.a, top.own, top.segment
+        v[I_ACTING_G] = 0 if c is None else 1
+        if c is not None:
+            v[I_TOP_REJECT] = c.reject_value
+        v[I_LEARN] = 1 if self.learning and (c is not None or not ep.probe) else 0
         held = self.learning and ep.held_back is not None
-        ist[I_CHECK_BUDGET] = not top.failed and (self.judging or held)
-        fst[F_BUDGET] = self._budget(top) if ist[I_CHECK_BUDGET] else math.inf
-        fst[F_EPSILON], fst[F_LIMIT] = self._exploration(top)
-        ist[I_LIMITED] = fst[F_LIMIT] < math.inf
+        check_budget = not top.failed and (self.judging or held)
+        v[I_CHECK_BUDGET] = 1 if check_budget else 0
+        budget = self._budget(top) if check_budget else math.inf
+        epsilon, limit = self._exploration(top)
+        v[I_LIMITED] = 1 if limit < math.inf else 0
         if c is None and top.monitor is not None and ep.held_back is None:
-            ist[I_MON_REJECT] = top.monitor[0].reject_value
+            v[I_MON_REJECT] = top.monitor[0].reject_value
         if c is None and ep.held_back is not None:
-            ist[I_HELD_REJECT] = ep.held_back.reject_value
-        ist[I_HELD_REJECTING] = ep.held_rejecting
-        ist[I_ARMED_REPAIR] = ep.armed_repair
-        ist[I_N] = ist[I_NV] = 0
-        fst[F_ALPHA], fst[F_GAMMA] = self.qc.alpha, self.qc.gamma
+            v[I_HELD_REJECT] = ep.held_back.reject_value
+        v[I_HELD_REJECTING] = 1 if ep.held_rejecting else 0
+        v[I_ARMED_REPAIR] = 1 if ep.armed_repair else 0
+        v[I_N] = v[I_NV] = 0
         conts = self._all_contingencies()
         rows = {id(k): i for i, k in enumerate(conts)}
         rs = self._repair
         if rs is not None:
-            ist[I_REPAIR] = rows[id(rs.contingency)]
-        armed = np.full(len(conts), -1, dtype=np.int64)
-        for i, k in enumerate(conts):
-            w = ep.armed.get(k.index)
-            if w is not None:
-                armed[i] = (w.y * self.width + w.x) * 16 + w.bit
+            v[I_REPAIR] = rows[id(rs.contingency)]
+        ist, fst = cache.ist, cache.fst
+        ist[:] = v
+        f = [0.0] * 5
+        f[F_ALPHA], f[F_GAMMA] = self.qc.alpha, self.qc.gamma
+        f[F_EPSILON], f[F_BUDGET], f[F_LIMIT] = epsilon, budget, limit
+        fst[:] = f
+        w = self.width
+        armed = ep.armed
+        watches = [armed.get(k.index) for k in conts]
+        armed_at = [-1 if x is None else (x.y * w + x.x) * 16 + x.bit for x in watches]
         fire = [k for k in self._fireable(ep.stack) if k is not ep.held_back]
-        cache = self._plain
         logs = cache.logs
         return PlainRun(
             q=policy.q, path=cache.mask(policy.path),
             features=cache.features(conts),
             reject=np.array([k.reject_value for k in conts], dtype=np.int64),
-            armed=armed, fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
+            armed=np.array(armed_at, dtype=np.int64),
+            fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
             zones=cache.zones([self._zone(k) for k in fire]),
             seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
-            draws=self._draws, contingencies=conts)
+            draws=self._draws, contingencies=conts, armed_at=armed_at)
 
     def plain_run_done(self, run: PlainRun) -> None:
         """Take back what the executor did in ``run``: the steps it made, in order."""
@@ -192,35 +204,43 @@ class PlainRuns:
         ep.s, ep.a = int(ist[I_S]), int(ist[I_A])
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
         ep.armed_repair = bool(ist[I_ARMED_REPAIR])
-        for i, k in enumerate(run.contingencies):
-            v = int(run.armed[i])
-            if v < 0:
-                ep.armed.pop(k.index, None)
-            else:
-                cell, bit = divmod(v, 16)
-                w = Watch(cell % self.width, cell // self.width, bit)
-                if ep.armed.get(k.index) != w:
-                    ep.armed[k.index] = w
+        # Only what the run armed or disarmed: where a row is as it was, so is its watch.
+        w = self.width
+        for k, was, v in zip(run.contingencies, run.armed_at, run.armed.tolist()):
+            if v != was:
+                if v < 0:
+                    ep.armed.pop(k.index, None)
+                else:
+                    cell, bit = divmod(v, 16)
+                    ep.armed[k.index] = Watch(cell % w, cell // w, bit)
         if n == 0:
             return
         top.own, top.segment = int(ist[I_OWN]), int(ist[I_SEG])
-        cells = run.cells[:n].tolist()
+        made = run.cells[:n]
+        cells = made.tolist()
         top.own_cells.update(cells)  # it chose the next move at each
         for frame in ep.stack:
             if frame.contingency is not None and frame.phase == 0:
                 frame.cells.extend(cells)  # the way there, a nested child's steps included
         if top.contingency is not None:
-            w = self.width
-            top.path.extend((cell % w, cell // w) for cell in cells)
+            top.path.extend(zip((made % w).tolist(), (made // w).tolist()))
             if self.learning:
-                prev = run.prev[:n].tolist()
-                top.transitions.extend((s, a, r, s2) for (s, a), r, s2
-                                       in zip(prev, run.rewards[:n].tolist(), cells))
-        for f, cell, step, bits in run.visits[:nv].tolist():
-            frame = ep.stack[f]
-            frame.first_step[cell] = step
-            frame.first_bits[cell] = bits
-            frame.mirrored += 1
+                prev = run.prev[:n]
+                top.transitions.extend(zip(prev[:, 0].tolist(), prev[:, 1].tolist(),
+                                           run.rewards[:n].tolist(), cells))
+        if nv == 0:
+            return
+        # The first visits, frame by frame in the order they were made (the rows of
+        # ``visits`` are (frame, cell, step, bits)).
+        visits = run.visits[:nv]
+        alone = len(ep.stack) == 1
+        for f, frame in enumerate(ep.stack):
+            mine = visits if alone else visits[visits[:, 0] == f]
+            if mine.shape[0]:
+                where = mine[:, 1].tolist()
+                frame.first_step.update(zip(where, mine[:, 2].tolist()))
+                frame.first_bits.update(zip(where, mine[:, 3].tolist()))
+                frame.mirrored += len(where)
 
     def _mirror(self, ep: _EpisodeState) -> np.ndarray:
         """The running activations' first visits as rows of ``ep.seen`` (brought up to date)."""
