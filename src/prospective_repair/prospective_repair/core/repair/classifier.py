@@ -11,7 +11,9 @@ steps 6-8 learn pi_g from (``candidate_triggers``).
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 from scipy.stats import fisher_exact
@@ -45,29 +47,27 @@ class DataSet:
         y = np.array([1] * len(successes) + [0] * len(failures))
 
         def coverage(traces: list[EpisodeTrace]) -> dict[int, float]:
-            counts: dict[int, int] = {}
-            for t in traces:
-                for cell in t.first_bits:
-                    counts[cell] = counts.get(cell, 0) + 1
+            counts = Counter(chain.from_iterable(t.first_bits for t in traces))
             return {c: n / len(traces) for c, n in counts.items()}
 
         cov_s, cov_f = coverage(successes), coverage(failures)
         cells = sorted(c for c in cov_f if cov_f[c] >= rc.coverage
                        and cov_s.get(c, 0) >= max(rc.success_coverage, 1e-12))  # in a success
-        X = np.full((len(rows), len(cells) * n_indicators), np.nan)
-        for r, t in enumerate(rows):
-            for j, cell in enumerate(cells):
-                bits = t.first_bits.get(cell)
-                if bits is not None:
-                    for b in range(n_indicators):
-                        X[r, j * n_indicators + b] = (bits >> b) & 1
+        # The packed bits of each row's first visit to each cell (-1: not passed), unpacked
+        # into a column per (cell, bit): 0.0 or 1.0, NaN where the cell was not passed.
+        packed = np.array([[t.first_bits.get(cell, -1) for cell in cells] for t in rows],
+                          dtype=np.int64).reshape(len(rows), len(cells))
+        unpacked = (packed[:, :, None] >> np.arange(n_indicators)) & 1
+        X = np.where(packed[:, :, None] >= 0, unpacked, np.nan).reshape(
+            len(rows), len(cells) * n_indicators)
         # A reading that never changes carries no signal; left in, the tree splits on whether
         # the cell was visited at all (its missing values), not on what its indicator showed.
-        for j in range(X.shape[1]):
-            seen = X[~np.isnan(X[:, j]), j]
-            if (seen.size == 0 or seen.min() == seen.max()
-                    or (cells[j // n_indicators], j % n_indicators) in exclude):
-                X[:, j] = np.nan
+        seen = ~np.isnan(X)
+        low = np.where(seen, X, 2.0).min(axis=0, initial=2.0)
+        high = np.where(seen, X, -1.0).max(axis=0, initial=-1.0)
+        excluded = np.array([(cells[j // n_indicators], j % n_indicators) in exclude
+                             for j in range(X.shape[1])], dtype=bool)
+        X[:, ~seen.any(axis=0) | (low == high) | excluded] = np.nan
         varying = int((~np.isnan(X)).any(axis=0).sum())
         return cls(list(successes), list(failures), n_indicators, cells, X, y, varying)
 
