@@ -24,6 +24,7 @@ from .schema import EpisodeTrace, EXECUTE, PI
 
 if TYPE_CHECKING:
     from .classifier import Candidate
+    from .plain import Rows
     from .schema import Contingency, Policy
 
 
@@ -259,22 +260,21 @@ class HybridPolicy:
             return True
         return False
 
-    def _fireable(self, stack: list[_Frame]) -> list[Contingency]:
+    def _fireable(self, stack: list[_Frame], rows: Rows | None = None,
+                  keys: tuple[int, ...] | None = None) -> list[Contingency]:
         """The contingencies that may take over from the top of ``stack``: its policy's own,
         then, from the policy below it down to pi, theirs that were learned before the one on
         top (its pi_g was learned with their percepts accepting, so their doors may lie on its
-        way). None that is running already."""
-        top = stack[-1]
-        running = {f.key for f in stack}
-        conts = self._all_contingencies()  # (once: it runs at every step)
-        key = top.key
-        out = [c for c in conts if c.parent == key and c.index not in running]
-        if top.contingency is not None:
-            below = top.contingency.index
-            for frame in reversed(stack[:-1]):
-                key = frame.key
-                out += [c for c in conts
-                        if c.parent == key and c.index not in running and c.index < below]
+        way). None that is running already. (Kept per stack of policies while the live
+        contingencies are the same, ``plain.Rows``; ``rows`` and ``keys``, the stack's, when
+        the caller has them.)"""
+        if rows is None:
+            rows = self._plain.rows(self._all_contingencies())
+        if keys is None:
+            keys = tuple([f.key for f in stack])
+        out = rows.fireable.get(keys)
+        if out is None:
+            out = rows.fireable[keys] = _fireable(rows.conts, keys)
         return out
 
     def _push(self, c: Contingency, watch: Watch, p: Percept, cell: int) -> None:
@@ -439,6 +439,18 @@ class HybridPolicy:
         greedy = frame.greedy_failure or (ep.check and not ep.check_over)
         return EpisodeTrace(frame.own, success, frame.failed or not success, frame.first_step,
                             frame.first_bits, greedy, frame.own_cells)
+
+
+def _fireable(conts: list[Contingency], keys: tuple[int, ...]) -> list[Contingency]:
+    """``HybridPolicy._fireable`` of the policies ``keys`` (pi first) among ``conts``."""
+    running = set(keys)
+    top = keys[-1]
+    out = [c for c in conts if c.parent == top and c.index not in running]
+    if top != PI:
+        for key in reversed(keys[:-1]):
+            out += [c for c in conts
+                    if c.parent == key and c.index not in running and c.index < top]
+    return out
 
 
 def _retrace(cells: list[int], known: Callable[[int], bool]) -> list[int]:

@@ -64,23 +64,46 @@ F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
 
 
+class Rows:
+    """The live contingencies (``_all_contingencies``) as the rows of a plain run's arrays,
+    and what follows from that list alone (contingencies keep their index, parent and
+    rejecting reading): the readings they reject, the contingencies that may take over from
+    each stack of running policies (``_fireable``, asked at every step), and the features'
+    matrix (dropped one by one, so their counts tell a change, but for a merge
+    or a moved trigger: ``PlainCache.features_changed``)."""
+
+    def __init__(self, conts: list[Contingency]) -> None:
+        self.conts = list(conts)  # (held: their ids stay theirs while the entry lives)
+        self.ids = [id(k) for k in conts]
+        self.row = {id(k): i for i, k in enumerate(conts)}
+        self.reject = np.array([k.reject_value for k in conts], dtype=np.int64)
+        self.fireable: dict[tuple[int, ...], list[Contingency]] = {}  # stack keys -> them
+        self.features: tuple[list[int], np.ndarray] | None = None
+
+
 class PlainCache:
     """The arrays ``plain_run`` hands over that change only at rare decisions, kept while what
     they show is the same: a set of cells as a uint8 mask (while that frozenset lives), the
-    contingencies' features (dropped one by one, so their counts tell a change, but for a
-    merge, which may set the trigger's bit: ``features_changed``), the fireable contingencies'
-    zones (one stack per set of zones: the policy on top changes which fire), and the slot
-    arrays and logs (made once)."""
+    live contingencies' rows (``Rows``), the fireable contingencies' zones (one stack per set
+    of zones: the policy on top changes which fire), and the slot arrays and logs (made
+    once)."""
 
     def __init__(self, n_cells: int) -> None:
         self.n_cells = n_cells
         self._sets: dict[int, tuple[frozenset, np.ndarray]] = {}
-        self._features: tuple[list, list[int], np.ndarray] | None = None
+        self._rows: Rows | None = None
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(16, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
         self.fst = np.zeros(5)
+
+    def rows(self, conts: list[Contingency]) -> Rows:
+        """``conts`` as rows (``Rows``), kept while the list holds the same contingencies."""
+        hit = self._rows
+        if hit is None or hit.ids != [id(k) for k in conts]:
+            hit = self._rows = Rows(conts)
+        return hit
 
     def mask(self, cells: frozenset) -> np.ndarray:
         """uint8[cell], 1 in ``cells``."""
@@ -109,19 +132,21 @@ class PlainCache:
         return out
 
     def features_changed(self) -> None:
-        self._features = None
+        if self._rows is not None:
+            self._rows.features = None
 
     def features(self, conts: list[Contingency]) -> np.ndarray:
         """int64[contingency, cell]: the bit that arms it there, or -1."""
+        rows = self.rows(conts)
         lens = [len(k.features) for k in conts]
-        hit = self._features
-        if hit is not None and hit[1] == lens and _same(hit[0], conts):
-            return hit[2]
+        hit = rows.features
+        if hit is not None and hit[0] == lens:
+            return hit[1]
         out = np.full((len(conts), self.n_cells), -1, dtype=np.int64)
         for i, k in enumerate(conts):
             for cell, bit in k.features.items():
                 out[i, cell] = bit
-        self._features = (list(conts), lens, out)
+        rows.features = (lens, out)
         return out
 
 
@@ -168,28 +193,29 @@ class PlainRuns:
         v[I_ARMED_REPAIR] = 1 if ep.armed_repair else 0
         v[I_N] = v[I_NV] = 0
         conts = self._all_contingencies()
-        rows = {id(k): i for i, k in enumerate(conts)}
+        rows = cache.rows(conts)
         rs = self._repair
         if rs is not None:
-            v[I_REPAIR] = rows[id(rs.contingency)]
+            v[I_REPAIR] = rows.row[id(rs.contingency)]
         ist, fst = cache.ist, cache.fst
         ist[:] = v
-        f = [0.0] * 5
-        f[F_ALPHA], f[F_GAMMA] = self.qc.alpha, self.qc.gamma
-        f[F_EPSILON], f[F_BUDGET], f[F_LIMIT] = epsilon, budget, limit
-        fst[:] = f
+        fv = [0.0] * 5
+        fv[F_ALPHA], fv[F_GAMMA] = self.qc.alpha, self.qc.gamma
+        fv[F_EPSILON], fv[F_BUDGET], fv[F_LIMIT] = epsilon, budget, limit
+        fst[:] = fv
         w = self.width
         armed = ep.armed
         watches = [armed.get(k.index) for k in conts]
         armed_at = [-1 if x is None else (x.y * w + x.x) * 16 + x.bit for x in watches]
-        fire = [k for k in self._fireable(ep.stack) if k is not ep.held_back]
+        keys = tuple([frame.key for frame in ep.stack])
+        fire = [k for k in self._fireable(ep.stack, rows, keys) if k is not ep.held_back]
+        row = rows.row
         logs = cache.logs
         return PlainRun(
             q=policy.q, path=cache.mask(policy.path),
-            features=cache.features(conts),
-            reject=np.array([k.reject_value for k in conts], dtype=np.int64),
+            features=cache.features(conts), reject=rows.reject,
             armed=np.array(armed_at, dtype=np.int64),
-            fire=np.array([rows[id(k)] for k in fire], dtype=np.int64),
+            fire=np.array([row[id(k)] for k in fire], dtype=np.int64),
             zones=cache.zones([self._zone(k) for k in fire]),
             seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
