@@ -251,11 +251,13 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, name):
         np.testing.assert_array_equal(qf, qr)
 
 
-@pytest.mark.parametrize('short_run', [0, 10 ** 9])
-def test_the_executors_back_off_changes_nothing(cfg, monkeypatch, short_run):
+@pytest.mark.parametrize('setting, value', [('SHORT_RUN', 0), ('SHORT_RUN', 10 ** 9),
+                                            ('FIRST_SKIPS', 0), ('FIRST_SKIPS', 10 ** 9)])
+def test_the_executors_back_off_changes_nothing(cfg, monkeypatch, setting, value):
     """Whether a plain step is the executor's or the Python step's does not change it: a trial
     with the executor never backing off (0), or backing off after every hand-over (10**9:
-    most plain steps are the Python step's), equals the trial with the usual back-off."""
+    most plain steps are the Python step's), or after every first hand-over of a policy that
+    made no step, equals the trial with the usual back-off."""
     from prospective_repair.core import paths
     from prospective_repair.core.curriculum import load_curriculum
     from prospective_repair.core.gridmap import load_map
@@ -266,7 +268,7 @@ def test_the_executors_back_off_changes_nothing(cfg, monkeypatch, short_run):
         return prospective.run_prospective_trial('prospective', gmap, cfg, 0, 1, 800,
                                                  curriculum=cur)
     usual = run()
-    monkeypatch.setattr(prospective, 'SHORT_RUN', short_run)
+    monkeypatch.setattr(prospective, setting, value)
     other = run()
     for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
                 'epsilon_steps', 'epsilon_success'):

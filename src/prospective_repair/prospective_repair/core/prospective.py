@@ -68,6 +68,11 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
 # change it (the executor declines whatever is not plain), so the results are the same.
 SHORT_RUN = 2
 BACKOFF_MAX = 8
+# A policy that has just taken control may decline its first hand-over every time (a
+# contingency that fires next to its button restores its percept at its first step). After one
+# first hand-over of a policy that made no plain step, its next FIRST_SKIPS first steps are the
+# Python step's; the one after that is handed over again, to see whether that still holds.
+FIRST_SKIPS = 3
 
 
 class Executor:
@@ -75,7 +80,8 @@ class Executor:
     as it can, from the decision the learner last returned, and returns the decision to act on
     next and the rewards' sum; the step after that is the learner's Python step. Where the
     plain runs are short (contingencies firing and restoring at almost every step) it backs
-    off (``SHORT_RUN``)."""
+    off (``SHORT_RUN``), and so for policies whose first hand-over is declined (``FIRST_SKIPS``).
+    """
 
     def __init__(self, world: GridWorld) -> None:
         gmap = world.map
@@ -89,11 +95,16 @@ class Executor:
         self.wst = np.zeros(4, dtype=np.int64)
         self.width = gmap.width
         self.skip = self.backoff = 0
+        self.first_skips: dict[int, int] = {}  # policy key -> first steps left to the Python step
 
     def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
             ) -> tuple[Decision, float]:
         if self.skip:
             self.skip -= 1
+            return decision, ret
+        first = learner.just_took_control()
+        if first is not None and self.first_skips.get(first, 0) > 0:
+            self.first_skips[first] -= 1
             return decision, ret
         run = learner.plain_run()
         if run is None:
@@ -117,6 +128,11 @@ class Executor:
                 break  # declined (not the random block running low)
         h.cell, h.closed_mask, h.step = int(wst[W_CELL]), int(wst[W_MASK]), int(wst[W_STEP])
         learner.plain_run_done(run)
+        if first is not None:
+            if run.ist[I_N] == 0:
+                self.first_skips[first] = FIRST_SKIPS
+            else:
+                self.first_skips.pop(first, None)
         if run.ist[I_N] < SHORT_RUN:
             self.backoff = min(2 * self.backoff or 1, BACKOFF_MAX)
             self.skip = self.backoff

@@ -143,7 +143,7 @@ class GridWorld:
         if not (0 <= watch.x < self.map.width and 0 <= watch.y < self.map.height
                 and 0 <= watch.bit < self.n_indicators):
             raise ValueError(f'watch {watch} is outside the map or its indicator bits')
-        door = int(self.indicator_doors[self.map.cell(watch.x, watch.y), watch.bit])
+        door = self._cell_doors[self.map.cell(watch.x, watch.y)][watch.bit]
         return (self._hidden.closed_mask >> door) & 1
 
     def _percept(self, reward: float, bumped: bool, watch: Watch | None, start: bool) -> Percept:

@@ -74,7 +74,7 @@ class Rows:
 
     def __init__(self, conts: list[Contingency]) -> None:
         self.conts = list(conts)  # (held: their ids stay theirs while the entry lives)
-        self.ids = [id(k) for k in conts]
+        self.ids = list(map(id, conts))
         self.row = {id(k): i for i, k in enumerate(conts)}
         self.reject = np.array([k.reject_value for k in conts], dtype=np.int64)
         self.fireable: dict[tuple[int, ...], list[Contingency]] = {}  # stack keys -> them
@@ -92,6 +92,7 @@ class PlainCache:
         self.n_cells = n_cells
         self._sets: dict[int, tuple[frozenset, np.ndarray]] = {}
         self._rows: Rows | None = None
+        self._xy: list[tuple[int, int]] | None = None
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
@@ -101,9 +102,15 @@ class PlainCache:
     def rows(self, conts: list[Contingency]) -> Rows:
         """``conts`` as rows (``Rows``), kept while the list holds the same contingencies."""
         hit = self._rows
-        if hit is None or hit.ids != [id(k) for k in conts]:
+        if hit is None or hit.ids != list(map(id, conts)):
             hit = self._rows = Rows(conts)
         return hit
+
+    def xy(self, width: int) -> list[tuple[int, int]]:
+        """cell -> (x, y), in a world ``width`` wide."""
+        if self._xy is None:
+            self._xy = [(cell % width, cell // width) for cell in range(self.n_cells)]
+        return self._xy
 
     def mask(self, cells: frozenset) -> np.ndarray:
         """uint8[cell], 1 in ``cells``."""
@@ -221,6 +228,15 @@ class PlainRuns:
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
             draws=self._draws, contingencies=conts, armed_at=armed_at)
 
+    def just_took_control(self) -> int | None:
+        """The policy on top (its key: PI or a contingency's index) if it has made no step of
+        its own yet, else None: the executor's back-off asks (``prospective.FIRST_SKIPS``)."""
+        ep = self._ep
+        if ep is None or not ep.stack:
+            return None
+        top = ep.stack[-1]
+        return top.key if top.own == 0 else None
+
     def plain_run_done(self, run: PlainRun) -> None:
         """Take back what the executor did in ``run``: the steps it made, in order."""
         ep = self._ep
@@ -242,14 +258,13 @@ class PlainRuns:
         if n == 0:
             return
         top.own, top.segment = int(ist[I_OWN]), int(ist[I_SEG])
-        made = run.cells[:n]
-        cells = made.tolist()
+        cells = run.cells[:n].tolist()
         top.own_cells.update(cells)  # it chose the next move at each
         for frame in ep.stack:
             if frame.contingency is not None and frame.phase == 0:
                 frame.cells.extend(cells)  # the way there, a nested child's steps included
         if top.contingency is not None:
-            top.path.extend(zip((made % w).tolist(), (made // w).tolist()))
+            top.path.extend(map(self._plain.xy(w).__getitem__, cells))
             if self.learning:
                 prev = run.prev[:n]
                 top.transitions.extend(zip(prev[:, 0].tolist(), prev[:, 1].tolist(),
