@@ -126,19 +126,21 @@ class Executor:
             draws, pos = run.source
             if pos[0] + 2 <= draws.shape[0]:
                 break  # declined (not the random block running low)
-        h.cell, h.closed_mask, h.step = int(wst[W_CELL]), int(wst[W_MASK]), int(wst[W_STEP])
+        slots = wst.tolist()
+        h.cell, h.closed_mask, h.step = slots[W_CELL], slots[W_MASK], slots[W_STEP]
         learner.plain_run_done(run)
+        made, action = int(run.ist[I_N]), int(run.ist[I_A])
         if first is not None:
-            if run.ist[I_N] == 0:
+            if made == 0:
                 self.first_skips[first] = FIRST_SKIPS
             else:
                 self.first_skips.pop(first, None)
-        if run.ist[I_N] < SHORT_RUN:
+        if made < SHORT_RUN:
             self.backoff = min(2 * self.backoff or 1, BACKOFF_MAX)
             self.skip = self.backoff
         else:
             self.backoff = 0
-        return Decision(int(run.ist[I_A]), w), ret
+        return Decision(action, w), ret
 
 
 def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int, buttons_live: bool,

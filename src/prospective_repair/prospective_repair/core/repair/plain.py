@@ -240,10 +240,10 @@ class PlainRuns:
     def plain_run_done(self, run: PlainRun) -> None:
         """Take back what the executor did in ``run``: the steps it made, in order."""
         ep = self._ep
-        ist = run.ist
-        n, nv = int(ist[I_N]), int(ist[I_NV])
+        ist = run.ist.tolist()  # (one call for every slot)
+        n, nv = ist[I_N], ist[I_NV]
         top = ep.stack[-1]
-        ep.s, ep.a = int(ist[I_S]), int(ist[I_A])
+        ep.s, ep.a = ist[I_S], ist[I_A]
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
         ep.armed_repair = bool(ist[I_ARMED_REPAIR])
         # Only what the run armed or disarmed: where a row is as it was, so is its watch.
@@ -257,7 +257,7 @@ class PlainRuns:
                     ep.armed[k.index] = Watch(cell % w, cell // w, bit)
         if n == 0:
             return
-        top.own, top.segment = int(ist[I_OWN]), int(ist[I_SEG])
+        top.own, top.segment = ist[I_OWN], ist[I_SEG]
         cells = run.cells[:n].tolist()
         top.own_cells.update(cells)  # it chose the next move at each
         for frame in ep.stack:
@@ -278,9 +278,9 @@ class PlainRuns:
         for f, frame in enumerate(ep.stack):
             mine = visits if alone else visits[visits[:, 0] == f]
             if mine.shape[0]:
-                where = mine[:, 1].tolist()
-                frame.first_step.update(zip(where, mine[:, 2].tolist()))
-                frame.first_bits.update(zip(where, mine[:, 3].tolist()))
+                _, where, steps, bits = mine.T.tolist()
+                frame.first_step.update(zip(where, steps))
+                frame.first_bits.update(zip(where, bits))
                 frame.mirrored += len(where)
 
     def _mirror(self, ep: _EpisodeState) -> np.ndarray:
