@@ -178,13 +178,8 @@ def check_run(run: RunBags) -> dict:
     for part, m in run.messages(['/' + t for t in (*CHECKED, STATUS)]):
         topic = m.topic.lstrip('/')
         if topic == STATUS:
-            text = _string(m.data)
-            try:
-                doc = json.loads(text) if text is not None else None
-            except ValueError:
-                doc = None
-            e = doc.get('episode') if isinstance(doc, dict) else None
-            if isinstance(e, int) and not isinstance(e, bool):
+            e = _json_episode(m.data)[1]
+            if e is not None:
                 told = max(told, e)
         elif topic == 'observation':
             v = _OBS(m.data)
@@ -216,13 +211,8 @@ def check_run(run: RunBags) -> dict:
             elif e >= 0:  # -1: a command by hand, for no episode in particular
                 seen[topic].add(part, e, m.log_time)
         else:
-            text = _string(m.data)
-            try:
-                doc = json.loads(text) if text is not None else None
-            except ValueError:
-                doc = None
-            e = doc.get('episode') if isinstance(doc, dict) else None
-            if not isinstance(e, int) or isinstance(e, bool) or e < 0:
+            doc, e = _json_episode(m.data)
+            if e is None or e < 0:
                 bad[topic] += 1
                 continue
             seen[topic].add(part, e, m.log_time)
@@ -273,6 +263,20 @@ def check_run(run: RunBags) -> dict:
     report['unexplained'] = sum(t['unexplained'] for t in report['topics'].values())
     report['complete'] = report['missing'] == 0
     return report
+
+
+def _json_episode(buf: bytes) -> tuple[dict | None, int | None]:
+    """A JSON ``std_msgs/String`` message's document and its ``episode`` (a whole number), or
+    None for what is not there."""
+    text = _string(buf)
+    try:
+        doc = json.loads(text) if text is not None else None
+    except ValueError:
+        return None, None
+    if not isinstance(doc, dict):
+        return None, None
+    e = doc.get('episode')
+    return doc, (e if isinstance(e, int) and not isinstance(e, bool) else None)
 
 
 def _explain(run: RunBags, topic: str, s: _Seen, a: int, b: int, restart_seqs: set) -> str:
