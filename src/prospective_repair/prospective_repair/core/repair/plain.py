@@ -129,7 +129,7 @@ class PlainCache:
         """uint8[k, cell]: the masks of ``zones`` stacked."""
         key = tuple(map(id, zones))  # (the entry holds the sets, so their ids stay theirs)
         hit = self._zones.get(key)
-        if hit is not None and _same(hit[0], zones):
+        if hit is not None:
             return hit[1]
         out = (np.stack([self.mask(z) for z in zones]) if zones
                else np.zeros((0, self.n_cells), dtype=np.uint8))
@@ -155,10 +155,6 @@ class PlainCache:
                 out[i, cell] = bit
         rows.features = (lens, out)
         return out
-
-
-def _same(a: list, b: list) -> bool:
-    return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
 
 class PlainRuns:
