@@ -499,7 +499,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         """Step 9 for a search for an earlier trigger: the cheapest measured trigger (with the
         same slack as step 9) becomes the contingency's, with its zone; else it keeps its own.
         Of the new candidates' percepts only the chosen one's is kept among its features (they
-        were not checked against its own reading: one may show another door)."""
+        read like its trigger in D, which does not prove they show its door; the chosen one was
+        measured restoring it)."""
         rs = self._repair
         record, c = rs.record, rs.contingency
         self._repair = None
