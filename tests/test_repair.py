@@ -685,6 +685,39 @@ def test_two_contingencies_that_undo_each_other_lose_the_newer(cfg):
     assert b.retired and not a.retired
 
 
+def test_a_percept_that_rejects_what_a_merged_contingency_restores_is_refused(cfg):
+    """The policy fails when A reads 0, where a merged contingency's feature F (another cell of
+    the same door: it reads like A wherever both are seen) rejects 1 and so restores 0. A
+    contingency on A would press that one's button back and the two would take turns: step 4
+    leaves A out and learns the tree again, refusing every percept of that door (B, F too);
+    with nothing else to blame it finds none. A contingency rejecting the same reading as g,
+    or one of another door, refuses nothing."""
+    rng = np.random.default_rng(3)
+    B, F, G = 3 * W + 1, 5 * W + 3, 5 * W + 5
+    successes, failures = synthetic_d(rng, {A: (1, 6), B: (0, 4)}, NOISE, reject_value=0)
+    for t in (*successes, *failures):
+        t.first_bits[F], t.first_step[F] = ((t.first_bits[A] >> 1) & 1) << 2, 3
+        t.first_bits[G], t.first_step[G] = int(rng.integers(0, 1 << N_IND)), 5
+
+    def learned(reject_value: int, features: dict[int, int]):
+        learner = ProspectiveLearner(W, 6, N_IND, cfg, np.random.default_rng(0))
+        learner.contingencies = [Contingency(
+            index=0, parent=PI, reject_value=reject_value, features=features, zone=frozenset(),
+            trigger=(F % W, F // W, 2), restore_cell=(0, 0),
+            policy=Policy(np.zeros((6 * W, 4)), cfg.repair))]
+        d, g = learner._find_percept(successes, failures, set())
+        refused = [(e['y'] * W + e['x'], e['bit']) for e in learner.events
+                   if e['event'] == 'percept_refused']
+        return g, refused
+
+    g, refused = learned(1, {F: 2})
+    assert g is None and refused and set(refused) <= {(A, 1), (B, 0), (F, 2)}
+    for reject_value, features in ((0, {F: 2}), (1, {G: 0})):
+        g, refused = learned(reject_value, features)
+        assert refused == [] and g is not None and g.reject_value == 0
+        assert (g.y * W + g.x, g.bit) in {(A, 1), (B, 0), (F, 2)}
+
+
 def searching_earlier(cfg):
     """A learner on the 8 x 5 grid whose contingency 1 (pi's, trigger (5, 1), zone (5, 1) and
     (6, 1), button (6, 3)) took over in 10 of pi's activations and not in 10 others; in the

@@ -74,6 +74,12 @@ class DataSet:
     def column(self, cell: int, bit: int) -> int:
         return self.cells.index(cell) * self.n_indicators + bit
 
+    def reading(self, cell: int, bit: int) -> np.ndarray:
+        """The bit (cell, bit) read on each row's first visit to the cell (NaN: not passed),
+        whether D has a column for it or not."""
+        return np.array([(t.first_bits[cell] >> bit) & 1 if cell in t.first_bits else np.nan
+                         for t in (*self.successes, *self.failures)], dtype=float)
+
     def places(self) -> dict[int, float]:
         """Every cell's place along the policy: its mean first-visit step in the successes."""
         order = {}
@@ -186,6 +192,22 @@ def reads_like(col: np.ndarray, own: np.ndarray, reject_value: int, rc: RepairCo
                    for m in (both, rejecting))
 
 
+def rejects_restored(d: DataSet, g: TreeResult, restored: list[tuple[int, int, int]],
+                     width: int, rc: RepairConfig) -> bool:
+    """g rejects the reading that a merged contingency restores: g's column reads like one of
+    ``restored``'s features (cell, bit, that contingency's reject value; the same door, as far
+    as D can tell) and g rejects the other reading. A contingency on g would undo the other's
+    work (press the same button back), and the two would take turns wherever both fire."""
+    gcol = d.X[:, d.column(g.y * width + g.x, g.bit)]
+    for cell, bit, reject_value in restored:
+        if reject_value == g.reject_value:
+            continue
+        own = d.reading(cell, bit)
+        if (~np.isnan(own) & ~np.isnan(gcol)).any() and reads_like(gcol, own, reject_value, rc):
+            return True
+    return False
+
+
 def candidate_triggers(d: DataSet, g: TreeResult, width: int, rc: RepairConfig
                        ) -> list[Candidate]:
     """The states where g rejects: every feature along the policy that reads like g (the same
@@ -233,9 +255,7 @@ def earlier_triggers(d: DataSet, reject_value: int, zone: frozenset[int], width:
     own = None
     if trigger is not None:  # (its column is left out of D: ``known`` holds the trigger)
         tx, ty, tbit = trigger
-        tcell = ty * width + tx
-        own = np.array([np.nan if tcell not in t.first_bits else (t.first_bits[tcell] >> tbit) & 1
-                        for t in (*d.successes, *d.failures)], dtype=float)
+        own = d.reading(ty * width + tx, tbit)
     order = {cell: o for cell, o in d.places().items() if cell in path}
     if not order:
         return []

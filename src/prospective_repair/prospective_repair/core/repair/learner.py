@@ -26,7 +26,8 @@ from ..draws import DrawBlock
 from ..qlearning import init_q
 from ..rules import backup_py
 from ..world import Percept, Watch
-from .classifier import Candidate, candidate_triggers, DataSet, earlier_triggers, find_percept
+from .classifier import (Candidate, candidate_triggers, DataSet, earlier_triggers, find_percept,
+                         rejects_restored, TreeResult)
 from .compensatory import percept_restored, subgoal_reward, TriggerSearch
 from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy
 from .merge import choose_trigger, merge_contingency, set_trigger
@@ -367,16 +368,13 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         # there is not theirs (a second contingency on them would never fire).
         handled = {(cell, bit) for c in self._handlers(key) for cell, bit in c.features.items()}
         handled |= policy.futile
-        d = DataSet.of([*policy.snapshot, *policy.recent], policy.failures, self.n_indicators,
-                       self.rc, exclude=handled)
-        g = find_percept(d, self.width, self.rc, self.rng)
+        d, g = self._find_percept([*policy.snapshot, *policy.recent], policy.failures, handled)
         greedy = [t for t in policy.failures if t.greedy]
         if g is None and greedy:
             # Exploration's successes may hide the cause (they recovered by chance): D of the
             # greedy runs alone, against the context the policy was learned in.
-            d = DataSet.of([*policy.snapshot, *(t for t in policy.recent if t.greedy)], greedy,
-                           self.n_indicators, self.rc, exclude=handled)
-            g = find_percept(d, self.width, self.rc, self.rng)
+            d, g = self._find_percept([*policy.snapshot, *(t for t in policy.recent if t.greedy)],
+                                      greedy, handled)
         if g is None:
             if key != PI and greedy and policy.path:
                 # A compensatory policy failing greedily with no percept to blame has learned a
@@ -408,6 +406,22 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                                      good_enough=policy.budget(), parent=key)
         record.schedule = self._repair.schedule
         self.mode = REPAIR
+
+    def _find_percept(self, successes: list[EpisodeTrace], failures: list[EpisodeTrace],
+                      handled: set[tuple[int, int]]) -> tuple[DataSet, TreeResult | None]:
+        """Step 4 on D of these activations: D and g (None: no percept predicts the failures).
+        A g that rejects the reading a merged contingency restores
+        (``classifier.rejects_restored``) is left out and the tree learned again: a contingency
+        on it would press that one's button back, and the two would take turns."""
+        restored = [(cell, bit, c.reject_value) for c in self.contingencies if not c.retired
+                    for cell, bit in c.features.items()]
+        while True:
+            d = DataSet.of(successes, failures, self.n_indicators, self.rc, exclude=handled)
+            g = find_percept(d, self.width, self.rc, self.rng)
+            if g is None or not rejects_restored(d, g, restored, self.width, self.rc):
+                return d, g
+            self._event('percept_refused', x=g.x, y=g.y, bit=g.bit, reject_value=g.reject_value)
+            handled = handled | {(g.y * self.width + g.x, g.bit)}
 
     # -- steps 6-8 again: an earlier trigger for a merged contingency ---------------------------
     def _note_takeovers(self, frame: _Frame) -> None:
