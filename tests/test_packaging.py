@@ -113,3 +113,25 @@ def test_installed_executables_run(install):
         assert p.returncode == 0
     finally:
         os.close(fd)
+
+
+def test_numba_caches_one_directory_per_version_of_the_source(tmp_path):
+    """numba checks a cached function against its own file only, so a compiled caller kept its
+    old copy of a rule from a module that changed. The package's cache directory changes with
+    any module's bytes, and importing the package points numba there, imported first or not."""
+    from prospective_repair import numba_cache_dir
+    src, cache = tmp_path / 'pkg', tmp_path / 'cache'
+    (src / 'core').mkdir(parents=True)
+    (src / '__init__.py').write_text('')
+    (src / 'core' / 'rules.py').write_text('A = 1\n')
+    first = numba_cache_dir(src, cache)
+    assert first == numba_cache_dir(src, cache) and first.parent == cache
+    (src / 'core' / 'rules.py').write_text('A = 2\n')
+    assert numba_cache_dir(src, cache) != first
+    env = {k: v for k, v in os.environ.items() if k != 'NUMBA_CACHE_DIR'}
+    env['XDG_CACHE_HOME'] = str(tmp_path / 'xdg')
+    for code in ('import prospective_repair, numba', 'import numba, prospective_repair'):
+        out = subprocess.run([sys.executable, '-c', f'{code}; print(numba.config.CACHE_DIR)'],
+                             env=env, capture_output=True, text=True, check=True).stdout
+        assert Path(out.strip()).parent == tmp_path / 'xdg' / 'prospective_repair'
+        assert Path(out.strip()).name.startswith('numba-') and Path(out.strip()).is_dir()
