@@ -214,10 +214,13 @@ def test_lane_is_not_armed_outside_an_episode_or_on_a_way_back():
 @pytest.mark.parametrize('how', ['nan_in_the_row', 'nan_from_the_backup'])
 def test_lane_declines_a_nan_row_and_changes_nothing(how):
     """A NaN where the greedy choice reads it, in pi already or made by this step's backup
-    (inf - inf when the robot stays in its cell): declined, nothing changed, a new cell's first
-    visit not recorded; the Python path then raises."""
+    (inf - inf when the robot stays in its cell, its other moves bumped there already, so that
+    the greedy choice reads every action, ``rules.bumped``): declined, nothing changed, a new
+    cell's first visit not recorded; the Python path then raises."""
     learner, _ = started(7, epsilon=0.0)
     learner._ep.a = 0  # the last action: a backup of (s, 0), read first by max()
+    if how == 'nan_from_the_backup':
+        learner._ep.avoid = 0b1110
     python = copy.deepcopy(learner)
     lane = lane_for(learner)
     s_prev = learner._ep.s

@@ -49,6 +49,31 @@ def test_greedy_action_breaks_ties_at_random_with_one_draw():
     assert 60 < picks.count(1) < 140
 
 
+def test_choose_leaves_out_the_avoided_moves_greedily_and_bumped_keeps_them_until_a_move():
+    """``rules.choose`` with an ``avoid`` mask: the greedy choice among the other actions (ties
+    broken by a draw among them), every action when the mask holds all, the plain argmax with
+    none; exploration ignores the mask. ``rules.bumped`` adds a move that left the robot in
+    place and empties once it moved; NO_AVOID (the flat kernel, pi's first context) stays off."""
+    from prospective_repair.core.rules import ALL_ACTIONS, bumped_py, choose_py, NO_AVOID
+    q = np.array([[0.9, 0.5, 0.7, 0.7]])
+
+    def chosen(avoid, draws, epsilon=0.0):
+        pos = np.zeros(1, dtype=np.int64)
+        return choose_py(q, 0, epsilon, avoid, np.array(draws), pos), int(pos[0])
+
+    assert chosen(0, [0.5]) == (0, 1)
+    assert chosen(0b0001, [0.5, 0.0]) == (2, 2)  # 2 and 3 tie: the draw picks
+    assert chosen(0b0001, [0.5, 0.99]) == (3, 2)
+    assert chosen(0b1101, [0.5]) == (1, 1)
+    assert chosen(ALL_ACTIONS, [0.5]) == (0, 1)
+    assert chosen(0b0001, [0.05, 0.1], epsilon=0.1) == (0, 2)  # exploring: any action
+    assert bumped_py(0, 5, 2, 5) == 0b0100
+    assert bumped_py(0b0100, 5, 1, 5) == 0b0110
+    assert bumped_py(0b0110, 5, 1, 6) == 0  # it moved
+    assert bumped_py(0, -1, -1, 5) == 0  # an episode's first step
+    assert chosen(NO_AVOID, [0.5]) == (0, 1) and bumped_py(NO_AVOID, 5, 2, 5) == NO_AVOID
+
+
 def test_epsilon_greedy_draw_order():
     row = np.array([0.0, 0.0, 0.0, 1.0])
     rng = np.random.default_rng(3)

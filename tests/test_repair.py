@@ -407,6 +407,22 @@ def test_contingency_arms_on_a_rejecting_reading_and_fires_in_its_zone(cfg):
     assert c.activations == 2
 
 
+def test_pi_prime_does_not_repeat_greedily_a_move_that_left_it_in_place(cfg):
+    """At (3, 1) pi's values favour up, then right, then down (say, up was learned while a
+    better way looked better and not tried since). Up leaves the robot there (the next percept
+    is at the same cell, a wall): pi' takes its next best move, and leaves out every move that
+    bumped until the robot moves; then every move counts again (``rules.bumped``)."""
+    policy = hand_built(cfg, [])
+    policy.pi[cell8(3, 1)] = [1.0, 0.2, 0.1, 0.5]  # U, D, L, R
+    assert policy.start_episode(percept(3, 1, [0], 0)) == Decision(U, None)
+    assert policy.step(percept(3, 1, [0], 1)) == Decision(R, None)  # up bumped: right
+    assert policy.step(percept(3, 1, [0], 2)) == Decision(D, None)  # right bumped too: down
+    assert policy.step(percept(3, 2, [0], 3)) == Decision(R, None)  # moved: pi's own choice
+    policy.pi[cell8(3, 2)] = [1.0, 0.0, 0.0, 0.0]
+    assert policy.step(percept(3, 2, [0], 4)) == Decision(U, None)  # a bump of right: up
+    assert policy.step(percept(3, 1, [0], 5)) == Decision(U, None)  # back at (3, 1): up again
+
+
 @pytest.mark.parametrize('restore_at', [(3, 3), (4, 2)])
 def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cfg, restore_at):
     """A merged contingency knows its button's cell (where its repair saw the percept come

@@ -20,7 +20,7 @@ import numpy as np
 
 from .config import QConfig, WorldConfig
 from .gridmap import GridMap
-from .rules import backup, choose, world_move
+from .rules import backup, choose, NO_AVOID, world_move
 
 ENCODINGS = ('xy', 'indicators', 'doors')
 
@@ -114,7 +114,7 @@ def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table
         steps = 0
         at_goal = False
         while True:
-            a = choose(q, s, epsilon, rng)
+            a = choose(q, s, epsilon, rng, NO_AVOID)  # plain Q-learning
             if a < 0:
                 raise FloatingPointError('a Q row holds NaN')
             cell, mask, _ = world_move(move, door_of, button_of, cell, mask, buttons_live, a)

@@ -13,8 +13,10 @@ sources give the same stream (``draws.DrawBlock`` puts the generator back where 
 would have left it). The order of draws is fixed:
 
 1. ``u = uniform()``; if ``u < epsilon`` the action is ``int(uniform() * 4)``;
-2. otherwise the greedy action; when several actions tie for the maximum, the tie is broken by
-   the ``int(uniform() * n_ties)``-th of them, in action order.
+2. otherwise the greedy action (the hybrid policy leaves out the moves that just left the robot
+   in place, ``bumped``; flat learners and pi's first context leave out none); when several
+   actions tie for the maximum, the tie is broken by the ``int(uniform() * n_ties)``-th of
+   them, in action order.
 
 The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
 and ``world.reference_step`` (the world).
@@ -30,6 +32,8 @@ from numba.extending import overload
 from .gridmap import N_ACTIONS
 
 NAN_ROW = -2  # choose(): the greedy choice read a NaN
+ALL_ACTIONS = (1 << N_ACTIONS) - 1  # a bit mask of every action
+NO_AVOID = -1  # ``avoid`` off: the plain argmax (flat learners, pi's first context)
 
 
 def uniform(src):  # pragma: no cover - replaced by the overload in compiled code
@@ -77,31 +81,64 @@ def indicator_bits(ind_doors, cell, mask):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def choose(q, s, epsilon, src):
-    """Epsilon-greedy action of row ``s``, or NAN_ROW when the greedy choice reads a NaN."""
+def choose(q, s, epsilon, src, avoid):
+    """Epsilon-greedy action of row ``s``, or NAN_ROW when the greedy choice reads a NaN. The
+    greedy choice leaves out the actions in the bit mask ``avoid`` (``bumped``; none if it
+    holds every action or is NO_AVOID)."""
     if uniform(src) < epsilon:
         return int(uniform(src) * N_ACTIONS)
-    best = q[s, 0]
-    for b in range(1, N_ACTIONS):
-        if q[s, b] > best:
+    allowed = ALL_ACTIONS & ~avoid
+    if allowed == 0:
+        allowed = ALL_ACTIONS
+    lead = greedy_lead(avoid)
+    best = q[s, lead]
+    for b in range(lead + 1, N_ACTIONS):
+        if (allowed >> b) & 1 and q[s, b] > best:
             best = q[s, b]
     if best != best:
         return NAN_ROW
     n_ties = 0
     a = -1
     for b in range(N_ACTIONS):
-        if q[s, b] == best:
+        if (allowed >> b) & 1 and q[s, b] == best:
             n_ties += 1
             if a < 0:
                 a = b
     if n_ties > 1:
         pick = int(uniform(src) * n_ties)
         for b in range(N_ACTIONS):
-            if q[s, b] == best:
+            if (allowed >> b) & 1 and q[s, b] == best:
                 if pick == 0:
                     return b
                 pick -= 1
     return a
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def greedy_lead(avoid):
+    """The first action ``choose`` reads greedily with this ``avoid`` (a NaN there is
+    NAN_ROW)."""
+    allowed = ALL_ACTIONS & ~avoid
+    if allowed == 0:
+        allowed = ALL_ACTIONS
+    b = 0
+    while not (allowed >> b) & 1:
+        b += 1
+    return b
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def bumped(avoid, s, a, cell):
+    """The hybrid policy's ``avoid`` mask at ``cell`` after the move ``a`` from ``s``: the moves
+    that left the robot where it is since it came there (a wall, a shut door). The world is
+    deterministic, so each would only waste a step again; a greedy policy whose values favour
+    one (values learned while a better way looked better, then not tried again) would repeat it
+    for ever. None once the robot has moved; NO_AVOID stays off."""
+    if avoid < 0:
+        return avoid
+    if cell != s or a < 0:
+        return 0
+    return avoid | (1 << a)
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -136,9 +173,15 @@ def replay_py(q, path, s, a, r, s2, sweeps, alpha, gamma):  # pragma: no cover -
 
 
 @numba.njit(cache=True, nogil=True)
-def choose_py(q, s, epsilon, draws, pos):  # pragma: no cover - compiled
+def choose_py(q, s, epsilon, avoid, draws, pos):  # pragma: no cover - compiled
     """``choose`` for a Python caller, from a block of draws."""
-    return choose(q, s, epsilon, (draws, pos))
+    return choose(q, s, epsilon, (draws, pos), avoid)
+
+
+@numba.njit(cache=True, nogil=True)
+def bumped_py(avoid, s, a, cell):  # pragma: no cover - compiled
+    """``bumped`` for a Python caller."""
+    return bumped(avoid, s, a, cell)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -33,7 +33,7 @@ from .messages import ACTION_FIELDS, OK, observation_fields, observation_problem
 from .wire import direct_call, WireFormat
 from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
-from ..core.repair import I_N, PlainRun, ProspectiveLearner
+from ..core.repair import I_N, N_SLOTS, PlainRun, ProspectiveLearner
 from ..core.world import Watch
 
 # Slots of the lane's int64 state array
@@ -132,7 +132,7 @@ def _warm_run() -> PlainRun:
     return PlainRun(q=np.zeros((1, 4)), path=np.zeros(1, dtype=np.uint8), features=i64_2,
                     reject=i64, armed=i64.copy(), fire=i64.copy(),
                     zones=np.zeros((1, 1), dtype=np.uint8), seen=i64_2.copy(), start=i64.copy(),
-                    ist=np.zeros(16, dtype=np.int64), fst=np.zeros(5), cells=i64.copy(),
+                    ist=np.zeros(N_SLOTS, dtype=np.int64), fst=np.zeros(5), cells=i64.copy(),
                     prev=i64_2.copy(), rewards=np.zeros(1), visits=i64_2.copy(),
                     draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS), contingencies=[])
 

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..rules import choose_py, NAN_ROW, replay_py
+from ..rules import bumped_py, choose_py, NAN_ROW, replay_py
 from ..world import Percept, Watch
 from .schema import EpisodeTrace, EXECUTE, PI
 
@@ -80,6 +80,7 @@ class _EpisodeState:
 
     s: int = -1
     a: int = -1
+    avoid: int = 0  # the moves that left the robot where it is (``rules.bumped``), or NO_AVOID
     stack: list[_Frame] = field(default_factory=list)  # pi at the bottom, the acting one on top
     armed: dict[int, Watch] = field(default_factory=dict)  # contingency index -> arming watch
     fired: bool = False
@@ -121,6 +122,7 @@ class HybridPolicy:
         chooses (pi_g on its way back retraces its cells instead)."""
         ep = self._ep
         cell = p.y * self.width + p.x
+        ep.avoid = bumped_py(ep.avoid, ep.s, ep.a, cell)
         self._arm(p, cell)
         self._maybe_fire(p, cell)
         top = ep.stack[-1]
@@ -135,7 +137,7 @@ class HybridPolicy:
             q = self.pi if c is None else c.q
             draws = self._draws
             draws.ready()
-            a = choose_py(q, cell, self._epsilon(top), *draws.source)
+            a = choose_py(q, cell, self._epsilon(top), ep.avoid, *draws.source)
             if a == NAN_ROW:
                 raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
         ep.s, ep.a = cell, a

@@ -24,7 +24,7 @@ import numpy as np
 from ..config import LearningConfig, QConfig
 from ..draws import DrawBlock
 from ..qlearning import init_q
-from ..rules import backup_py
+from ..rules import backup_py, NO_AVOID
 from ..world import Percept, Watch
 from .classifier import (Candidate, candidate_triggers, DataSet, earlier_triggers, find_percept,
                          rejects_restored, TreeResult)
@@ -131,7 +131,10 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
     def start_episode(self, p: Percept) -> Decision:
         """An episode starts with pi alone on the stack of pi' (a greedy check of pi' when one
         is due); returns the first decision."""
-        self._ep = ep = _EpisodeState(probe=self.begin_episode())
+        # pi' leaves out moves that bumped once the schema is executed; pi's first context is
+        # plain Q-learning, as in the batch runner's kernel (``rules.bumped``).
+        self._ep = ep = _EpisodeState(probe=self.begin_episode(),
+                                      avoid=NO_AVOID if self.mode == ACQUIRE else 0)
         if (self.judging and self._repair is None
                 and self.episode - self._last_check >= self.rc.check_every):
             ep.check = True  # pi' runs greedily: do exploration's successes hide a failure?

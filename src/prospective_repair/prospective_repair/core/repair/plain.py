@@ -58,7 +58,9 @@ class PlainRun:
 
 # PlainRun.ist slots
 (I_S, I_A, I_OWN, I_SEG, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
- I_MON_REJECT, I_HELD_REJECT, I_HELD_REJECTING, I_REPAIR, I_ARMED_REPAIR, I_N, I_NV) = range(16)
+ I_MON_REJECT, I_HELD_REJECT, I_HELD_REJECTING, I_REPAIR, I_ARMED_REPAIR, I_N, I_NV,
+ I_AVOID) = range(17)
+N_SLOTS = 17
 # PlainRun.fst slots
 F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
@@ -96,7 +98,7 @@ class PlainCache:
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
-        self.ist = np.full(16, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
+        self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
         self.fst = np.zeros(5)
 
     def rows(self, conts: list[Contingency]) -> Rows:
@@ -176,8 +178,9 @@ class PlainRuns:
         cache = self._plain
         # The slots, set in a list and copied into the arrays at once (a numpy item set costs
         # as much as the whole copy); whole numbers only (a bool makes numpy's copy slower).
-        v = [-1] * 16
+        v = [-1] * N_SLOTS
         v[I_S], v[I_A], v[I_OWN], v[I_SEG] = ep.s, ep.a, top.own, top.segment
+        v[I_AVOID] = ep.avoid
         v[I_ACTING_G] = 0 if c is None else 1
         if c is not None:
             v[I_TOP_REJECT] = c.reject_value
@@ -239,7 +242,7 @@ class PlainRuns:
         ist = run.ist.tolist()  # (one call for every slot)
         n, nv = ist[I_N], ist[I_NV]
         top = ep.stack[-1]
-        ep.s, ep.a = ist[I_S], ist[I_A]
+        ep.s, ep.a, ep.avoid = ist[I_S], ist[I_A], ist[I_AVOID]
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
         ep.armed_repair = bool(ist[I_ARMED_REPAIR])
         # Only what the run armed or disarmed: where a row is as it was, so is its watch.
