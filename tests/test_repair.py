@@ -423,6 +423,30 @@ def test_pi_prime_does_not_repeat_greedily_a_move_that_left_it_in_place(cfg):
     assert policy.step(percept(3, 1, [0], 5)) == Decision(U, None)  # back at (3, 1): up again
 
 
+def test_pi_prime_leaves_out_a_bump_only_where_its_value_cannot_fall(cfg):
+    """While pi' learns, off pi's path a move that left the robot in place stays a candidate:
+    Q-learning lowers its value with each bump until another move leads. On pi's path, where pi
+    keeps only what raises its values (P10), and in a frozen pi', the value cannot fall, so the
+    bumped move is left out (``rules.bumped``, ``rules.stale``)."""
+    def learning(path):
+        learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+        learner.mode, learner.epsilon = EXECUTE, 0.0
+        learner.root.path = frozenset(path)
+        return learner
+    off_path, on_path = learning([cell8(0, 0)]), learning([cell8(3, 1)])
+    frozen = hand_built(cfg, [])
+    for policy in (off_path, on_path, frozen):
+        policy.pi[:] = 0.0
+        policy.pi[cell8(3, 1)] = [1.0, 0.2, 0.1, 0.5]  # U, D, L, R
+        assert policy.start_episode(percept(3, 1, [0], 0)) == Decision(U, None)
+    before = off_path.pi[cell8(3, 1), U]
+    assert off_path.step(percept(3, 1, [0], 1)) == Decision(U, None)  # up bumped: up again
+    assert off_path.pi[cell8(3, 1), U] < before  # ... at a lower value
+    assert on_path.step(percept(3, 1, [0], 1)) == Decision(R, None)  # its next best
+    assert on_path.pi[cell8(3, 1), U] == before  # (raise-only: the bump did not lower it)
+    assert frozen.step(percept(3, 1, [0], 1)) == Decision(R, None)
+
+
 @pytest.mark.parametrize('restore_at', [(3, 3), (4, 2)])
 def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cfg, restore_at):
     """A merged contingency knows its button's cell (where its repair saw the percept come

@@ -25,7 +25,7 @@ from .repair import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTI
                      I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_HELD_REJECT, I_HELD_REJECTING,
                      I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN, I_REPAIR, I_S, I_SEG,
                      I_TOP_REJECT)
-from .rules import backup, bumped, choose, greedy_lead
+from .rules import backup, bumped, choose, greedy_lead, stale
 
 DECLINED = -1
 
@@ -62,8 +62,9 @@ def plain_step(cell, bits, reward, watched, step, q, path, features, reject, arm
     if ist[I_LEARN]:
         backup(q, s, a, reward, cell, False, fst[F_ALPHA], fst[F_GAMMA], path[s] != 0)
     avoid = bumped(ist[I_AVOID], s, a, cell)
+    left_out = stale(avoid, ist[I_LEARN] != 0, path[cell] != 0)
     draws, pos = src
-    lead = greedy_lead(avoid)
+    lead = greedy_lead(left_out)
     if draws[pos[0]] >= fst[F_EPSILON] and q[cell, lead] != q[cell, lead]:
         q[s, a] = old  # the greedy choice would read a NaN: the Python step raises there
         return DECLINED
@@ -89,7 +90,7 @@ def plain_step(cell, bits, reward, watched, step, q, path, features, reject, arm
         ist[I_ARMED_REPAIR] = 1
     if ist[I_ACTING_G]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept is out of view
-    action = choose(q, cell, fst[F_EPSILON], src, avoid)
+    action = choose(q, cell, fst[F_EPSILON], src, left_out)
     ist[I_S] = cell
     ist[I_A] = action
     ist[I_AVOID] = avoid

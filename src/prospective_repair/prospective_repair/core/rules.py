@@ -14,9 +14,9 @@ would have left it). The order of draws is fixed:
 
 1. ``u = uniform()``; if ``u < epsilon`` the action is ``int(uniform() * 4)``;
 2. otherwise the greedy action (the hybrid policy leaves out the moves that just left the robot
-   in place, ``bumped``; flat learners and pi's first context leave out none); when several
-   actions tie for the maximum, the tie is broken by the ``int(uniform() * n_ties)``-th of
-   them, in action order.
+   in place where their values cannot fall, ``bumped`` and ``stale``; flat learners and pi's
+   first context leave out none); when several actions tie for the maximum, the tie is broken
+   by the ``int(uniform() * n_ties)``-th of them, in action order.
 
 The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
 and ``world.reference_step`` (the world).
@@ -132,13 +132,25 @@ def bumped(avoid, s, a, cell):
     """The hybrid policy's ``avoid`` mask at ``cell`` after the move ``a`` from ``s``: the moves
     that left the robot where it is since it came there (a wall, a shut door). The world is
     deterministic, so each would only waste a step again; a greedy policy whose values favour
-    one (values learned while a better way looked better, then not tried again) would repeat it
-    for ever. None once the robot has moved; NO_AVOID stays off."""
+    one (values learned while a better way looked better, then not tried again) and cannot
+    lower it (``stale``) would repeat it for ever. None once the robot has moved; NO_AVOID
+    stays off."""
     if avoid < 0:
         return avoid
     if cell != s or a < 0:
         return 0
     return avoid | (1 << a)
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def stale(avoid, learns, raise_only):
+    """The moves of ``avoid`` that ``choose`` leaves out: all of them where the backup cannot
+    lower a bump's value (a policy that does not learn, or one on its own path, where it keeps
+    only what raises its values), none where it can (Q-learning then lowers it with each bump
+    until another move leads)."""
+    if learns and not raise_only:
+        return 0
+    return avoid
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -182,6 +194,12 @@ def choose_py(q, s, epsilon, avoid, draws, pos):  # pragma: no cover - compiled
 def bumped_py(avoid, s, a, cell):  # pragma: no cover - compiled
     """``bumped`` for a Python caller."""
     return bumped(avoid, s, a, cell)
+
+
+@numba.njit(cache=True, nogil=True)
+def stale_py(avoid, learns, raise_only):  # pragma: no cover - compiled
+    """``stale`` for a Python caller."""
+    return stale(avoid, learns, raise_only)
 
 
 @numba.njit(cache=True, nogil=True)

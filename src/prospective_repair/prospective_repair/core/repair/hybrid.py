@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..rules import bumped_py, choose_py, NAN_ROW, replay_py
+from ..rules import bumped_py, choose_py, NAN_ROW, replay_py, stale_py
 from ..world import Percept, Watch
 from .schema import EpisodeTrace, EXECUTE, PI
 
@@ -135,9 +135,11 @@ class HybridPolicy:
             a = _move_towards(cell, top.route[0], self.width)
         else:
             q = self.pi if c is None else c.q
+            path = self._policy(top).path
+            left_out = stale_py(ep.avoid, self._learns(c), bool(path) and cell in path)
             draws = self._draws
             draws.ready()
-            a = choose_py(q, cell, self._epsilon(top), ep.avoid, *draws.source)
+            a = choose_py(q, cell, self._epsilon(top), left_out, *draws.source)
             if a == NAN_ROW:
                 raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
         ep.s, ep.a = cell, a
@@ -347,6 +349,11 @@ class HybridPolicy:
 
     def _policy(self, frame: _Frame) -> Policy:
         return self.root if frame.contingency is None else frame.contingency.policy
+
+    def _learns(self, c: Contingency | None) -> bool:
+        """Does the acting policy (pi, or ``c``'s pi_g) learn from its steps: pi' learns, and pi
+        not in a greedy probe."""
+        return self.learning and (c is not None or not self._ep.probe)
 
     # -- a restore (R' paid), and handing back ----------------------------------------------------
     def _restored(self, p: Percept, cell: int, foreign: bool = False) -> None:

@@ -164,7 +164,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             # pi learns freely in the first context, and later where it has hardly been (the
             # way back from a button, P3). On its own path it then only learns what raises its
             # values: a door it knows nothing of may be shut, and must not lower them (P10).
-            if self.learning and not ep.probe:
+            if self._learns(None):
                 self._backup(self.root, self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal)
         elif acting.phase == 0:
             restored = percept_restored(p, c)
@@ -172,7 +172,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             # door's (its feature read like its own in D): no R' for it (``_restored``).
             own = restored and (c.restore_cell is None or c.restore_cell == (p.x, p.y))
             r = subgoal_reward(p, own, self.rc)  # R' (step 5)
-            if self.learning:
+            if self._learns(c):
                 self._backup(c.policy, c.q, ep.s, ep.a, r, cell, own or p.reached_goal)
                 acting.transitions.append((ep.s, ep.a, r, cell))
             acting.path.append((p.x, p.y))

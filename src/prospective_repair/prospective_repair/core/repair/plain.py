@@ -184,7 +184,7 @@ class PlainRuns:
         v[I_ACTING_G] = 0 if c is None else 1
         if c is not None:
             v[I_TOP_REJECT] = c.reject_value
-        v[I_LEARN] = 1 if self.learning and (c is not None or not ep.probe) else 0
+        v[I_LEARN] = 1 if self._learns(c) else 0
         held = self.learning and ep.held_back is not None
         check_budget = not top.failed and (self.judging or held)
         v[I_CHECK_BUDGET] = 1 if check_budget else 0
