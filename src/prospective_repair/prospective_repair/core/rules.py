@@ -87,9 +87,7 @@ def choose(q, s, epsilon, src, avoid):
     holds every action or is NO_AVOID)."""
     if uniform(src) < epsilon:
         return int(uniform(src) * N_ACTIONS)
-    allowed = ALL_ACTIONS & ~avoid
-    if allowed == 0:
-        allowed = ALL_ACTIONS
+    allowed = allowed_moves(avoid)
     lead = greedy_lead(avoid)
     best = q[s, lead]
     for b in range(lead + 1, N_ACTIONS):
@@ -115,12 +113,18 @@ def choose(q, s, epsilon, src, avoid):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
+def allowed_moves(avoid):
+    """The bit mask of the actions ``choose`` may pick greedily: all but ``avoid``'s, or every
+    action where that leaves none (``avoid`` holds them all, or is NO_AVOID)."""
+    allowed = ALL_ACTIONS & ~avoid
+    return ALL_ACTIONS if allowed == 0 else allowed
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
 def greedy_lead(avoid):
     """The first action ``choose`` reads greedily with this ``avoid`` (a NaN there is
     NAN_ROW)."""
-    allowed = ALL_ACTIONS & ~avoid
-    if allowed == 0:
-        allowed = ALL_ACTIONS
+    allowed = allowed_moves(avoid)
     b = 0
     while not (allowed >> b) & 1:
         b += 1

@@ -135,8 +135,7 @@ class HybridPolicy:
             a = _move_towards(cell, top.route[0], self.width)
         else:
             q = self.pi if c is None else c.q
-            path = self._policy(top).path
-            left_out = stale_py(ep.avoid, self._learns(c), bool(path) and cell in path)
+            left_out = stale_py(ep.avoid, self._learns(c), self._policy(top).raise_only(cell))
             draws = self._draws
             draws.ready()
             a = choose_py(q, cell, self._epsilon(top), left_out, *draws.source)

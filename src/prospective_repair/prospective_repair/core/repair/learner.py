@@ -208,8 +208,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         may be shut and must not lower what it knows, so it keeps only what raises its values
         (SPEC P10; elsewhere, say on the way back from a button, it learns as usual, P3)."""
         qc = self.qc if qc is None else qc
-        backup_py(q, s, a, r, s2, terminal, qc.alpha, qc.gamma,
-                  bool(policy.path) and s in policy.path)
+        backup_py(q, s, a, r, s2, terminal, qc.alpha, qc.gamma, policy.raise_only(s))
 
     def _budget(self, frame: _Frame) -> float:
         """Own steps the current segment of an activation may take: its policy's budget, or,

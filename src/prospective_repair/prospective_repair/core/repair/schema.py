@@ -68,6 +68,10 @@ class Policy:
     def knows(self, cell: int) -> bool:
         return self.visited.get(cell, 0) >= self.rc.known_visits
 
+    def raise_only(self, cell: int) -> bool:
+        """Does it keep only what raises its values at ``cell`` (its path, P10)?"""
+        return cell in self.path
+
     def passed(self, trace: EpisodeTrace) -> None:
         for cell in trace.own_cells:
             self.visited[cell] = self.visited.get(cell, 0) + 1
