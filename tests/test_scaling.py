@@ -101,6 +101,7 @@ def test_the_report_command_writes_tables_and_figures_and_refuses_a_missing_tabl
     assert (tmp_path / 'greedy_success_vs_doors.png').is_file()
 
 
+@pytest.mark.xdist_group('ray')  # one Ray cluster at a time (test_sweep_ray.py)
 def test_the_scaling_study_script_runs_a_sweep_and_reports_it(tmp_path):
     path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full', 'flat-paper'))
     out = tmp_path / 'out'

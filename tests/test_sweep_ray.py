@@ -19,6 +19,9 @@ from prospective_repair.core.sweep import load_sweep, run_cell
 from prospective_repair.core.sweep_store import read_table, row, SweepStore
 from sweep_support import alive, cmdline, descendants, kill_all, without_wall, write_sweep
 
+# One Ray cluster at a time: under pytest-xdist these tests all run in one worker.
+pytestmark = pytest.mark.xdist_group('ray')
+
 
 @pytest.fixture(scope='module')
 def reference(tmp_path_factory):
