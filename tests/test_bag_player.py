@@ -27,6 +27,12 @@ from recorder_support import reserved_domain, Ros, ros_env
 PLAYER = [PYTHON, '-m', 'prospective_repair.bag.player']
 
 
+# The player waits this long for the recorder to match (it plays as soon as it has): under
+# load (the suite runs on every core) discovery can take longer than the player's default 2 s,
+# and what it publishes before then is lost to the volatile subscriber.
+WAIT = '30'
+
+
 def record_while(ros: Ros, rec: Recorder, proc, timeout: float) -> None:
     """Spin the recorder until ``proc`` exits, then let it drain and finish its bag."""
     deadline = time.monotonic() + timeout
@@ -55,8 +61,8 @@ def test_replay_rerecorded_equals_the_original(tmp_path, procs):  # noqa: F811
         ros = Ros(domain)
         try:
             rec = new_recorder(ros, out)
-            p = procs.start([*PLAYER, str(SAMPLE_BAG), '--fast'], tmp_path / 'player.log',
-                            ros_env(domain))
+            p = procs.start([*PLAYER, str(SAMPLE_BAG), '--fast', '--wait', WAIT],
+                            tmp_path / 'player.log', ros_env(domain))
             record_while(ros, rec, p, 120)
         finally:
             ros.close()
@@ -96,8 +102,8 @@ def test_rate_scales_the_recorded_timing_and_topics_choose(tmp_path, procs):  # 
         ros = Ros(domain)
         try:
             rec = new_recorder(ros, out, topics='episode_stats,curriculum_status')
-            p = procs.start([*PLAYER, str(bag), '--rate', '2', '--topics', 'episode_stats'],
-                            tmp_path / 'player.log', ros_env(domain))
+            p = procs.start([*PLAYER, str(bag), '--rate', '2', '--topics', 'episode_stats',
+                             '--wait', WAIT], tmp_path / 'player.log', ros_env(domain))
             record_while(ros, rec, p, 60)
             assert p.returncode == 0, (tmp_path / 'player.log').read_text()
             # SIGINT while it waits for the next message: a clean stop.
