@@ -74,6 +74,25 @@ def test_choose_leaves_out_the_avoided_moves_greedily_and_bumped_keeps_them_unti
     assert chosen(NO_AVOID, [0.5]) == (0, 1) and bumped_py(NO_AVOID, 5, 2, 5) == NO_AVOID
 
 
+def test_looped_leaves_out_the_moves_chosen_at_a_cell_in_the_same_segment_only():
+    """``rules.note_choice`` records the moves chosen at a cell in an epoch (a segment of the
+    acting policy); ``rules.looped`` adds them to ``avoid`` at that cell in that epoch only,
+    where the policy chooses greedily, and leaves NO_AVOID off."""
+    from prospective_repair.core.rules import looped_py, NO_AVOID, note_choice_py
+    tried = np.zeros(3, dtype=np.int64)
+    assert looped_py(0, tried, 1, 1, True) == 0
+    note_choice_py(tried, 1, 1, 2)
+    note_choice_py(tried, 1, 1, 0)
+    assert looped_py(0, tried, 1, 1, True) == 0b0101
+    assert looped_py(0b1000, tried, 1, 1, True) == 0b1101  # with the bumps at the cell
+    assert looped_py(0, tried, 0, 1, True) == 0  # another cell
+    assert looped_py(0, tried, 1, 2, True) == 0  # a new segment
+    note_choice_py(tried, 1, 2, 3)
+    assert looped_py(0, tried, 1, 2, True) == 0b1000  # the old epoch's moves are gone
+    assert looped_py(0, tried, 1, 2, False) == 0  # exploring: coming back proves no loop
+    assert looped_py(NO_AVOID, tried, 1, 2, True) == NO_AVOID
+
+
 def test_epsilon_greedy_draw_order():
     row = np.array([0.0, 0.0, 0.0, 1.0])
     rng = np.random.default_rng(3)

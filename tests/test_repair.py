@@ -411,7 +411,9 @@ def test_pi_prime_does_not_repeat_greedily_a_move_that_left_it_in_place(cfg):
     """At (3, 1) pi's values favour up, then right, then down (say, up was learned while a
     better way looked better and not tried since). Up leaves the robot there (the next percept
     is at the same cell, a wall): pi' takes its next best move, and leaves out every move that
-    bumped until the robot moves; then every move counts again (``rules.bumped``)."""
+    bumped (``rules.bumped``); once the robot moves, every move of the new cell counts. Back at
+    (3, 1) in the same segment, the moves it chose there before are left out (``rules.looped``):
+    the one it has not tried is left."""
     policy = hand_built(cfg, [])
     policy.pi[cell8(3, 1)] = [1.0, 0.2, 0.1, 0.5]  # U, D, L, R
     assert policy.start_episode(percept(3, 1, [0], 0)) == Decision(U, None)
@@ -420,7 +422,37 @@ def test_pi_prime_does_not_repeat_greedily_a_move_that_left_it_in_place(cfg):
     assert policy.step(percept(3, 2, [0], 3)) == Decision(R, None)  # moved: pi's own choice
     policy.pi[cell8(3, 2)] = [1.0, 0.0, 0.0, 0.0]
     assert policy.step(percept(3, 2, [0], 4)) == Decision(U, None)  # a bump of right: up
-    assert policy.step(percept(3, 1, [0], 5)) == Decision(U, None)  # back at (3, 1): up again
+    assert policy.step(percept(3, 1, [0], 5)) == Decision(L, None)  # back at (3, 1): left
+
+
+def test_a_greedy_pi_prime_that_cannot_lower_its_values_leaves_a_loop(cfg):
+    """A frozen pi' whose values send it right at (3, 1) and left at (4, 1) (values learned
+    under door states it cannot see) would step between the two for ever. Back at (3, 1) in
+    the same segment it leaves out the move it chose there before and takes its next best
+    (``rules.looped``); at (4, 1) likewise. A new episode is a new segment: right again. While
+    pi learns off its path, Q-learning can lower the looping values, and the loop stays."""
+    def looping(policy):
+        policy.pi[:] = 0.0
+        policy.pi[:, R] = 1.0
+        policy.pi[cell8(3, 1)] = [0.2, 0.5, 0.1, 1.0]  # U, D, L, R
+        policy.pi[cell8(4, 1)] = [0.3, 0.1, 1.0, 0.2]
+        policy.pi[cell8(4, 2)] = [1.0, 0.0, 0.0, 0.0]
+        return policy
+    frozen = looping(hand_built(cfg, []))
+    assert frozen.start_episode(percept(3, 1, [0], 0)) == Decision(R, None)
+    assert frozen.step(percept(4, 1, [0], 1)) == Decision(L, None)
+    assert frozen.step(percept(3, 1, [0], 2)) == Decision(D, None)  # right was tried: down
+    assert frozen.step(percept(3, 2, [0], 3)) == Decision(R, None)
+    assert frozen.step(percept(4, 2, [0], 4)) == Decision(U, None)
+    assert frozen.step(percept(4, 1, [0], 5)) == Decision(U, None)  # left was tried: up
+    assert frozen.start_episode(percept(3, 1, [0], 0)) == Decision(R, None)  # a new segment
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.mode, learner.epsilon = EXECUTE, 0.0
+    learner.root.path = frozenset([cell8(0, 0)])
+    learning = looping(learner)
+    assert learning.start_episode(percept(3, 1, [0], 0)) == Decision(R, None)
+    assert learning.step(percept(4, 1, [0], 1)) == Decision(L, None)
+    assert learning.step(percept(3, 1, [0], 2)) == Decision(R, None)  # off its path: the loop
 
 
 def test_pi_prime_leaves_out_a_bump_only_where_its_value_cannot_fall(cfg):

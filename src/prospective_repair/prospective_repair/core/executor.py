@@ -22,17 +22,17 @@ from __future__ import annotations
 import numba
 
 from .repair import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
-                     I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_HELD_REJECT, I_HELD_REJECTING,
-                     I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN, I_REPAIR, I_S, I_SEG,
-                     I_TOP_REJECT)
-from .rules import backup, bumped, choose, greedy_lead, stale
+                     I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_EPOCH, I_HELD_REJECT,
+                     I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN,
+                     I_REPAIR, I_S, I_SEG, I_TOP_REJECT)
+from .rules import backup, bumped, choose, greedy_lead, looped, note_choice, stale
 
 DECLINED = -1
 
 
 @numba.njit(cache=True, nogil=True)
-def plain_step(cell, bits, reward, watched, step, q, path, features, reject, armed, fire,
-               zones, seen, start, ist, fst, cells, prev, rewards, visits, src
+def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reject, armed,
+               fire, zones, seen, start, ist, fst, cells, prev, rewards, visits, src
                ):  # pragma: no cover - compiled; tested against the Python step
     """One plain step of the learner from the percepts after a move: the next action, or
     DECLINED (nothing changed). ``src`` is a block of random numbers, ``(draws, pos)``, with
@@ -62,7 +62,10 @@ def plain_step(cell, bits, reward, watched, step, q, path, features, reject, arm
     if ist[I_LEARN]:
         backup(q, s, a, reward, cell, False, fst[F_ALPHA], fst[F_GAMMA], path[s] != 0)
     avoid = bumped(ist[I_AVOID], s, a, cell)
-    left_out = stale(avoid, ist[I_LEARN] != 0, path[cell] != 0)
+    epoch = ist[I_EPOCH]
+    greedy = fst[F_EPSILON] == 0.0
+    left_out = stale(looped(avoid, tried, cell, epoch, greedy), ist[I_LEARN] != 0,
+                     path[cell] != 0)
     draws, pos = src
     lead = greedy_lead(left_out)
     if draws[pos[0]] >= fst[F_EPSILON] and q[cell, lead] != q[cell, lead]:
@@ -91,6 +94,7 @@ def plain_step(cell, bits, reward, watched, step, q, path, features, reject, arm
     if ist[I_ACTING_G]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept is out of view
     action = choose(q, cell, fst[F_EPSILON], src, left_out)
+    note_choice(tried, cell, epoch, action)
     ist[I_S] = cell
     ist[I_A] = action
     ist[I_AVOID] = avoid

@@ -35,10 +35,11 @@ W_CELL, W_MASK, W_LIVE, W_STEP = range(4)
 def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
               ind_doors: np.ndarray, goal: int, step_cap: int, step_reward: float, ret: float,
               wst: np.ndarray, watch_cell: int, watch_bit: int, q: np.ndarray, path: np.ndarray,
-              features: np.ndarray, reject: np.ndarray, armed: np.ndarray, fire: np.ndarray,
-              zones: np.ndarray, seen: np.ndarray, start: np.ndarray, ist: np.ndarray,
-              fst: np.ndarray, cells: np.ndarray, prev: np.ndarray, rewards: np.ndarray,
-              visits: np.ndarray, src: tuple) -> float:  # pragma: no cover - compiled
+              tried: np.ndarray, features: np.ndarray, reject: np.ndarray, armed: np.ndarray,
+              fire: np.ndarray, zones: np.ndarray, seen: np.ndarray, start: np.ndarray,
+              ist: np.ndarray, fst: np.ndarray, cells: np.ndarray, prev: np.ndarray,
+              rewards: np.ndarray, visits: np.ndarray, src: tuple
+              ) -> float:  # pragma: no cover - compiled
     """World steps and the learner's plain steps (``executor.plain_step``) until one is
     declined (or the random block runs low); returns ``ret`` plus their rewards, added one by
     one. The world's state is ``wst`` (W_* slots); the learner sees only the percepts."""
@@ -51,9 +52,9 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
             break  # the episode ends: the Python step's
         watched = -1 if watch_cell < 0 else (mask >> ind_doors[watch_cell, watch_bit]) & 1
         bits = indicator_bits(ind_doors, nxt, mask)
-        action = plain_step(nxt, bits, step_reward, watched, step, q, path, features, reject,
-                            armed, fire, zones, seen, start, ist, fst, cells, prev, rewards,
-                            visits, src)
+        action = plain_step(nxt, bits, step_reward, watched, step, q, path, tried, features,
+                            reject, armed, fire, zones, seen, start, ist, fst, cells, prev,
+                            rewards, visits, src)
         if action == DECLINED:
             break
         wst[W_CELL], wst[W_MASK], wst[W_STEP] = nxt, mask, step
@@ -120,8 +121,8 @@ class Executor:
             run.draws.ready(2)
             ret = run_plain(self.move, self.door_of, self.button_of, self.ind_doors, self.goal,
                             self.step_cap, self.step_reward, ret, wst, watch_cell, watch_bit,
-                            run.q, run.path, run.features, run.reject, run.armed, run.fire,
-                            run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
+                            run.q, run.path, run.tried, run.features, run.reject, run.armed,
+                            run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
                             run.prev, run.rewards, run.visits, run.source)
             draws, pos = run.source
             if pos[0] + 2 <= draws.shape[0]:

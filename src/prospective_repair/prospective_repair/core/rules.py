@@ -13,9 +13,10 @@ sources give the same stream (``draws.DrawBlock`` puts the generator back where 
 would have left it). The order of draws is fixed:
 
 1. ``u = uniform()``; if ``u < epsilon`` the action is ``int(uniform() * 4)``;
-2. otherwise the greedy action (the hybrid policy leaves out the moves that just left the robot
-   in place where their values cannot fall, ``bumped`` and ``stale``; flat learners and pi's
-   first context leave out none); when several actions tie for the maximum, the tie is broken
+2. otherwise the greedy action (where their values cannot fall, ``stale``, the hybrid policy
+   leaves out the moves that just left the robot in place, ``bumped``, and those it already
+   chose at this cell in the acting policy's current segment, ``looped``; flat learners and
+   pi's first context leave out none); when several actions tie for the maximum, the tie is broken
    by the ``int(uniform() * n_ties)``-th of them, in action order.
 
 The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
@@ -147,6 +148,32 @@ def bumped(avoid, s, a, cell):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
+def looped(avoid, tried, cell, epoch, greedy):
+    """``avoid`` and, where the acting policy chooses ``greedy``-ly, the moves it chose at
+    ``cell`` earlier in its current segment (``epoch``: since it took control, or since a child
+    handed control back). The world is deterministic and the robot changes it only at buttons,
+    so a greedy policy that comes back to a cell in one segment and cannot lower its values
+    (``stale``) would choose the same move again and go round the same loop for ever (values
+    learned under door states it cannot see). Where it explores, coming back proves no loop (an
+    exploring move led it back), and its values may be right. The record ``tried[cell]`` is
+    ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays off."""
+    if avoid < 0 or not greedy:
+        return avoid
+    t = tried[cell]
+    if t >> N_ACTIONS == epoch:
+        return avoid | (t & ALL_ACTIONS)
+    return avoid
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def note_choice(tried, cell, epoch, a):
+    """Record in ``tried`` (``looped``) that move ``a`` was chosen at ``cell`` in ``epoch``."""
+    t = tried[cell]
+    moves = t & ALL_ACTIONS if t >> N_ACTIONS == epoch else 0
+    tried[cell] = (epoch << N_ACTIONS) | moves | (1 << a)
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
 def stale(avoid, learns, raise_only):
     """The moves of ``avoid`` that ``choose`` leaves out: all of them where the backup cannot
     lower a bump's value (a policy that does not learn, or one on its own path, where it keeps
@@ -198,6 +225,18 @@ def choose_py(q, s, epsilon, avoid, draws, pos):  # pragma: no cover - compiled
 def bumped_py(avoid, s, a, cell):  # pragma: no cover - compiled
     """``bumped`` for a Python caller."""
     return bumped(avoid, s, a, cell)
+
+
+@numba.njit(cache=True, nogil=True)
+def looped_py(avoid, tried, cell, epoch, greedy):  # pragma: no cover - compiled
+    """``looped`` for a Python caller."""
+    return looped(avoid, tried, cell, epoch, greedy)
+
+
+@numba.njit(cache=True, nogil=True)
+def note_choice_py(tried, cell, epoch, a):  # pragma: no cover - compiled
+    """``note_choice`` for a Python caller."""
+    note_choice(tried, cell, epoch, a)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -56,8 +56,8 @@ EMPTY = -3  # the random block has no room for a choice
 
 
 @numba.njit(cache=True, nogil=True)
-def _lane_step(buf, st, out, q, path, features, reject, armed, fire, zones, seen, start, ist,
-               fst, cells, prev, rewards, visits, draws, pos
+def _lane_step(buf, st, out, q, path, tried, features, reject, armed, fire, zones, seen, start,
+               ist, fst, cells, prev, rewards, visits, draws, pos
                ):  # pragma: no cover - compiled; tested through the node
     """One plain step from an observation's bytes: the action (0..3) written to ``out``, or
     DECLINED / EMPTY, with nothing changed."""
@@ -91,9 +91,9 @@ def _lane_step(buf, st, out, q, path, features, reject, armed, fire, zones, seen
     if pos[0] + 2 > draws.shape[0]:
         return EMPTY
     cell = np.int64(y) * st[WIDTH] + np.int64(x)
-    action = plain_step(cell, bits, reward, np.int64(watched), step, q, path, features, reject,
-                        armed, fire, zones, seen, start, ist, fst, cells, prev, rewards, visits,
-                        (draws, pos))
+    action = plain_step(cell, bits, reward, np.int64(watched), step, q, path, tried, features,
+                        reject, armed, fire, zones, seen, start, ist, fst, cells, prev, rewards,
+                        visits, (draws, pos))
     if action < 0:
         return DECLINED
     st[LAST_SEQ], st[EXP_EPISODE], st[EXP_STEP] = seq, episode, step + 1
@@ -129,8 +129,8 @@ def warm_up() -> None:
 def _warm_run() -> PlainRun:
     i64 = np.zeros(1, dtype=np.int64)
     i64_2 = np.zeros((1, 1), dtype=np.int64)
-    return PlainRun(q=np.zeros((1, 4)), path=np.zeros(1, dtype=np.uint8), features=i64_2,
-                    reject=i64, armed=i64.copy(), fire=i64.copy(),
+    return PlainRun(q=np.zeros((1, 4)), path=np.zeros(1, dtype=np.uint8), tried=i64.copy(),
+                    features=i64_2, reject=i64, armed=i64.copy(), fire=i64.copy(),
                     zones=np.zeros((1, 1), dtype=np.uint8), seen=i64_2.copy(), start=i64.copy(),
                     ist=np.zeros(N_SLOTS, dtype=np.int64), fst=np.zeros(5), cells=i64.copy(),
                     prev=i64_2.copy(), rewards=np.zeros(1), visits=i64_2.copy(),
@@ -195,8 +195,8 @@ class PlainStepLane:
 
     def _call(self, fn: Callable[..., int], msg: bytes, run: PlainRun) -> int:
         draws, pos = run.source
-        return fn(msg, self.st, self.out, run.q, run.path, run.features, run.reject, run.armed,
-                  run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
+        return fn(msg, self.st, self.out, run.q, run.path, run.tried, run.features, run.reject,
+                  run.armed, run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
                   run.prev, run.rewards, run.visits, draws, pos)
 
     def step(self, msg: bytes) -> bytes | None:

@@ -59,9 +59,9 @@ from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy  # noqa: F401 
 from .learner import ProspectiveLearner
 from .merge import choose_trigger, merge_contingency
 from .plain import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
-                    I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_HELD_REJECT, I_HELD_REJECTING,
-                    I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN, I_REPAIR, I_S, I_SEG,
-                    I_TOP_REJECT, N_SLOTS, PLAIN_LOG, PlainRun, PlainRuns)
+                    I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_EPOCH, I_HELD_REJECT,
+                    I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN,
+                    I_REPAIR, I_S, I_SEG, I_TOP_REJECT, N_SLOTS, PLAIN_LOG, PlainRun, PlainRuns)
 from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy, REPAIR,
                      RepairRecord)
 
@@ -72,7 +72,7 @@ __all__ = [
     'common_path', 'Contingency', 'DataSet', 'Decision', 'earlier_triggers', 'EpisodeTrace',
     'EXECUTE',
     'F_ALPHA', 'F_BUDGET', 'F_EPSILON', 'F_GAMMA', 'F_LIMIT', 'find_percept', 'fit_classifier',
-    'HybridPolicy', 'I_A', 'I_ACTING_G', 'I_ARMED_REPAIR', 'I_AVOID', 'I_CHECK_BUDGET',
+    'HybridPolicy', 'I_A', 'I_ACTING_G', 'I_ARMED_REPAIR', 'I_AVOID', 'I_CHECK_BUDGET', 'I_EPOCH',
     'I_HELD_REJECT',
     'I_HELD_REJECTING', 'I_LEARN', 'I_LIMITED', 'I_MON_REJECT', 'I_N', 'I_NV', 'I_OWN',
     'I_REPAIR', 'I_S', 'I_SEG', 'I_TOP_REJECT', 'merge_contingency', 'N_SLOTS', 'percept_restored',

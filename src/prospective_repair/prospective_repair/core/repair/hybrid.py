@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..rules import bumped_py, choose_py, NAN_ROW, replay_py, stale_py
+from ..rules import (bumped_py, choose_py, looped_py, NAN_ROW, note_choice_py, replay_py,
+                     stale_py)
 from ..world import Percept, Watch
 from .schema import EpisodeTrace, EXECUTE, PI
 
@@ -135,12 +136,16 @@ class HybridPolicy:
             a = _move_towards(cell, top.route[0], self.width)
         else:
             q = self.pi if c is None else c.q
-            left_out = stale_py(ep.avoid, self._learns(c), self._policy(top).raise_only(cell))
+            cache = self._plain
+            epsilon = self._epsilon(top)
+            avoid = looped_py(ep.avoid, cache.tried, cell, cache.epoch, epsilon == 0.0)
+            left_out = stale_py(avoid, self._learns(c), self._policy(top).raise_only(cell))
             draws = self._draws
             draws.ready()
-            a = choose_py(q, cell, self._epsilon(top), left_out, *draws.source)
+            a = choose_py(q, cell, epsilon, left_out, *draws.source)
             if a == NAN_ROW:
                 raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
+            note_choice_py(cache.tried, cell, cache.epoch, a)
         ep.s, ep.a = cell, a
         if c is not None:
             ep.held_rejecting = False  # the held-back percept is out of view: no verdict
@@ -307,6 +312,7 @@ class HybridPolicy:
                     p.step - owner.start, False, True, dict(owner.first_step),
                     dict(owner.first_bits))
         self._end_segment(parent, goal=False)
+        self._plain.new_segment()
         c.activations += 1
         parent.monitor = None
         parent.interrupted = True
@@ -412,6 +418,7 @@ class HybridPolicy:
         self._judge(frame, success=True)
         ep.armed.pop(c.index, None)
         parent.segment = 0  # the parent's clock starts again where it takes over
+        self._plain.new_segment()
         parent.after = c
         if parent.contingency is None and not frame.refired:
             # Keep the restored indicator in view, once: if pi loses it again right after the

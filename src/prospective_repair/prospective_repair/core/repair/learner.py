@@ -140,6 +140,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             ep.check = True  # pi' runs greedily: do exploration's successes hide a failure?
             self._last_check = self.episode
         ep.stack.append(_Frame(None, None, 0))
+        self._plain.new_segment()
         if self.mode == REPAIR:
             ep.designated = self._repair.next_designated()
         self._record(p, p.y * self.width + p.x)

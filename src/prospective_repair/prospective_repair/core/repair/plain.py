@@ -33,6 +33,7 @@ class PlainRun:
 
     q: np.ndarray  # the acting policy's Q table
     path: np.ndarray  # uint8[cell]: its path, where it learns raise-only (P10)
+    tried: np.ndarray  # int64[cell]: the moves chosen there in a segment (``rules.looped``)
     features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
     reject: np.ndarray  # int64[contingency]: the reading it rejects
     armed: np.ndarray  # int64[contingency]: cell * 16 + bit of its arming watch, or -1
@@ -59,8 +60,8 @@ class PlainRun:
 # PlainRun.ist slots
 (I_S, I_A, I_OWN, I_SEG, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
  I_MON_REJECT, I_HELD_REJECT, I_HELD_REJECTING, I_REPAIR, I_ARMED_REPAIR, I_N, I_NV,
- I_AVOID) = range(17)
-N_SLOTS = 17
+ I_AVOID, I_EPOCH) = range(18)
+N_SLOTS = 18
 # PlainRun.fst slots
 F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
@@ -100,6 +101,16 @@ class PlainCache:
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
         self.fst = np.zeros(5)
+        # The moves chosen at each cell in the acting policy's current segment, which is
+        # ``epoch`` (``rules.looped``): a new segment starts a new epoch, so the record is never
+        # cleared.
+        self.tried = np.zeros(n_cells, dtype=np.int64)
+        self.epoch = 0
+
+    def new_segment(self) -> None:
+        """A policy takes control (an episode starts, a child takes over or hands back): the
+        moves chosen so far no longer close a loop."""
+        self.epoch += 1
 
     def rows(self, conts: list[Contingency]) -> Rows:
         """``conts`` as rows (``Rows``), kept while the list holds the same contingencies."""
@@ -181,6 +192,7 @@ class PlainRuns:
         v = [-1] * N_SLOTS
         v[I_S], v[I_A], v[I_OWN], v[I_SEG] = ep.s, ep.a, top.own, top.segment
         v[I_AVOID] = ep.avoid
+        v[I_EPOCH] = cache.epoch
         v[I_ACTING_G] = 0 if c is None else 1
         if c is not None:
             v[I_TOP_REJECT] = c.reject_value
@@ -218,7 +230,7 @@ class PlainRuns:
         row = rows.row
         logs = cache.logs
         return PlainRun(
-            q=policy.q, path=cache.mask(policy.path),
+            q=policy.q, path=cache.mask(policy.path), tried=cache.tried,
             features=cache.features(conts), reject=rows.reject,
             armed=np.array(armed_at, dtype=np.int64),
             fire=np.array([row[id(k)] for k in fire], dtype=np.int64),
