@@ -455,6 +455,45 @@ def test_a_greedy_pi_prime_that_cannot_lower_its_values_leaves_a_loop(cfg):
     assert learning.step(percept(3, 1, [0], 2)) == Decision(R, None)  # off its path: the loop
 
 
+def test_a_segment_ends_where_a_child_hands_back_and_an_exploring_pi_prime_keeps_its_moves(cfg):
+    """The loop rule remembers one segment only: pi_g's moves at (3, 2) before it restored its
+    percept do not stop pi, which took over again, from choosing the same move there. A pi'
+    that explores (however little) keeps every move: coming back proves no loop there. Once
+    every move of a cell was tried, a bump stays left out until the robot moves."""
+    policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(3, 1), cell8(3, 2)],
+                               'action': D}])
+    policy.pi[cell8(3, 2)] = [0.0, 1.0, 0.0, 0.5]  # pi's best at (3, 2) is down, as pi_g's
+    assert policy.start_episode(percept(1, 1, [1], 0)) == Decision(R, None)
+    assert policy.step(percept(2, 1, [1], 1)) == Decision(R, None)
+    assert policy.step(percept(3, 1, [0], 2)) == Decision(D, Watch(2, 1, 0))  # pi_g
+    assert policy.step(percept(3, 2, [0], 3, watched=1)) == Decision(D, Watch(2, 1, 0))
+    assert policy.step(percept(3, 3, [0], 4, watched=0)) == Decision(R, Watch(2, 1, 0))  # pi
+    assert policy.step(percept(3, 2, [0], 5, watched=0)) == Decision(D, Watch(2, 1, 0))
+    looping = hand_built(cfg, [])
+    looping.pi[cell8(3, 1)] = [0.2, 0.5, 0.1, 1.0]  # U, D, L, R
+    looping.pi[cell8(4, 1)] = [0.3, 0.1, 1.0, 0.2]
+    exploring = looping.frozen(np.random.default_rng(0), 1e-12)  # greedy but for 1e-12
+    assert exploring.start_episode(percept(3, 1, [0], 0)) == Decision(R, None)
+    assert exploring.step(percept(4, 1, [0], 1)) == Decision(L, None)
+    assert exploring.step(percept(3, 1, [0], 2)) == Decision(R, None)  # right again
+    walled = hand_built(cfg, [])
+    walled.pi[cell8(3, 1)] = [1.0, 0.4, 0.3, 0.5]  # U, D, L, R
+    walled.pi[cell8(3, 2)] = [1.0, 0.0, 0.0, 0.0]
+    walled.pi[cell8(2, 1)] = [0.0, 0.0, 0.0, 1.0]
+    walled.pi[cell8(4, 1)] = [0.0, 0.0, 1.0, 0.0]
+    walled.pi[cell8(3, 0)] = [0.0, 1.0, 0.0, 0.0]
+    assert walled.start_episode(percept(3, 1, [0], 0)) == Decision(U, None)
+    assert walled.step(percept(3, 0, [0], 1)) == Decision(D, None)
+    assert walled.step(percept(3, 1, [0], 2)) == Decision(R, None)  # up was tried
+    assert walled.step(percept(4, 1, [0], 3)) == Decision(L, None)
+    assert walled.step(percept(3, 1, [0], 4)) == Decision(D, None)
+    assert walled.step(percept(3, 2, [0], 5)) == Decision(U, None)
+    assert walled.step(percept(3, 1, [0], 6)) == Decision(L, None)  # the one left
+    assert walled.step(percept(2, 1, [0], 7)) == Decision(R, None)
+    assert walled.step(percept(3, 1, [0], 8)) == Decision(U, None)  # all tried: the argmax
+    assert walled.step(percept(3, 1, [0], 9)) == Decision(R, None)  # up bumped: not again
+
+
 def test_pi_prime_leaves_out_a_bump_only_where_its_value_cannot_fall(cfg):
     """While pi' learns, off pi's path a move that left the robot in place stays a candidate:
     Q-learning lowers its value with each bump until another move leads. On pi's path, where pi

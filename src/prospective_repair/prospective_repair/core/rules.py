@@ -14,9 +14,9 @@ would have left it). The order of draws is fixed:
 
 1. ``u = uniform()``; if ``u < epsilon`` the action is ``int(uniform() * 4)``;
 2. otherwise the greedy action (where their values cannot fall, ``stale``, the hybrid policy
-   leaves out the moves that just left the robot in place, ``bumped``, and those it already
-   chose at this cell in the acting policy's current segment, ``looped``; flat learners and
-   pi's first context leave out none); when several actions tie for the maximum, the tie is broken
+   leaves out the moves that just left the robot in place, ``bumped``, and, where it chooses
+   with epsilon 0, those it already chose at this cell in the acting policy's current segment,
+   ``looped``; flat learners and pi's first context leave out none); when several actions tie for the maximum, the tie is broken
    by the ``int(uniform() * n_ties)``-th of them, in action order.
 
 The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
@@ -149,19 +149,21 @@ def bumped(avoid, s, a, cell):
 
 @numba.njit(cache=True, nogil=True, inline='always')
 def looped(avoid, tried, cell, epoch, greedy):
-    """``avoid`` and, where the acting policy chooses ``greedy``-ly, the moves it chose at
-    ``cell`` earlier in its current segment (``epoch``: since it took control, or since a child
-    handed control back). The world is deterministic and the robot changes it only at buttons,
-    so a greedy policy that comes back to a cell in one segment and cannot lower its values
-    (``stale``) would choose the same move again and go round the same loop for ever (values
-    learned under door states it cannot see). Where it explores, coming back proves no loop (an
-    exploring move led it back), and its values may be right. The record ``tried[cell]`` is
-    ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays off."""
+    """``avoid`` and, where the acting policy chooses ``greedy``-ly (epsilon 0), the moves it
+    chose at ``cell`` earlier in its current segment (``epoch``: since it took control, or since
+    a child handed control back). The world is deterministic and changes only where the robot
+    walks over a button, so a greedy policy that comes back to a cell in one segment and cannot
+    lower its values (``stale``) would mostly choose the same move again and go round the same
+    loop for ever (values learned under door states it cannot see). Where it explores, coming
+    back proves no loop (an exploring move led it back), and its values may be right. Once every
+    move of the cell was tried, ``avoid`` alone (the bumps) stays left out. The record
+    ``tried[cell]`` is ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays off."""
     if avoid < 0 or not greedy:
         return avoid
     t = tried[cell]
     if t >> N_ACTIONS == epoch:
-        return avoid | (t & ALL_ACTIONS)
+        both = avoid | (t & ALL_ACTIONS)
+        return avoid if both == ALL_ACTIONS else both
     return avoid
 
 
