@@ -16,8 +16,9 @@ would have left it). The order of draws is fixed:
 2. otherwise the greedy action (where their values cannot fall, ``stale``, the hybrid policy
    leaves out the moves that just left the robot in place, ``bumped``, and, where it chooses
    with epsilon 0, those it already chose at this cell in the acting policy's current segment,
-   ``looped``; flat learners and pi's first context leave out none); when several actions tie for the maximum, the tie is broken
-   by the ``int(uniform() * n_ties)``-th of them, in action order.
+   ``looped``; flat learners and pi's first context leave out none); when several actions tie
+   for the maximum, the tie is broken by the ``int(uniform() * n_ties)``-th of them, in action
+   order.
 
 The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
 and ``world.reference_step`` (the world).
