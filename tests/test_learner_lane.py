@@ -17,7 +17,7 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.core import draws as draws_module
 from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.draws import DrawBlock
-from prospective_repair.core.repair import ProspectiveLearner
+from prospective_repair.core.repair import EXECUTE, ProspectiveLearner
 from prospective_repair.core.world import Percept
 from prospective_repair.nodes import learner_lane
 from prospective_repair.nodes.gridworld_sim import GridworldSim
@@ -48,8 +48,8 @@ def observation(p: Percept, seq: int, stage: int = 0, width: int = W, height: in
     return wire.encode(observation_values(seq, stage, width, height, p))
 
 
-def started(seed: int = 0, epsilon: float | None = None,
-            probe: bool = False) -> tuple[ProspectiveLearner, Percept]:
+def started(seed: int = 0, epsilon: float | None = None, probe: bool = False,
+            execute: bool = False) -> tuple[ProspectiveLearner, Percept]:
     cfg = load_learning_config(LEARNING_YAML)
     learner = ProspectiveLearner(W, H, K, cfg, np.random.default_rng(seed))
     learner.set_stage(0)
@@ -57,6 +57,8 @@ def started(seed: int = 0, epsilon: float | None = None,
         learner.epsilon = epsilon
     if probe:  # as after probe_after successful episodes: this one is a greedy probe of pi
         learner._streak = cfg.repair.probe_after
+    if execute:  # pi' after the first context, frozen: the bump and loop rules apply
+        learner.mode, learner.learning = EXECUTE, False
     p0 = percept(random.Random(seed), 0, 0, episode_start=True, reward=0.0)
     learner.start_episode(p0)
     assert learner._ep.probe == probe
@@ -86,14 +88,16 @@ def lane_state(lane: PlainStepLane, learner: ProspectiveLearner) -> list[np.ndar
             run.seen.copy(), run.source[0].copy(), run.source[1].copy(), run.cells[:1].copy()]
 
 
-@pytest.mark.parametrize('seed, epsilon, learning, block, probe', [
-    (0, None, True, 4096, False), (1, 0.5, True, 4096, False), (2, 0.3, False, 4096, False),
-    (3, 0.4, True, 3, False), (4, 0.5, True, 4096, True)])
-def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe):
+@pytest.mark.parametrize('seed, epsilon, learning, block, probe, execute', [
+    (0, None, True, 4096, False, False), (1, 0.5, True, 4096, False, False),
+    (2, 0.3, False, 4096, False, False), (3, 0.4, True, 3, False, False),
+    (4, 0.5, True, 4096, True, False), (5, 0.0, False, 4096, False, True)])
+def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe, execute):
     """Random plain observations (teleporting, ties in pi, exploration, no learning, a greedy
-    probe, a 3-number block that is drawn again and again): the same actions, pi, first visits
-    and generator state."""
-    python, _ = started(seed, epsilon, probe)
+    probe, a 3-number block that is drawn again and again, a frozen greedy pi' that comes back
+    to cells again and again, so that the bump and loop rules leave moves out): the same
+    actions, pi, first visits, moves tried and generator state."""
+    python, _ = started(seed, epsilon, probe, execute)
     python.learning = learning
     for cell in range(0, W * H, 3):  # ties for the tie-break draws
         python.pi[cell] = [0.5, 0.5, 0.25, 0.5] if cell % 2 else [0.1, 0.7, 0.7, 0.0]
@@ -120,6 +124,11 @@ def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe):
     assert (fast._ep.s, fast._ep.a) == (python._ep.s, python._ep.a)
     assert back.visited == cells
     assert set(python._ep.first_step) - armed_with <= set(cells)
+    assert np.array_equal(fast._plain.tried, python._plain.tried)
+    assert fast._plain.epoch == python._plain.epoch
+    if execute:  # the loop rule was at work
+        assert python._plain.tried.max() >> 4 == python._plain.epoch
+        assert any(bin(t & 15).count('1') > 1 for t in python._plain.tried.tolist())
 
 
 def test_generator_is_handed_back_where_single_draws_leave_it():
