@@ -77,8 +77,8 @@ def test_choose_leaves_out_the_avoided_moves_greedily_and_bumped_keeps_them_unti
 def test_looped_leaves_out_the_moves_chosen_at_a_cell_in_the_same_segment_only():
     """``rules.note_choice`` records the moves chosen at a cell in an epoch (a segment of the
     acting policy); ``rules.looped`` adds them to ``avoid`` at that cell in that epoch only,
-    where the policy chooses greedily, keeps ``avoid`` alone once every move was tried (a bump
-    stays left out until the robot moves), and leaves NO_AVOID off."""
+    where the policy chooses greedily (every move once all were tried: ``choose`` then takes the
+    plain argmax), and leaves NO_AVOID off."""
     from prospective_repair.core.rules import looped_py, NO_AVOID, note_choice_py
     tried = np.zeros(3, dtype=np.int64)
     assert looped_py(0, tried, 1, 1, True) == 0
@@ -93,7 +93,7 @@ def test_looped_leaves_out_the_moves_chosen_at_a_cell_in_the_same_segment_only()
     assert looped_py(0, tried, 1, 2, False) == 0  # exploring: coming back proves no loop
     for a in (0, 1, 2):
         note_choice_py(tried, 1, 2, a)
-    assert looped_py(0b0010, tried, 1, 2, True) == 0b0010  # all tried: the bumps alone
+    assert looped_py(0b0010, tried, 1, 2, True) == 0b1111  # all tried: choose's plain argmax
     assert looped_py(NO_AVOID, tried, 1, 2, True) == NO_AVOID
 
 

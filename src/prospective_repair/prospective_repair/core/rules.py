@@ -157,14 +157,16 @@ def looped(avoid, tried, cell, epoch, greedy):
     lower its values (``stale``) would mostly choose the same move again and go round the same
     loop for ever (values learned under door states it cannot see). Where it explores, coming
     back proves no loop (an exploring move led it back), and its values may be right. Once every
-    move of the cell was tried, ``avoid`` alone (the bumps) stays left out. The record
-    ``tried[cell]`` is ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays off."""
+    move of the cell was tried, ``choose`` takes the plain argmax again (``allowed_moves``), a
+    bump's move included: a loop over a larger region then ends at a bump, as before the rule
+    (kept so because it measured better than keeping the bumps out there, README *Fidelity*).
+    The record ``tried[cell]`` is ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays
+    off."""
     if avoid < 0 or not greedy:
         return avoid
     t = tried[cell]
     if t >> N_ACTIONS == epoch:
-        both = avoid | (t & ALL_ACTIONS)
-        return avoid if both == ALL_ACTIONS else both
+        return avoid | (t & ALL_ACTIONS)
     return avoid
 
 
