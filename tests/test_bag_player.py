@@ -109,8 +109,15 @@ def test_rate_scales_the_recorded_timing_and_topics_choose(tmp_path, procs):  # 
             # SIGINT while it waits for the next message: a clean stop.
             slow = procs.start([*PLAYER, str(bag), '--rate', '0.02'], tmp_path / 'slow.log',
                                ros_env(domain))
+            # (Started, under load, it may take longer than the wait below to come up: a
+            # SIGINT while Python is still importing is not the stop this checks.)
+            t_end = time.monotonic() + 60
+            while ('playing ' not in (tmp_path / 'slow.log').read_text()
+                   and slow.poll() is None and time.monotonic() < t_end):
+                ros.spin_for(0.1)
             ros.spin_for(2.5)
-            assert procs.stop(slow, signal.SIGINT, timeout=10) == 0
+            assert procs.stop(slow, signal.SIGINT, timeout=10) == 0, \
+                (tmp_path / 'slow.log').read_text()
         finally:
             ros.close()
     again = open_bag(out)

@@ -457,6 +457,10 @@ else:
             and time.monotonic() < t_end:
         time.sleep(0.05)
     pub.publish(Int32MultiArray(data=[1, 2, 3]))
+    def again():  # the echo's reply went out before it matched us: lost (volatile); once more
+        if state['count'] == 0:
+            pub.publish(Int32MultiArray(data=[1, 2, 3]))
+    node.create_timer(2.0, again)
 executor = runtime.make_executor()
 executor.add_node(node)
 runtime.spin_until(executor, done)
