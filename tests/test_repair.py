@@ -292,6 +292,30 @@ def test_an_earlier_trigger_reads_like_the_contingencys_own_trigger():
     assert found((A % W, A // W, 1)) == [(before, 2), (at, 1)]
 
 
+@pytest.mark.parametrize('pressed', [True, False])
+def test_an_earlier_trigger_may_disagree_where_the_robot_stepped_on_the_button(pressed):
+    """A percept of the trigger's door seen before the button (``before``) reads shut in 6
+    activations without a takeover, where the trigger read open: in those the robot stepped on
+    the button (5, 2) on its way and opened the door between the two readings. They agree on
+    46 of 52 rows, under ``candidate_agreement``; left out of the comparison, on every row, and
+    ``before`` is a candidate. The same disagreements without a step on the button are another
+    door's: not a candidate."""
+    rng = np.random.default_rng(5)
+    before, at, button = 3 * W + 1, 2 * W + 4, 2 * W + 5
+    unfired, fired = synthetic_d(rng, {before: (2, 2), at: (1, 5), A: (1, 9)}, NOISE)
+    for t in unfired[:6]:
+        t.first_bits[before] |= 1 << 2
+        if pressed:
+            t.first_step[button] = 4
+    rc = RepairConfig()
+    d = repair.DataSet.of(unfired, fired, N_IND, rc, exclude={(A, 1)})
+    found = [(c.y * W + c.x, c.bit) for c in repair.earlier_triggers(
+        d, 1, frozenset({A}), W, rc, {(A, 1)}, restore=(5, 2), path=frozenset(d.cells),
+        trigger=(A % W, A // W, 1))]
+    assert ((before, 2) in found) == pressed
+    assert (at, 1) in found
+
+
 def test_cells_rarely_visited_in_failures_are_not_features():
     rng = np.random.default_rng(11)
     successes, failures = synthetic_d(rng, {A: (1, 6)}, NOISE)
@@ -829,11 +853,10 @@ def test_a_percept_that_rejects_what_a_merged_contingency_restores_is_refused(cf
         assert (g.y * W + g.x, g.bit) in {(A, 1), (B, 0), (F, 2)}
 
 
-def searching_earlier(cfg):
+def took_over_in_half(cfg):
     """A learner on the 8 x 5 grid whose contingency 1 (pi's, trigger (5, 1), zone (5, 1) and
     (6, 1), button (6, 3)) took over in 10 of pi's activations and not in 10 others; in the
-    first, cell (2, 1) read 1 on bit 0 before the takeover, in the others 0. Its search for an
-    earlier trigger has started."""
+    first, cell (2, 1) read 1 on bit 0 before the takeover, in the others 0."""
     learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
     learner.mode = EXECUTE
     path = [cell8(x, 1) for x in range(7)]
@@ -850,8 +873,36 @@ def searching_earlier(cfg):
             trace = EpisodeTrace(len(cells), True, False, {cell: i for i, cell in
                                                             enumerate(cells)}, bits)
             (c.fired if took_over else c.unfired).append(trace)
+    return learner, older, c
+
+
+def searching_earlier(cfg):
+    """``took_over_in_half``, its search for an earlier trigger started."""
+    learner, older, c = took_over_in_half(cfg)
     assert learner._search_earlier(c)
     return learner, older, c
+
+
+def test_a_look_for_an_earlier_trigger_waits_for_activations_without_a_takeover(cfg):
+    """A contingency learned while a stage keeps its door shut takes over in every activation
+    of its parent: with nothing to compare, no look is made, and none of its few looks is
+    spent. The first look once activations without a takeover are kept starts a search."""
+    learner, _, c = took_over_in_half(cfg)
+    rc = cfg.repair
+    unfired = list(c.unfired)
+    c.unfired.clear()
+    for _ in range(rc.refine_lookups + 1):
+        c.new_firings = rc.refine_after
+        learner._look_earlier()
+        assert c.lookups == 0 and learner._repair is None and learner.mode == EXECUTE
+    c.unfired.extend(unfired)
+    c.new_firings = rc.refine_after - 1
+    learner._look_earlier()
+    assert c.lookups == 0 and learner._repair is None
+    c.new_firings = rc.refine_after
+    learner._look_earlier()
+    assert c.lookups == 1 and learner._repair.contingency is c
+    assert learner.mode == repair.REPAIR and learner.events[-1]['event'] == 'trigger_search'
 
 
 def test_a_search_for_an_earlier_trigger_measures_new_percepts_and_keeps_its_own(cfg):

@@ -80,6 +80,11 @@ class DataSet:
         return np.array([(t.first_bits[cell] >> bit) & 1 if cell in t.first_bits else np.nan
                          for t in (*self.successes, *self.failures)], dtype=float)
 
+    def visited(self, cell: int) -> np.ndarray:
+        """bool[row]: the activation passed ``cell`` (before its row was cut, for a cut one)."""
+        return np.array([cell in t.first_step for t in (*self.successes, *self.failures)],
+                        dtype=bool)
+
     def places(self) -> dict[int, float]:
         """Every cell's place along the policy: its mean first-visit step in the successes."""
         order = {}
@@ -249,17 +254,23 @@ def earlier_triggers(d: DataSet, reject_value: int, zone: frozenset[int], width:
     another name, across doors whose contingencies cannot serve it. A candidate must also read
     like the contingency's own ``trigger`` (x, y, bit) where D saw both (``reads_like``): a
     percept of another door can predict the takeovers too (doors a stage closes together), and
-    would fire the contingency where its own door is open. The trigger search then measures
-    whether pi_g is cheaper from there."""
+    would fire the contingency where its own door is open. Rows in which the robot stepped on
+    the ``restore`` cell are left out of that comparison: there it pressed the button, so the
+    door may have changed between the two readings (a button beside the parent's way, pressed
+    by an exploring step), and two percepts of one door disagree. The trigger search then
+    measures whether pi_g is cheaper from there."""
     X, y = d.X, d.y
+    bx, by = restore
     own = None
     if trigger is not None:  # (its column is left out of D: ``known`` holds the trigger)
         tx, ty, tbit = trigger
         own = d.reading(ty * width + tx, tbit)
+        unpressed = np.where(d.visited(by * width + bx), np.nan, own)  # (NaN: left out)
+        if (unpressed == reject_value).any():  # (else, a button on the way: all rows)
+            own = unpressed
     order = {cell: o for cell, o in d.places().items() if cell in path}
     if not order:
         return []
-    bx, by = restore
     near = min(order, key=lambda cell: (abs(cell % width - bx) + abs(cell // width - by),
                                         order[cell]))
     candidates = []

@@ -448,13 +448,18 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
 
     def _look_earlier(self) -> None:
         """Every ``refine_after`` takeovers of a contingency (``refine_lookups`` times at most),
-        look for an earlier trigger (``_search_earlier``); one search at a time."""
+        look for an earlier trigger (``_search_earlier``); one search at a time. A look needs
+        its parent's activations with and without a takeover (a contingency learned while a
+        stage keeps its door shut takes over in every one): until it has both, none is made,
+        and none is counted."""
         if not self.rc.refine_after:
             return
         for c in self.contingencies:
             if (not c.retired and c.new_firings >= self.rc.refine_after
                     and c.lookups < self.rc.refine_lookups):
                 c.new_firings = 0
+                if len(c.fired) < 2 or len(c.unfired) < 2 or c.restore_cell is None:
+                    continue
                 c.lookups += 1
                 if self._search_earlier(c):
                     return
@@ -468,8 +473,6 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         (``classifier.earlier_triggers``) are candidates, measured against the trigger it has
         (greedy runs, the same measure as step 8); pi_g goes on learning from them. True if a
         search started."""
-        if len(c.fired) < 2 or len(c.unfired) < 2 or c.restore_cell is None:
-            return False
         w = self.width
         parent = self._policy_of(c.parent)
         known = set(c.features.items()) | parent.futile
