@@ -472,7 +472,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         more: the percepts that predict its takeover before it happens
         (``classifier.earlier_triggers``) are candidates, measured against the trigger it has
         (greedy runs, the same measure as step 8); pi_g goes on learning from them. True if a
-        search started."""
+        search started. (``c`` has a restore cell and activations with and without a takeover:
+        ``_look_earlier`` asks before it counts a look.)"""
         w = self.width
         parent = self._policy_of(c.parent)
         known = set(c.features.items()) | parent.futile
