@@ -23,6 +23,7 @@ import yaml
 from prospective_repair.bag import BagError, PROJECT_TOPICS, writer as bw
 from prospective_repair.bag.reader import open_bag
 from prospective_repair.bag.writer import BagWriter, message_definition, qos_profile
+from prospective_repair.nodes.messages import ACTION_FIELDS
 
 from bag_support import check_rosbag2_layout, CLASSES, fake_run, SAMPLE_BAG, T0, write_bag
 from conftest import REPO_ROOT
@@ -200,4 +201,9 @@ def test_rosbags_decodes_every_message_of_a_fresh_recording(small_inputs, procs,
     counts = check_with_rosbags(bag)
     teacher = json.loads((out / 'teacher.json').read_text())
     assert counts['/episode_stats'] >= 40 and counts['/learner_events'] == 40
-    assert counts['/action'] == teacher['agent_steps']
+    # One action per step, and under load an answer again to an observation the simulator
+    # re-sent (the same seq, episode and step: README, topics the recorder records).
+    key = [ACTION_FIELDS.index(f) for f in ('seq', 'episode', 'step')]
+    answered = {tuple(msg.data[i] for i in key)
+                for _, msg in open_bag(bag).decoded(['/action'])}
+    assert len(answered) == teacher['agent_steps'] <= counts['/action']
