@@ -1077,6 +1077,30 @@ def test_the_search_widens_backwards_then_stops_when_no_candidate_can_be_cheaper
     assert rs.schedule == [2, 1, 0]
 
 
+@pytest.mark.parametrize('parent', [PI, 0])
+def test_only_pis_repair_is_held_to_the_failing_policys_budget(cfg, parent):
+    """A repair of pi stops only at a trigger that restores within pi's budget, and a greedy
+    run of its pi_g longer than that budget counts as stuck. A nested repair (a pi_g that
+    fails because another door blocks its way) is not held to its parent's budget: that is
+    what its parent's own short way costs, and the button of the door in the way may lie
+    much further."""
+    rs = repair_state(cfg, [1.0, 2.0, 3.0], good_enough=10.0, parent=parent)
+    assert rs.limit == (10.0 if parent == PI else 3 + 8)  # D's places plus the width
+    for _ in range(cfg.repair.rounds):
+        rs.episode_done(fired=True, armed=True)
+    cands = rs.candidates
+    rs.greedy_path({1 * 8 + 0: 10, 1 * 8 + 1: 12, 1 * 8 + 2: 14})
+    assert rs.restored_at(5, 1, cands[1])
+    cands[1].restore_steps += [16, 16]  # 16 steps: over the budget of 10
+    rs.episode_done(fired=True, armed=True)
+    cands[0].restore_steps += [20, 20]
+    rs.episode_done(fired=True, armed=True)
+    # Candidate 2's bound (17) cannot beat 16: a nested repair stops there; pi's measures it
+    # too, since no trigger measured so far restores within its budget.
+    assert rs.done() == (parent != PI)
+    assert rs.next_designated() == (0 if parent != PI else 2)
+
+
 
 def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):
     """A repair in which no candidate ever restored its percept is abandoned; the failing

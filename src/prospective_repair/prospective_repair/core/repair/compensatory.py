@@ -44,16 +44,22 @@ class TriggerSearch:
     bounded below by the step at which the greedy failing policy enters its zone plus the grid
     distance from there to that cell. Candidates are measured in the order of that bound, and
     the search stops when no unmeasured candidate can beat the best measured one (which must
-    restore within the failing policy's budget), or after ``max_repair_episodes`` episodes with
-    pi_g running (and as many in which the failing context did not occur)."""
+    restore within pi's budget when pi is the failing policy), or after
+    ``max_repair_episodes`` episodes with pi_g running (and as many in which the failing context
+    did not occur)."""
 
     def __init__(self, record: RepairRecord, contingency: Contingency, order: dict[int, float],
                  width: int, rc: RepairConfig, good_enough: float = math.inf,
                  parent: int = PI) -> None:
         self.record, self.contingency, self.rc = record, contingency, rc
-        self.good_enough = good_enough
+        # A trigger is good enough to stop at when it restores within the failing policy's
+        # budget. That holds for pi only: a pi_g that fails because another door blocks its way
+        # (a nested repair) has a budget of its own short way, and the button of the door in its
+        # way may lie much further; the child's steps are not its parent's (the parent's
+        # segment after a child restores gets a budget of its own, ``ProspectiveLearner._budget``).
+        self.good_enough = good_enough if parent == PI else math.inf
         # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on.
-        self.limit = min(good_enough, float(len(order) + width))
+        self.limit = min(self.good_enough, float(len(order) + width))
         self.parent = parent  # the failing policy: PI or a contingency's index
         self.width = width
         self.candidates = record.candidates
