@@ -240,6 +240,30 @@ def test_a_percept_that_reads_shut_in_a_few_failures_only_is_another_doors():
         successes, failures, W, N_IND, loose, np.random.default_rng(0))[1]}
 
 
+def test_a_percept_that_reads_shut_where_g_reads_open_is_another_doors():
+    """A percept shut in every failure, as g is, but shut too in successes where g reads open
+    (another door, shut with g's in the failures: a stage closes one, a button pressed by
+    chance the other) agrees with g on 152 of 158 rows and on all 8 where g rejects, but on
+    only 8 of the 14 where it rejects itself. Two percepts of one door reject together: it is
+    not a candidate (on ``d5_nested_loop`` such a percept of door 4 became the trigger of door
+    5's contingency, which then fired wherever door 4 was shut and pressed door 5's button)."""
+    rng = np.random.default_rng(3)
+    same, other = 2 * W + 4, 3 * W + 1
+    successes, failures = synthetic_d(rng, {A: (1, 6), same: (0, 4)}, NOISE, n_success=150,
+                                      n_failure=8)
+    for i, t in enumerate(successes):
+        t.first_bits[other], t.first_step[other] = int(i < 6), 2
+    for t in failures:
+        t.first_bits[other], t.first_step[other] = 1, 2
+    tree, candidates, _ = fit_classifier(successes, failures, W, N_IND, RepairConfig(),
+                                         np.random.default_rng(0))
+    assert (tree.y * W + tree.x, tree.bit) in {(A, 1), (same, 0)}
+    assert [(c.y * W + c.x, c.bit) for c in candidates] == [(same, 0), (A, 1)]
+    loose = RepairConfig(candidate_agreement=0.5)  # (8 of 14 pass it: the rule, not the data)
+    assert (other, 0) in {(c.y * W + c.x, c.bit) for c in fit_classifier(
+        successes, failures, W, N_IND, loose, np.random.default_rng(0))[1]}
+
+
 def test_earlier_triggers_predict_a_takeover_and_start_no_earlier_than_the_button():
     """A merged contingency's parent, cut where the contingency took over (the failures' rows)
     against its activations without a takeover: the percepts outside the zone that predict the

@@ -187,14 +187,19 @@ class Candidate:
 
 def reads_like(col: np.ndarray, own: np.ndarray, reject_value: int, rc: RepairConfig) -> bool:
     """A percept's column of D reads like another's (the same door, as far as D can tell): it
-    agrees with ``own`` on ``candidate_agreement`` of the rows where both were seen, and of
-    those where ``own`` reads ``reject_value``. Successes, where every door reads open,
+    agrees with ``own`` on ``candidate_agreement`` of the rows where both were seen, of those
+    where ``own`` reads ``reject_value``, and of those where it reads ``reject_value`` itself
+    (two percepts of one door reject together). Successes, where every door reads open,
     outnumber the failures, so on all rows alone a percept of another door that reads shut in
-    a few failures (a button pressed while the robot wandered after failing) would agree."""
+    a few failures (a button pressed while the robot wandered after failing) would agree; and
+    where ``own`` rejects in a few rows only, a percept of another door shut in those rows too
+    (a stage closed one, a button pressed by chance the other) agrees there, but it also reads
+    shut where ``own`` reads open."""
     both = ~np.isnan(col) & ~np.isnan(own)
     rejecting = both & (own == reject_value)
+    its = both & (col == reject_value)
     return not any(m.any() and np.mean(col[m] == own[m]) < rc.candidate_agreement
-                   for m in (both, rejecting))
+                   for m in (both, rejecting, its))
 
 
 def rejects_restored(d: DataSet, g: TreeResult, restored: list[tuple[int, int, int]],
