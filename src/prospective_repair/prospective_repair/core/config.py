@@ -80,7 +80,8 @@ class RepairConfig:
         'by the number of percepts that vary in D (else D grows until it does)')
     candidate_agreement: float = _spec(
         0.9, 0.0, 1.0, "a candidate trigger reads like g's percept on this share of the "
-        'activations where both were seen, and of those where g rejects (the same door)')
+        'activations where both were seen, of those where g rejects and of those where it '
+        'rejects itself (the same door)')
     trigger_slack: float = _spec(
         0.05, 0.0, None, 'a trigger later along the failing policy is kept over the cheapest one '
         'if it costs at most this fraction more: the repair widens its scope only when that '

@@ -54,9 +54,11 @@ class TriggerSearch:
         self.record, self.contingency, self.rc = record, contingency, rc
         # A trigger is good enough to stop at when it restores within the failing policy's
         # budget. That holds for pi only: a pi_g that fails because another door blocks its way
-        # (a nested repair) has a budget of its own short way, and the button of the door in its
-        # way may lie much further; the child's steps are not its parent's (the parent's
-        # segment after a child restores gets a budget of its own, ``ProspectiveLearner._budget``).
+        # (a nested repair, or a search for an earlier trigger of a contingency that serves a
+        # pi_g) has a budget of its own short way, and the button of the door in its way may lie
+        # much further; the child's steps are not its parent's (the parent's segment after a
+        # child restores gets a budget of its own, ``ProspectiveLearner._budget``). Its greedy
+        # runs are still cut at D's places plus the width.
         self.good_enough = good_enough if parent == PI else math.inf
         # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on.
         self.limit = min(self.good_enough, float(len(order) + width))
