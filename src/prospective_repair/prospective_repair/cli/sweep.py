@@ -7,7 +7,7 @@ CPU; the driver keeps at most one task per worker slot in flight, heaviest cells
 each result in ``DIR`` as it arrives (``core.sweep_store``) and rewrites ``results.parquet``.
 
 A killed worker is Ray's to retry (``--retries``, default 3); a cell whose learner raises is
-recorded as failed with its error and the sweep goes on; Ctrl-C cancels the running cells, keeps
+recorded as failed with its error and the sweep goes on; Ctrl-C stops the running cells, keeps
 every finished one and exits with 130. A rerun skips the finished cells.
 
 Exit status: 0 every cell finished, 1 some cell failed, 2 a bad sweep file, 130 interrupted.
@@ -161,10 +161,14 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     except KeyboardInterrupt:
         report.interrupted = True
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the rest
-        for ref in inflight:
-            ray.cancel(ref, force=True)
-        ray.wait(list(inflight), num_returns=len(inflight), timeout=STOP_WAIT_S)
-        bar.write(f'prospective-sweep: interrupted; {len(inflight)} running cells cancelled, '
+        if not started_here:  # Ray is the caller's and stays up: end the running cells
+            for ref in inflight:
+                ray.cancel(ref, force=True)
+            ray.wait(list(inflight), num_returns=len(inflight), timeout=STOP_WAIT_S)
+        # Ray started here is not asked to cancel: ray.shutdown() below ends the running cells
+        # with the job. A forced ray.cancel() of a cell whose result is just coming in races
+        # in Ray's task manager (a failed check that ends this process with status 1).
+        bar.write(f'prospective-sweep: interrupted; {len(inflight)} running cells stopped, '
                   'every finished cell kept', file=sys.stderr)
     finally:
         store.write_table()
