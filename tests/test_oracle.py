@@ -44,3 +44,31 @@ def test_exploring_optimum_of_a_corridor(epsilon):
     gmap = parse_map(CORRIDOR, 'corridor.txt')
     assert exploring_optimal_steps(gmap, epsilon)[0] == pytest.approx(corridor_walk(epsilon))
     assert 4 < corridor_walk(0.1) < 5
+
+
+# --- answers kept per map ------------------------------------------------------------------------
+
+TWO_DOORS = '#######\n#a#b###\n#.#.###\n#S1.2G#\n#######\n'  # b lies behind door 1
+
+
+def test_a_kept_answer_is_the_maps_own_and_callers_get_copies():
+    gmap = parse_map(TWO_DOORS, 'two')
+    first = optimal_steps(gmap)
+    first[:] = -7  # a caller that writes into its answer changes no later one
+    again = optimal_steps(gmap)
+    assert again.tolist() != first.tolist()
+    assert again.flags.writeable
+    # another map object with the same rows asks the same question; other rows another one
+    np.testing.assert_array_equal(optimal_steps(parse_map(TWO_DOORS, 'copy')), again)
+    assert again.tolist() == [4, 8, 8, 12]
+    moved = TWO_DOORS.replace('#a#b###', '#b#a###')  # a behind its own door: no way there
+    assert optimal_steps(parse_map(moved, 'moved')).tolist() == [4, -1, 8, -1]
+
+
+def test_all_buttons_live_is_not_door_1s_button_alone():
+    gmap = parse_map(TWO_DOORS, 'two')
+    every = optimal_steps(gmap, buttons_live=True)  # (True == 1 as a key: kept apart)
+    door_1_only = optimal_steps(gmap, buttons_live=1)
+    assert every[3] >= 0 and door_1_only[3] == -1  # both doors shut: door 2's button is needed
+    np.testing.assert_array_equal(optimal_steps(gmap, buttons_live=3), every)
+    np.testing.assert_array_equal(exploring_optimal_steps(gmap, 0.0), every)

@@ -2,9 +2,15 @@
 
 Breadth-first search over (position, door states) with buttons live, done backwards from the goal
 over the whole (mask, cell) space at once, vectorised level by level. No learner ever sees it.
+
+The answers are kept per map (its rows, which are all its dynamics depend on): a sweep's worker
+runs many cells of one map, and a 9-door map's search takes a fraction of a second each time
+the curriculum, the summary and the evaluation ask for it. Callers get copies.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 
@@ -23,8 +29,7 @@ def transitions(gmap: GridMap, buttons_live: bool | int = True) -> np.ndarray:
     out = np.empty((n_masks * n_cells, N_ACTIONS), dtype=np.int64)
     door_of = gmap.door_of.astype(np.int64)
     button_of = gmap.button_of.astype(np.int64)
-    live = (n_masks - 1 if buttons_live else 0) if isinstance(buttons_live, bool) \
-        else int(buttons_live)
+    live = _live_mask(gmap, buttons_live)
     for a in range(N_ACTIONS):
         nxt = gmap.move[cell, a].astype(np.int64)
         d = door_of[nxt]
@@ -45,9 +50,47 @@ def distances_to_goal(gmap: GridMap, buttons_live: bool | int = True) -> np.ndar
     the state they lead to, that have no distance yet get the next one. Each transition is looked
     at once, so a 9-door map (512 masks) takes a fraction of a second.
     """
+    return _distances(_Dynamics(gmap), _live_mask(gmap, buttons_live)).copy()
+
+
+def optimal_steps(gmap: GridMap, buttons_live: bool | int = True) -> np.ndarray:
+    """int64[n_masks]: the optimal episode length from the start for each start door mask."""
+    return _optimal(_Dynamics(gmap), _live_mask(gmap, buttons_live)).copy()
+
+
+def _live_mask(gmap: GridMap, buttons_live: bool | int) -> int:
+    """``buttons_live`` as the mask of the doors whose buttons work (True: all, False: none)."""
+    if isinstance(buttons_live, (bool, np.bool_)):
+        return (1 << gmap.n_doors) - 1 if buttons_live else 0
+    return int(buttons_live)
+
+
+class _Dynamics:
+    """A map as a cache key: maps with the same rows have the same dynamics (names aside)."""
+
+    __slots__ = ('gmap',)
+
+    def __init__(self, gmap: GridMap) -> None:
+        self.gmap = gmap
+
+    def __hash__(self) -> int:
+        return hash(self.gmap.rows)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Dynamics) and self.gmap.rows == other.gmap.rows
+
+
+@lru_cache(maxsize=64)  # a vector per (map, live buttons): the curriculum asks one per door
+def _optimal(key: _Dynamics, live: int) -> np.ndarray:
+    return _frozen(_distances(key, live)[:, key.gmap.start].copy())
+
+
+@lru_cache(maxsize=4)  # (a 9-door map's table is a few MB)
+def _distances(key: _Dynamics, live: int) -> np.ndarray:
+    gmap = key.gmap
     n_masks, n_cells = 1 << gmap.n_doors, gmap.n_cells
     n_states = n_masks * n_cells
-    to = transitions(gmap, buttons_live).ravel()
+    to = transitions(gmap, live).ravel()
     source = np.argsort(to, kind='stable') // N_ACTIONS  # transitions' sources, by target
     n_into = np.bincount(to, minlength=n_states)
     first_into = np.concatenate(([0], np.cumsum(n_into)[:-1]))
@@ -63,12 +106,12 @@ def distances_to_goal(gmap: GridMap, buttons_live: bool | int = True) -> np.ndar
         pred = source[into]
         frontier = np.unique(pred[dist[pred] == UNREACHABLE])
         dist[frontier] = level
-    return dist.reshape(n_masks, n_cells)
+    return _frozen(dist.reshape(n_masks, n_cells))
 
 
-def optimal_steps(gmap: GridMap, buttons_live: bool | int = True) -> np.ndarray:
-    """int64[n_masks]: the optimal episode length from the start for each start door mask."""
-    return distances_to_goal(gmap, buttons_live)[:, gmap.start]
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False  # a cached answer: callers get copies
+    return a
 
 
 def mask_label(gmap: GridMap, mask: int) -> str:
@@ -90,12 +133,20 @@ def exploring_optimal_steps(gmap: GridMap, epsilon: float, buttons_live: bool = 
     is infinite: such states cost ``trapped`` steps (say, the step cap) if given, else
     ValueError.
     """
+    return _exploring(_Dynamics(gmap), float(epsilon), bool(buttons_live),
+                      None if trapped is None else float(trapped)).copy()
+
+
+@lru_cache(maxsize=16)
+def _exploring(key: _Dynamics, epsilon: float, buttons_live: bool, trapped: float | None
+               ) -> np.ndarray:
     from scipy.sparse import csr_matrix, identity
     from scipy.sparse.linalg import spsolve
 
+    gmap = key.gmap
     n_cells = gmap.n_cells
     trans = transitions(gmap, buttons_live)
-    dist = distances_to_goal(gmap, buttons_live).reshape(-1)
+    dist = _distances(key, _live_mask(gmap, buttons_live)).reshape(-1)
     n = trans.shape[0]
     solvable = dist >= 0
     nxt = dist[trans]  # distance after each action
@@ -142,4 +193,4 @@ def exploring_optimal_steps(gmap: GridMap, epsilon: float, buttons_live: bool = 
     ok = inner[starts]
     out[ok] = v[idx[starts[ok]]]
     out[is_goal[starts]] = 0.0
-    return out
+    return _frozen(out)
