@@ -8,7 +8,9 @@ from __future__ import annotations
 import ast
 from collections import deque
 import dataclasses
+import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,6 +22,7 @@ from prospective_repair.core.gridmap import Action, GridMap, parse_map
 from prospective_repair.core.oracle import optimal_steps
 from prospective_repair.core.repair import (Contingency, Decision, EpisodeTrace, EXECUTE,
                                             fit_classifier, PI, Policy, ProspectiveLearner)
+from prospective_repair.core.repair.hybrid import _Frame
 from prospective_repair.core.world import GridWorld, HiddenState, Percept, Watch
 
 from conftest import DOOR_MAP, REPO_ROOT, SERIES_MAP
@@ -1124,6 +1127,30 @@ def test_only_pis_repair_is_held_to_the_failing_policys_budget(cfg, parent):
     assert rs.done() == (parent != PI)
     assert rs.next_designated() == (0 if parent != PI else 2)
 
+
+
+@pytest.mark.parametrize('parent', [PI, 0])
+def test_a_nested_repairs_greedy_runs_get_the_way_to_the_button(cfg, parent):
+    """Once a restore is known, a greedy run of pi_g longer than the search's limit counts as
+    stuck and explores from there on (it measures nothing). For pi's repair the limit is its
+    budget or D's places plus the width; a nested repair's runs also get the grid distance from
+    where pi_g took over to the button, which may lie far from its parent's short way (on
+    ``d6_nested_anywhere`` every run to it counted as stuck, and the repair was given up)."""
+    rs = repair_state(cfg, [1.0, 2.0, 3.0], good_enough=10.0, parent=parent)
+    for _ in range(cfg.repair.rounds):
+        rs.episode_done(fired=True, armed=True)
+    assert rs.restored_at(7, 4, rs.candidates[2])  # the button, 7 + 3 cells from (0, 1)
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner._repair = rs
+    learner._ep = SimpleNamespace(probe=False, check=False, check_over=False, fired_repair=True)
+    frame = _Frame(rs.contingency, None, 0)
+    frame.cells, frame.own = [cell8(0, 1)], 12
+    limit = 10.0 if parent == PI else 3 + 8 + 10
+    assert rs.run_limit(cell8(0, 1)) == limit
+    if parent == PI:  # over the budget of 10: stuck, it explores
+        assert learner._exploration(frame) == (learner.epsilon, math.inf) and frame.explored
+    else:  # 12 of 21 steps: still greedy, its run measures
+        assert learner._exploration(frame) == (0.0, limit) and not frame.explored
 
 
 def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):

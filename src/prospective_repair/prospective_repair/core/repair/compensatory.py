@@ -58,9 +58,10 @@ class TriggerSearch:
         # pi_g) has a budget of its own short way, and the button of the door in its way may lie
         # much further; the child's steps are not its parent's (the parent's segment after a
         # child restores gets a budget of its own, ``ProspectiveLearner._budget``). Its greedy
-        # runs are still cut at D's places plus the width.
+        # runs are cut at D's places plus the width plus the way to the button (``run_limit``).
         self.good_enough = good_enough if parent == PI else math.inf
-        # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on.
+        # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on
+        # (``run_limit``: a nested repair's runs also get the way to the button).
         self.limit = min(self.good_enough, float(len(order) + width))
         self.parent = parent  # the failing policy: PI or a contingency's index
         self.width = width
@@ -92,6 +93,19 @@ class TriggerSearch:
         if not self.schedule or self.schedule[-1] != self._current:
             self.schedule.append(self._current)
         return self._current
+
+    def run_limit(self, start: int) -> float:
+        """Own steps after which a greedy run of pi_g that took over at cell ``start`` counts
+        as stuck (once a restore is known). D's places plus the grid's width is the scale of the
+        failing policy's way; when that is pi's, a button beyond it is not worth its while. A
+        pi_g's way is short and says nothing of how far the button of the door in its way lies:
+        a nested repair's runs also get the grid distance from ``start`` to that button (else
+        every greedy run to a far button counts as stuck, none is measured, and the repair is
+        given up)."""
+        if self.parent == PI or self._restore is None:
+            return self.limit
+        bx, by = self._restore
+        return self.limit + abs(start % self.width - bx) + abs(start // self.width - by)
 
     def greedy_path(self, first_step: dict[int, int]) -> None:
         """The failing policy's first visits, greedy, up to where pi_g took over."""

@@ -171,8 +171,10 @@ class HybridPolicy:
             if frame.key == rs.parent and not ep.fired_repair and not rs.explore_parent:
                 return 0.0, math.inf
             if frame.contingency is rs.contingency:
-                if rs.measuring and not frame.explored and frame.own <= rs.limit:
-                    return 0.0, rs.limit
+                if rs.measuring and not frame.explored:
+                    limit = rs.run_limit(frame.cells[0])
+                    if frame.own <= limit:
+                        return 0.0, limit
                 frame.explored = True
         return self.epsilon, math.inf
 
