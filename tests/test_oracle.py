@@ -67,7 +67,7 @@ def test_a_kept_answer_is_the_maps_own_and_callers_get_copies():
 
 def test_all_buttons_live_is_not_door_1s_button_alone():
     gmap = parse_map(TWO_DOORS, 'two')
-    every = optimal_steps(gmap, buttons_live=True)  # (True == 1 as a key: kept apart)
+    every = optimal_steps(gmap, buttons_live=True)  # every button: the mask 3, not 1
     door_1_only = optimal_steps(gmap, buttons_live=1)
     assert every[3] >= 0 and door_1_only[3] == -1  # both doors shut: door 2's button is needed
     np.testing.assert_array_equal(optimal_steps(gmap, buttons_live=3), every)

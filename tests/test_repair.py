@@ -1137,6 +1137,7 @@ def test_a_nested_repairs_greedy_runs_get_the_way_to_the_button(cfg, parent):
     where pi_g took over to the button, which may lie far from its parent's short way (on
     ``d6_nested_anywhere`` every run to it counted as stuck, and the repair was given up)."""
     rs = repair_state(cfg, [1.0, 2.0, 3.0], good_enough=10.0, parent=parent)
+    rs.contingency.index = 1  # (the contingency being learned; its parent is PI or 0)
     for _ in range(cfg.repair.rounds):
         rs.episode_done(fired=True, armed=True)
     assert rs.restored_at(7, 4, rs.candidates[2])  # the button, 7 + 3 cells from (0, 1)

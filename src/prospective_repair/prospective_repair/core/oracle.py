@@ -120,7 +120,7 @@ def mask_label(gmap: GridMap, mask: int) -> str:
     return ','.join(closed) if closed else 'none'
 
 
-def exploring_optimal_steps(gmap: GridMap, epsilon: float, buttons_live: bool = True,
+def exploring_optimal_steps(gmap: GridMap, epsilon: float, buttons_live: bool | int = True,
                             trapped: float | None = None) -> np.ndarray:
     """float64[n_masks]: the expected episode length, from the start of each door
     configuration, of the optimal policy when it explores as the learners do: with probability
@@ -133,20 +133,20 @@ def exploring_optimal_steps(gmap: GridMap, epsilon: float, buttons_live: bool = 
     is infinite: such states cost ``trapped`` steps (say, the step cap) if given, else
     ValueError.
     """
-    return _exploring(_Dynamics(gmap), float(epsilon), bool(buttons_live),
+    return _exploring(_Dynamics(gmap), float(epsilon), _live_mask(gmap, buttons_live),
                       None if trapped is None else float(trapped)).copy()
 
 
 @lru_cache(maxsize=16)
-def _exploring(key: _Dynamics, epsilon: float, buttons_live: bool, trapped: float | None
+def _exploring(key: _Dynamics, epsilon: float, live: int, trapped: float | None
                ) -> np.ndarray:
     from scipy.sparse import csr_matrix, identity
     from scipy.sparse.linalg import spsolve
 
     gmap = key.gmap
     n_cells = gmap.n_cells
-    trans = transitions(gmap, buttons_live)
-    dist = _distances(key, _live_mask(gmap, buttons_live)).reshape(-1)
+    trans = transitions(gmap, live)
+    dist = _distances(key, live).reshape(-1)
     n = trans.shape[0]
     solvable = dist >= 0
     nxt = dist[trans]  # distance after each action
