@@ -57,8 +57,7 @@ class TriggerSearch:
         # (a nested repair, or a search for an earlier trigger of a contingency that serves a
         # pi_g) has a budget of its own short way, and the button of the door in its way may lie
         # much further; the child's steps are not its parent's (the parent's segment after a
-        # child restores gets a budget of its own, ``ProspectiveLearner._budget``). Its greedy
-        # runs are cut at D's places plus the width plus the way to the button (``run_limit``).
+        # child restores gets a budget of its own, ``ProspectiveLearner._budget``).
         self.good_enough = good_enough if parent == PI else math.inf
         # A greedy run of pi_g longer than this is stuck in a loop: it explores from there on
         # (``run_limit``: a nested repair's runs also get the way to the button).
@@ -104,8 +103,12 @@ class TriggerSearch:
         given up)."""
         if self.parent == PI or self._restore is None:
             return self.limit
+        return self.limit + self._to_restore(start)
+
+    def _to_restore(self, cell: int) -> int:
+        """The grid distance from ``cell`` to the cell where the percept was restored."""
         bx, by = self._restore
-        return self.limit + abs(start % self.width - bx) + abs(start // self.width - by)
+        return abs(cell % self.width - bx) + abs(cell // self.width - by)
 
     def greedy_path(self, first_step: dict[int, int]) -> None:
         """The failing policy's first visits, greedy, up to where pi_g took over."""
@@ -135,10 +138,8 @@ class TriggerSearch:
         return True
 
     def _bound_all(self) -> None:
-        bx, by = self._restore
-        w = self.width
         for c, zone in zip(self.candidates, self.zones):
-            steps = [self.greedy_steps[z] + abs(z % w - bx) + abs(z // w - by)
+            steps = [self.greedy_steps[z] + self._to_restore(z)
                      for z in zone if z in self.greedy_steps]
             c.bound = float(min(steps)) if steps else None  # None: not on the greedy path
 
