@@ -601,6 +601,78 @@ def test_a_restore_away_from_the_button_drops_the_feature_and_pays_no_r_prime(cf
         assert [(e['x'], e['y'], e['restored_at']) for e in dropped] == [(2, 1, [4, 2])]
 
 
+@pytest.mark.parametrize('case', ['merged', 'repair', 'own step', 'repair at its button',
+                                  'later step'])
+def test_a_percept_restored_while_a_child_acted_measures_nothing(cfg, case):
+    """While a child acts, the robot keeps the child's percept in view, not its parent's. A
+    parent pi_g whose percept reads restored on its first step after the child handed back
+    cannot tell where it came back (here, at the child's button, or on its way): unless the
+    robot stands at its known button, it earns no R', drops no feature, and measures nothing
+    for a repair (on ``d9_corridor`` the first such restore fixed door 2's button at the cell
+    of the hand-back, every true restore then counted as another door's, and the repair was
+    given up). Here g fires at (2, 1), the child at (2, 2); the child restores at its button
+    (3, 2) and hands back, and g's next step, to (3, 3), reads its percept restored. In
+    'later step' it reads restored a step later, at (3, 4), away from its button: a restore
+    in view, so another door's (as in the test of a restore away from the button above)."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.pi[:] = 0.0
+    learner.pi[:, R] = 1.0
+    learner.epsilon = 0.0
+    learner.mode = EXECUTE
+    q_child = np.zeros((40, 4))
+    q_child[:, R] = 1.0
+    child = Contingency(index=0, parent=PI, reject_value=1, features={cell8(2, 2): 0},
+                        zone=frozenset([cell8(2, 2)]), trigger=(2, 2, 0), restore_cell=(3, 2),
+                        policy=Policy(q_child, cfg.repair))
+    q = np.zeros((40, 4))
+    q[:, D] = 0.5
+    button = {'merged': (5, 3), 'repair': None, 'own step': (3, 3),
+              'repair at its button': (3, 3), 'later step': (5, 3)}[case]
+    in_repair = case.startswith('repair')
+    features = {cell8(1, 1): 0, cell8(2, 1): 0}  # its trigger's and another (it arms it here)
+    g = Contingency(index=1, parent=PI, reject_value=1, features=dict(features),
+                    zone=frozenset([cell8(2, 1)]), trigger=(1, 1, 0),
+                    restore_cell=None if in_repair else button, policy=Policy(q, cfg.repair))
+    learner.contingencies.append(child)
+    if in_repair:  # g is the pi_g being learned, from its one candidate (2, 1)
+        record = repair.RepairRecord(index=0, policy=PI, failure_episodes=[], tree_episode=0,
+                                     candidates=[repair.Candidate(2, 1, 0, 1.0, is_g=True)])
+        learner._repair = repair._RepairState(record, g, {cell8(2, 1): 1.0}, 8, cfg.repair)
+        learner.mode = repair.REPAIR
+        if button is not None:  # an earlier run showed the button: this run measures
+            assert learner._repair.restored_at(*button, record.candidates[0])
+    else:
+        learner.contingencies.append(g)
+    known = cfg.repair.known_visits
+    g.policy.visited[cell8(3, 2)] = known  # g knows its way from there
+    learner.root.visited[cell8(3, 3)] = learner.root.visited[cell8(3, 4)] = known  # pi here
+    learner.start_episode(percept(1, 1, [0], 0))
+    assert learner.step(percept(2, 1, [1], 1)) == Decision(D, Watch(2, 1, 0))  # g fires
+    assert learner.step(percept(2, 2, [1], 2, watched=1)) == Decision(R, Watch(2, 2, 0))
+    assert learner.step(percept(3, 2, [0], 3, watched=0)) == Decision(D, Watch(2, 1, 0))
+    if case == 'later step':
+        assert learner.step(percept(3, 3, [0], 4, watched=1)) == Decision(D, Watch(2, 1, 0))
+        learner.step(percept(3, 4, [0], 5, watched=0))  # restored, in view
+    else:
+        learner.step(percept(3, 3, [0], 4, watched=0))  # g's percept reads restored
+    assert [f.key for f in learner._ep.stack] == [PI]  # g handed back in every case
+    by_child = [(e['x'], e['y'], e['child']) for e in learner.events
+                if e['event'] == 'restored_by_child']
+    dropped = [(e['x'], e['y']) for e in learner.events if e['event'] == 'feature_dropped']
+    if case == 'later step':  # another door's: no R', and (2, 1) no longer arms it
+        assert not by_child and dropped == [(2, 1)] and q[cell8(3, 3), D] < 0.5
+        return
+    assert not dropped and g.features == features
+    if case in ('own step', 'repair at its button'):  # it stands at its button: its own, R'
+        assert not by_child and q[cell8(3, 2), D] > 0.5
+    else:
+        assert by_child == [(3, 3, 0)] and q[cell8(3, 2), D] == 0.5
+    if case == 'repair':  # no button, no cost, no length measured
+        assert record.restore_cell is None and not record.candidates[0].lengths
+    if case == 'repair at its button':
+        assert record.candidates[0].restore_steps == [4] and record.candidates[0].lengths == [2]
+
+
 def test_contingency_does_not_fire_when_its_percept_accepts(cfg):
     policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(2, 1), cell8(3, 1)],
                                'action': D}])

@@ -363,20 +363,48 @@ class HybridPolicy:
         return self.learning and (c is not None or not self._ep.probe)
 
     # -- a restore (R' paid), and handing back ----------------------------------------------------
-    def _restored(self, p: Percept, cell: int, foreign: bool = False) -> None:
-        """The watched percept of the acting contingency is restored: R' was paid. Replay the
-        way there backwards so the value of restoring reaches its start; then pi_g heads back
-        to where its parent knows its way (its second half), unless it is there already.
+    def _restored_under_child(self, frame: _Frame, p: Percept) -> bool:
+        """The acting pi_g's percept reads restored on its first step since a child handed
+        control back to it: while the child acted, the robot kept the child's percept in view,
+        not this one, so it came back somewhere on the child's way (the child's path crossed
+        this one's button, or the child's button toggles this door too), unless the robot now
+        stands where it is known to come back (its button's cell). While a repair's button is
+        not yet known, a first step that did enter it is taken for the child's too."""
+        if frame.after is None or frame.segment != 1:
+            return False
+        known = frame.contingency.restore_cell
+        rs = self._repair
+        if rs is not None and frame.contingency is rs.contingency:
+            known = rs.record.restore_cell
+        return known != (p.x, p.y)
+
+    def _restored(self, p: Percept, cell: int, foreign: bool = False,
+                  by_child: bool = False) -> None:
+        """The watched percept of the acting contingency is restored: R' was paid (not for
+        ``foreign`` or ``by_child``). Replay the way there backwards so the value of restoring
+        reaches its start; then pi_g heads back to where its parent knows its way (its second
+        half), unless it is there already.
 
         ``foreign``: a merged contingency's percept came back with the robot elsewhere than at
         its button's cell, so the feature that armed it shows another door (D could not tell
         them apart; the repair's own candidates are dropped for this too). No R' was paid, the
         way there is not replayed (pi_g would learn that button), and the feature no longer
-        arms it (its trigger's stays)."""
+        arms it (its trigger's stays).
+
+        ``by_child``: it came back while a child acted (``_restored_under_child``): where is
+        not known. No R' was paid, nothing is replayed or dropped, and the run measures no
+        cost and no restore cell for the trigger search under way (else the first such
+        restore would fix the button's cell at the place of the hand-back, and the true
+        button's restores would then count as another door's). The activation still ends as
+        a success (its subgoal holds), judged so as any other."""
         ep = self._ep
         frame = ep.stack[-1]
         c = frame.contingency
-        if foreign:
+        if by_child:
+            self._event('restored_by_child', contingency=c.index, x=p.x, y=p.y,
+                        child=frame.after.index)
+            frame.candidate = None  # (a repair's run: neither a restore nor a length)
+        elif foreign:
             watch = frame.watch
             at = watch.y * self.width + watch.x
             if (self.learning and c.features.get(at) == watch.bit
