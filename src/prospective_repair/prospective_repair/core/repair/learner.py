@@ -169,10 +169,10 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 self._backup(self.root, self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal)
         elif acting.phase == 0:
             restored = percept_restored(p, c)
+            acting.path.append((p.x, p.y))
             if restored and self._restored_under_child(acting, p):
                 # Restored while a child acted (its percept was in view, not this one): the
                 # step earns no R' and is not backed up, and it measures nothing.
-                acting.path.append((p.x, p.y))
                 self._restored(p, cell, by_child=True)
             else:
                 # A merged pi_g's percept restored anywhere but at its button's cell was
@@ -182,7 +182,6 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 if self._learns(c):
                     self._backup(c.policy, c.q, ep.s, ep.a, r, cell, own or p.reached_goal)
                     acting.transitions.append((ep.s, ep.a, r, cell))
-                acting.path.append((p.x, p.y))
                 if restored:
                     self._restored(p, cell, foreign=not own)
         else:
