@@ -55,6 +55,18 @@ OFF_PATH_NESTED_MAP = '\n'.join([
     '###########',
 ]) + '\n'
 
+# Door 1 cuts the start-goal path (row 2); a way round it (rows 3-4) rejoins that path at (9, 2),
+# 4 steps longer; button a sits on the path past the door, so pressing it means going round
+# first: with door 1 shut going round takes 15 steps, pressing a and coming back 21.
+ROUND_MAP = '\n'.join([
+    '##############',
+    '#######a######',
+    '#S...1......G#',
+    '#.#######.####',
+    '#.........####',
+    '##############',
+]) + '\n'
+
 
 # --- helpers -----------------------------------------------------------------------------------
 
@@ -432,6 +444,17 @@ def cell8(x, y):
     return y * 8 + x
 
 
+def executing_rightwards(cfg) -> ProspectiveLearner:
+    """A learner past its first context (8 x 5, one indicator bit) whose pi always goes right,
+    greedily."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    learner.pi[:] = 0.0
+    learner.pi[:, R] = 1.0
+    learner.epsilon = 0.0
+    learner.mode = EXECUTE
+    return learner
+
+
 def test_contingency_arms_on_a_rejecting_reading_and_fires_in_its_zone(cfg):
     policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(3, 1), cell8(3, 2)],
                                'action': D}])
@@ -614,11 +637,7 @@ def test_a_percept_restored_while_a_child_acted_measures_nothing(cfg, case):
     (3, 2) and hands back, and g's next step, to (3, 3), reads its percept restored. In
     'later step' it reads restored a step later, at (3, 4), away from its button: a restore
     in view, so another door's (as in the test of a restore away from the button above)."""
-    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
-    learner.pi[:] = 0.0
-    learner.pi[:, R] = 1.0
-    learner.epsilon = 0.0
-    learner.mode = EXECUTE
+    learner = executing_rightwards(cfg)
     q_child = np.zeros((40, 4))
     q_child[:, R] = 1.0
     child = Contingency(index=0, parent=PI, reject_value=1, features={cell8(2, 2): 0},
@@ -671,6 +690,101 @@ def test_a_percept_restored_while_a_child_acted_measures_nothing(cfg, case):
         assert record.restore_cell is None and not record.candidates[0].lengths
     if case == 'repair at its button':
         assert record.candidates[0].restore_steps == [4] and record.candidates[0].lengths == [2]
+
+
+@pytest.mark.parametrize('case', ['merged', 'searched', 'served', 'another armed'])
+def test_a_pi_g_back_on_its_parents_path_past_the_door_hands_back(cfg, case):
+    """A merged pi_g that steps into one of its ``rejoin`` cells (its parent's path where the
+    failures it was learned from never came) has gone round its door: R' is paid and its way
+    replayed as for a restore, and it hands back there with its percept still rejecting, kept
+    in view by nothing; it stays armed but no longer fires on top of that activation of its
+    parent. While a trigger search for it is under way ('searched'), the cell ends nothing (the
+    search measures restores), nor when it fired on top of a policy that serves its parent
+    ('served': another contingency of pi, learned after it, whose way is not pi's path), nor
+    while another contingency is armed ('another armed': a door still to be opened, whose
+    compensatory policy may need this door open on its way)."""
+    learner = executing_rightwards(cfg)
+    q = np.zeros((40, 4))
+    q[:, D] = 0.5
+    c = Contingency(index=0, parent=PI, reject_value=1, features={cell8(2, 1): 0},
+                    zone=frozenset([cell8(2, 1), cell8(3, 3)]), trigger=(2, 1, 0),
+                    restore_cell=(2, 4), rejoin=frozenset([cell8(2, 3)]),
+                    policy=Policy(q, cfg.repair))
+    learner.contingencies.append(c)
+    if case == 'searched':
+        record = repair.RepairRecord(index=0, policy=PI, failure_episodes=[], tree_episode=0,
+                                     candidates=[repair.Candidate(2, 1, 0, 1.0, is_g=True)],
+                                     refines=0)
+        learner._repair = repair._RepairState(record, c, {cell8(2, 1): 1.0}, 8, cfg.repair)
+        learner.mode = repair.REPAIR
+    under = [PI]
+    if case == 'served':  # another door's contingency fires at the start; c on top of it
+        q1 = np.zeros((40, 4))
+        q1[:, R] = 1.0
+        learner.contingencies.append(Contingency(
+            index=1, parent=PI, reject_value=1, features={cell8(1, 1): 0},
+            zone=frozenset([cell8(1, 1)]), trigger=(1, 1, 0), restore_cell=(6, 1),
+            policy=Policy(q1, cfg.repair)))
+        under = [PI, 1]
+        assert learner.start_episode(percept(1, 1, [1], 0)) == Decision(R, Watch(1, 1, 0))
+    elif case == 'another armed':  # armed at the start, its zone far off
+        learner.contingencies.append(Contingency(
+            index=1, parent=PI, reject_value=1, features={cell8(1, 1): 0},
+            zone=frozenset([cell8(7, 4)]), trigger=(1, 1, 0), restore_cell=(6, 1),
+            policy=Policy(np.zeros((40, 4)), cfg.repair)))
+        assert learner.start_episode(percept(1, 1, [1], 0)) == Decision(R, None)
+        assert 1 in learner._ep.armed
+    else:
+        learner.start_episode(percept(1, 1, [0], 0))
+    assert learner.step(percept(2, 1, [1], 1, watched=1)) == Decision(D, Watch(2, 1, 0))  # fires
+    assert learner.step(percept(2, 2, [0], 2, watched=1)) == Decision(D, Watch(2, 1, 0))
+    d = learner.step(percept(2, 3, [0], 3, watched=1))  # a rejoin cell, the door still shut
+    rejoined = [(e['x'], e['y']) for e in learner.events if e['event'] == 'contingency_rejoined']
+    if case != 'merged':
+        assert d == Decision(D, Watch(2, 1, 0))
+        assert [f.key for f in learner._ep.stack] == [*under, 0]
+        assert not rejoined and c.rejoins == 0 and q[cell8(2, 2), D] < 0.5
+        return
+    assert d == Decision(R, None)  # pi acts, and nothing keeps the shut door's percept in view
+    assert [f.key for f in learner._ep.stack] == [PI] and c.rejoins == 1
+    assert rejoined == [(2, 3)]
+    assert q[cell8(2, 2), D] > 0.5  # R' reached the step before, and its replay the first
+    assert q[cell8(2, 1), D] > 0.5
+    # Still armed, but in its zone again it does not fire on top of this activation of pi.
+    assert learner.step(percept(3, 3, [0], 4)) == Decision(R, None)
+    assert c.activations == 1 and 0 in learner._ep.armed
+
+
+def test_a_way_round_the_door_beats_its_button(cfg):
+    """On a map where going round a shut door is shorter than pressing its button (ROUND_MAP),
+    the contingency is learned as before (its repair measures restores at the button), and
+    its merged pi_g, on its way round to the button, comes back to pi's path past the door and
+    hands back there: greedy with the door shut, the hybrid policy goes round, 15 steps (the
+    optimum) instead of 21. Its rejoin cells are pi's path from the door on, none before it. The
+    compiled executor declines the step into a rejoin cell: the run equals the Python step's,
+    episode by episode."""
+    gmap = parse_map(ROUND_MAP, 'round.txt')
+    c = small_cfg(cfg)
+    stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
+              {'name': 'random', 'p_closed': 0.5}]
+    cur = make_curriculum(gmap, stages, 600)
+    result, learner = run_keeping_learner(gmap, c, 0, cur)
+    assert optimal_steps(gmap).tolist() == [11, 15]
+    assert [k.restore_cell for k in learner.contingencies] == [(7, 1)]
+    rejoin = learner.contingencies[0].rejoin
+    past = {gmap.cell(x, 2) for x in range(5, 13)}  # the door cell and the goal too
+    assert gmap.cell(9, 2) in rejoin and rejoin <= past
+    rejoined = [(e['x'], e['y']) for e in result['details']['events']
+                if e['event'] == 'contingency_rejoined']
+    assert rejoined == [(9, 2)]
+    assert result['greedy_success'].all() and result['greedy_steps'].tolist() == [11, 15]
+    run = rollout(gmap, c, result['details']['indicators'], learner, mask=1)
+    assert run.reached_goal and gmap.button_cells[0] not in run.cells
+    ref = prospective.run_prospective_trial('prospective', gmap, c, 0, 0, cur.episodes,
+                                            curriculum=cur, fast=False)
+    for key in ('reward', 'steps', 'greedy_steps', 'epsilon_steps'):
+        np.testing.assert_array_equal(result[key], ref[key], err_msg=key)
+    assert result['details']['events'] == ref['details']['events']
 
 
 def test_contingency_does_not_fire_when_its_percept_accepts(cfg):

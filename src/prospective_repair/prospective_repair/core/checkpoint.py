@@ -220,10 +220,14 @@ def _restore(path: Path, header: dict, data: dict, cfg: LearningConfig, rng: np.
     for policy in [learner.root, *(c.policy for c in learner.contingencies)]:
         policy.rc = cfg.repair
         policy.__dict__.setdefault('futile', set())  # (checkpoints written before it existed)
+    for c in learner.contingencies:
+        c.__dict__.setdefault('rejoin', frozenset())  # (... and before these)
+        c.__dict__.setdefault('rejoins', 0)
     if learner._repair is not None:
         learner._repair.rc = cfg.repair
         learner._repair.contingency.policy.rc = cfg.repair
         learner._repair.contingency.policy.__dict__.setdefault('futile', set())
+        learner._repair.__dict__.setdefault('reached', frozenset())
     learner._ep = None
     rng.bit_generator.state = data['rng']
     learner.rng = rng

@@ -40,6 +40,8 @@ def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reje
     # Is it plain? (the order of the Python step's checks)
     if ist[I_ACTING_G] and watched >= 0 and watched != ist[I_TOP_REJECT]:
         return DECLINED  # pi_g restored its percept
+    if path[cell] >= 2:
+        return DECLINED  # pi_g went round its door to its parent's path (a rejoin cell)
     own = ist[I_OWN] + 1
     seg = ist[I_SEG] + 1
     if ist[I_CHECK_BUDGET] and seg > fst[F_BUDGET]:
@@ -60,12 +62,12 @@ def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reje
     s, a = ist[I_S], ist[I_A]
     old = q[s, a]
     if ist[I_LEARN]:
-        backup(q, s, a, reward, cell, False, fst[F_ALPHA], fst[F_GAMMA], path[s] != 0)
+        backup(q, s, a, reward, cell, False, fst[F_ALPHA], fst[F_GAMMA], (path[s] & 1) != 0)
     avoid = bumped(ist[I_AVOID], s, a, cell)
     epoch = ist[I_EPOCH]
     greedy = fst[F_EPSILON] == 0.0
     left_out = stale(looped(avoid, tried, cell, epoch, greedy), ist[I_LEARN] != 0,
-                     path[cell] != 0)
+                     (path[cell] & 1) != 0)
     draws, pos = src
     lead = greedy_lead(left_out)
     if draws[pos[0]] >= fst[F_EPSILON] and q[cell, lead] != q[cell, lead]:

@@ -81,6 +81,8 @@ class TriggerSearch:
         # a search for an earlier trigger: the contingency's features before it (restored after)
         self.saved_features: dict[int, int] | None = None
         self.unfired = 0  # episodes in which it rejected but pi_g did not take over
+        # the cells the failures reached (a new contingency's ``rejoin`` leaves them out)
+        self.reached: frozenset[int] = frozenset()
         self._done = not self.candidates
 
     @property

@@ -57,6 +57,7 @@ class _Frame:
     route: list[int] = field(default_factory=list)  # phase 1: the cells still to retrace
     monitor: tuple[Contingency, Watch] | None = None  # pi: the last restored child, kept in view
     refired: bool = False  # the monitor fired it again (its parent lost the restored percept)
+    bypassed: set[int] = field(default_factory=set)  # children that went round their doors
     # (child, the child whose restore it followed) -> how often it took over so (``_undoes``)
     handoffs: dict[tuple[int, int], int] = field(default_factory=dict)
     path: list[tuple[int, int]] = field(default_factory=list)
@@ -212,7 +213,8 @@ class HybridPolicy:
                 continue
             fire = None
             for c in self._fireable(ep.stack):
-                if c.index in ep.armed and cell in self._zone(c) and not self._hold_back(c):
+                if (c.index in ep.armed and c.index not in top.bypassed
+                        and cell in self._zone(c) and not self._hold_back(c)):
                     fire = c
                     break
             if fire is None:
@@ -433,9 +435,48 @@ class HybridPolicy:
         else:
             frame.phase, frame.route = 1, route
 
-    def _returned(self, p: Percept) -> None:
-        """pi_g is done (its percept restored, and where its parent knows its way): judge the
-        activation and hand control back to the policy it interrupted."""
+    def _rejoins(self, c: Contingency, cell: int) -> bool:
+        """Does pi_g's step into ``cell`` end its activation without its percept restored
+        (``_rejoin``)? Not while another contingency is armed: a door the robot has still to
+        open may need this one's open on the way to its button."""
+        if cell not in self._rejoin(c):
+            return False
+        ep = self._ep
+        bypassed = ep.stack[-2].bypassed
+        return all(k == c.index or k in bypassed for k in ep.armed)
+
+    def _rejoin(self, c: Contingency | None) -> frozenset[int]:
+        """The cells where the acting ``c``'s pi_g hands back with its percept still
+        rejecting: the cells of its parent's path further along it than any the failures it
+        was learned from reached (``Contingency.rejoin``): the parent's way on from there does
+        not pass the door.
+        Only while it acts for its parent (fired on top of a policy it serves, that policy's
+        way is not its parent's path), and not while a trigger search for ``c`` is under way
+        (it measures restores)."""
+        stack = self._ep.stack
+        if (c is None or not c.rejoin or stack[-2].key != c.parent
+                or (self._repair is not None and self._repair.contingency is c)):
+            return frozenset()
+        return c.rejoin
+
+    def _rejoined(self, p: Percept) -> None:
+        """pi_g went round the door to its parent's path (R' was paid): replay its way as for
+        a restore, and hand control back here. Its percept still rejects: nothing keeps it in
+        view, and it no longer fires on top of this activation of its parent; it stays armed,
+        so it may still fire, in its zone, on top of a policy that serves the parent."""
+        frame = self._ep.stack[-1]
+        c = frame.contingency
+        self._replay(c, c.q, frame.transitions)
+        frame.transitions = []
+        c.rejoins += 1
+        if c.rejoins == 1:
+            self._event('contingency_rejoined', contingency=c.index, x=p.x, y=p.y)
+        self._returned(p, rejoined=True)
+
+    def _returned(self, p: Percept, rejoined: bool = False) -> None:
+        """pi_g is done (its percept restored, and where its parent knows its way, or
+        ``rejoined``): judge the activation and hand control back to the policy it
+        interrupted."""
         ep = self._ep
         frame = ep.stack.pop()
         c = frame.contingency
@@ -446,11 +487,14 @@ class HybridPolicy:
         if rs is not None and c is rs.contingency and self.learning:
             rs.activations.append(self._trace(frame, True))
         self._judge(frame, success=True)
-        ep.armed.pop(c.index, None)
+        if rejoined:
+            parent.bypassed.add(c.index)
+        else:
+            ep.armed.pop(c.index, None)
         parent.segment = 0  # the parent's clock starts again where it takes over
         self._plain.new_segment()
         parent.after = c
-        if parent.contingency is None and not frame.refired:
+        if parent.contingency is None and not frame.refired and not rejoined:
             # Keep the restored indicator in view, once: if pi loses it again right after the
             # monitor's re-fire restored it, pi walks over the button on its way (the door it
             # toggles is not in its way), and firing again would only toggle it back and forth

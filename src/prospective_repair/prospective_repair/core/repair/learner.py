@@ -174,6 +174,13 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 # Restored while a child acted (its percept was in view, not this one): the
                 # step earns no R' and is not backed up, and it measures nothing.
                 self._restored(p, cell, by_child=True)
+            elif not restored and self._rejoins(c, cell):
+                # Back on its parent's path past the door, gone round it: R' as if restored.
+                r = subgoal_reward(p, True, self.rc)
+                if self._learns(c):
+                    self._backup(c.policy, c.q, ep.s, ep.a, r, cell, True)
+                    acting.transitions.append((ep.s, ep.a, r, cell))
+                self._rejoined(p)
             else:
                 # A merged pi_g's percept restored anywhere but at its button's cell was
                 # another door's (its feature read like its own in D): no R' (``_restored``).
@@ -393,6 +400,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             self._event('no_percept_found', policy=key, failures=len(policy.failures))
             return
         self.repairs.append(record)
+        reached = frozenset(cell for t in policy.failures for cell in t.first_step)
         policy.failures, policy.failure_episodes = [], []
         policy.outcomes.clear()
         policy.checks.clear()
@@ -412,6 +420,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                            policy=Policy(init_q(self.n_cells, self.qc, self.rng), self.rc))
         self._repair = TriggerSearch(record, pi_g, d.places(), self.width, self.rc,
                                      good_enough=policy.budget(), parent=key)
+        self._repair.reached = reached
         record.schedule = self._repair.schedule
         self.mode = REPAIR
 
@@ -585,11 +594,36 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         record.merged_episode = self.episode + 1
         c = rs.contingency
         merge_contingency(c, rs, best, self.rc)
+        c.rejoin = self._rejoin_cells(c, rs.reached)
         self._plain.features_changed()
         self.contingencies.append(c)
         self._event('contingency_added', repair=record.index, contingency=c.index,
                     parent=c.parent, trigger=list(c.trigger), measured_steps=c.measured_steps,
                     measured_length=c.measured_length, zone_cells=len(c.zone))
+
+    def _rejoin_cells(self, c: Contingency, reached: frozenset[int]) -> frozenset[int]:
+        """Where the new contingency's pi_g may hand back without its percept restored: the
+        cells of its parent's path further along it (by the median step of their first visits
+        in the parent's reference successes) than any cell of that path the failures it was
+        learned from reached. The parent's way on from there does not pass the door (else the
+        failures would have come there), so a pi_g that comes to one has gone round it. None of
+        its features (they arm it) and not its button's cell."""
+        parent = self._policy_of(c.parent)
+        visits: dict[int, list[int]] = {}
+        for trace in parent.snapshot:
+            for cell in parent.path:
+                step = trace.first_step.get(cell)
+                if step is not None:
+                    visits.setdefault(cell, []).append(step)
+        order = {cell: float(np.median(steps)) for cell, steps in visits.items()}
+        front = max((order[cell] for cell in reached if cell in order), default=None)
+        if front is None:
+            return frozenset()
+        out = {cell for cell, o in order.items() if o > front and cell not in reached}
+        out.difference_update(c.features)
+        if c.restore_cell is not None:
+            out.discard(c.restore_cell[1] * self.width + c.restore_cell[0])
+        return frozenset(out)
 
     def _served_buttons(self, key: int) -> set[tuple[int, int]]:
         """The restore cells (buttons) of policy ``key`` and of every contingency above it."""
@@ -626,6 +660,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
              'reject_value': c.reject_value, 'measured_steps': c.measured_steps,
              'measured_length': c.measured_length, 'zone_cells': len(c.zone),
              'features': len(c.features), 'activations': c.activations,
+             'rejoin_cells': len(c.rejoin), 'rejoins': c.rejoins,
              'held_back': {'needed': c.needed, 'not_needed': c.not_needed},
              'retired': c.retired}
             for c in self.contingencies], 'repairs': [r.to_dict() for r in self.repairs]}

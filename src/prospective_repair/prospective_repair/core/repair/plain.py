@@ -32,7 +32,8 @@ class PlainRun:
     end, no change of exploration. The executor declines any other step, changing nothing."""
 
     q: np.ndarray  # the acting policy's Q table
-    path: np.ndarray  # uint8[cell]: its path, where it learns raise-only (P10)
+    path: np.ndarray  # uint8[cell]: 1 on its path, where it learns raise-only (P10); 2 added
+    # where its step ends the activation (a pi_g's ``rejoin`` cells)
     tried: np.ndarray  # int64[cell]: the moves chosen there in a segment (``rules.looped``)
     features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
     reject: np.ndarray  # int64[contingency]: the reading it rejects
@@ -97,6 +98,7 @@ class PlainCache:
         self._rows: Rows | None = None
         self._xy: list[tuple[int, int]] | None = None
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
+        self._paths: dict[tuple[int, int], tuple[frozenset, frozenset, np.ndarray]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
@@ -137,6 +139,20 @@ class PlainCache:
             self._sets.clear()
         self._sets[id(cells)] = (cells, mask)
         return mask
+
+    def path(self, path: frozenset, rejoin: frozenset) -> np.ndarray:
+        """``PlainRun.path``: 1 in ``path``, 2 added in ``rejoin``."""
+        if not rejoin:
+            return self.mask(path)
+        key = (id(path), id(rejoin))
+        hit = self._paths.get(key)
+        if hit is not None:
+            return hit[2]
+        out = self.mask(path) + 2 * self.mask(rejoin)
+        if len(self._paths) > 64:
+            self._paths.clear()
+        self._paths[key] = (path, rejoin, out)
+        return out
 
     def zones(self, zones: list[frozenset]) -> np.ndarray:
         """uint8[k, cell]: the masks of ``zones`` stacked."""
@@ -226,11 +242,12 @@ class PlainRuns:
         watches = [armed.get(k.index) for k in conts]
         armed_at = [-1 if x is None else (x.y * w + x.x) * 16 + x.bit for x in watches]
         keys = tuple([frame.key for frame in ep.stack])
-        fire = [k for k in self._fireable(ep.stack, rows, keys) if k is not ep.held_back]
+        fire = [k for k in self._fireable(ep.stack, rows, keys)
+                if k is not ep.held_back and k.index not in top.bypassed]
         row = rows.row
         logs = cache.logs
         return PlainRun(
-            q=policy.q, path=cache.mask(policy.path), tried=cache.tried,
+            q=policy.q, path=cache.path(policy.path, self._rejoin(c)), tried=cache.tried,
             features=cache.features(conts), reject=rows.reject,
             armed=np.array(armed_at, dtype=np.int64),
             fire=np.array([row[id(k)] for k in fire], dtype=np.int64),
