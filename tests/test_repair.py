@@ -67,6 +67,17 @@ ROUND_MAP = '\n'.join([
     '##############',
 ]) + '\n'
 
+# ROUND_MAP with door 2 before the goal and its button b above the start: with both doors shut,
+# door 2's contingency is armed when door 1's compensatory policy comes round.
+ROUND_TWO_MAP = '\n'.join([
+    '##############',
+    '#b#####a######',
+    '#S...1.....2G#',
+    '#.#######.####',
+    '#.........####',
+    '##############',
+]) + '\n'
+
 
 # --- helpers -----------------------------------------------------------------------------------
 
@@ -785,6 +796,40 @@ def test_a_way_round_the_door_beats_its_button(cfg):
     for key in ('reward', 'steps', 'greedy_steps', 'epsilon_steps'):
         np.testing.assert_array_equal(result[key], ref[key], err_msg=key)
     assert result['details']['events'] == ref['details']['events']
+
+
+def test_a_rejoin_refused_while_another_contingency_is_armed_runs_as_the_python_step(cfg):
+    """The compiled executor declines every step of a pi_g into one of its rejoin cells; the
+    Python step then decides (ROUND_TWO_MAP: with door 2's contingency armed, door 1's pi_g
+    walks on instead of handing back). Both outcomes occur in the run, and the run with the
+    executor equals the Python step's, episode by episode."""
+    gmap = parse_map(ROUND_TWO_MAP, 'round_two.txt')
+    c = small_cfg(cfg)
+    stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
+              {'name': 'close_door_2', 'closed': [2]}, {'name': 'random', 'p_closed': 0.5}]
+    cur = make_curriculum(gmap, stages, 900)
+    ends = []
+    rejoins = repair.hybrid.HybridPolicy._rejoins
+
+    def noting(self, k, cell):
+        ended = rejoins(self, k, cell)
+        if cell in self._rejoin(k):
+            ends.append(ended)
+        return ended
+
+    runs = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(repair.hybrid.HybridPolicy, '_rejoins', noting)
+        for fast in (True, False):
+            runs.append(prospective.run_prospective_trial('prospective', gmap, c, 0, 0,
+                                                          cur.episodes, curriculum=cur,
+                                                          fast=fast))
+    assert True in ends and False in ends
+    fast, ref = runs
+    for key in ('reward', 'steps', 'greedy_steps', 'epsilon_steps'):
+        np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+    assert fast['details']['events'] == ref['details']['events']
+    assert fast['greedy_success'].all()
 
 
 def test_contingency_does_not_fire_when_its_percept_accepts(cfg):
