@@ -449,10 +449,9 @@ class HybridPolicy:
         """The cells where the acting ``c``'s pi_g hands back with its percept still
         rejecting: the cells of its parent's path further along it than any the failures it
         was learned from reached (``Contingency.rejoin``): the parent's way on from there does
-        not pass the door.
-        Only while it acts for its parent (fired on top of a policy it serves, that policy's
-        way is not its parent's path), and not while a trigger search for ``c`` is under way
-        (it measures restores)."""
+        not pass the door. Only while it acts for its parent (fired on top of a policy it
+        serves, that policy's way is not its parent's path), and not while a trigger search
+        for ``c`` is under way (it measures restores)."""
         stack = self._ep.stack
         if (c is None or not c.rejoin or stack[-2].key != c.parent
                 or (self._repair is not None and self._repair.contingency is c)):

@@ -174,22 +174,20 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 # Restored while a child acted (its percept was in view, not this one): the
                 # step earns no R' and is not backed up, and it measures nothing.
                 self._restored(p, cell, by_child=True)
-            elif not restored and self._rejoins(c, cell):
-                # Back on its parent's path past the door, gone round it: R' as if restored.
-                r = subgoal_reward(p, True, self.rc)
-                if self._learns(c):
-                    self._backup(c.policy, c.q, ep.s, ep.a, r, cell, True)
-                    acting.transitions.append((ep.s, ep.a, r, cell))
-                self._rejoined(p)
             else:
-                # A merged pi_g's percept restored anywhere but at its button's cell was
-                # another door's (its feature read like its own in D): no R' (``_restored``).
-                own = restored and (c.restore_cell is None or c.restore_cell == (p.x, p.y))
+                # Back on its parent's path past the door, gone round it: R' as if restored. A
+                # merged pi_g's percept restored anywhere but at its button's cell was another
+                # door's (its feature read like its own in D): no R' (``_restored``).
+                rejoined = not restored and self._rejoins(c, cell)
+                own = rejoined or (restored and (c.restore_cell is None
+                                                 or c.restore_cell == (p.x, p.y)))
                 r = subgoal_reward(p, own, self.rc)  # R' (step 5)
                 if self._learns(c):
                     self._backup(c.policy, c.q, ep.s, ep.a, r, cell, own or p.reached_goal)
                     acting.transitions.append((ep.s, ep.a, r, cell))
-                if restored:
+                if rejoined:
+                    self._rejoined(p)
+                elif restored:
                     self._restored(p, cell, foreign=not own)
         else:
             if p.watched == c.reject_value:

@@ -155,9 +155,10 @@ class Contingency:
     unfired: deque = field(default_factory=lambda: deque(maxlen=TRIGGER_MEMORY))
     new_firings: int = 0
     lookups: int = 0  # looks for earlier triggers so far (``refine_lookups`` at most)
-    # Cells of its parent's path that none of the failures it was learned from reached (past
-    # the door, as its parent goes): a pi_g that comes to one went round the door, and hands
-    # control back there as if restored (``HybridPolicy._rejoined``). Set at the merge.
+    # Cells of its parent's path further along it than any the failures it was learned from
+    # reached (past the door, as its parent goes): a pi_g that comes to one went round the
+    # door, and hands control back there as if restored (``HybridPolicy._rejoined``). Set at
+    # the merge (``ProspectiveLearner._rejoin_cells``).
     rejoin: frozenset[int] = frozenset()
     rejoins: int = 0  # activations that ended so
 
