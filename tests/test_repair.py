@@ -764,6 +764,12 @@ def test_a_pi_g_back_on_its_parents_path_past_the_door_hands_back(cfg, case):
     # Still armed, but in its zone again it does not fire on top of this activation of pi.
     assert learner.step(percept(3, 3, [0], 4)) == Decision(R, None)
     assert c.activations == 1 and 0 in learner._ep.armed
+    # Going round restored nothing: no vote for the feature that armed it, and pi's way on to
+    # the goal is not a return from its button (those set pi's budget after a restore).
+    assert learner.judging and c.votes == {}
+    learner.step(percept(4, 3, [0], 5))
+    assert learner.step(percept(5, 3, [0], 6, end=True, goal=True)) is None
+    assert list(c.returns) == []
 
 
 def test_a_way_round_the_door_beats_its_button(cfg):

@@ -48,6 +48,7 @@ class _Frame:
     segment: int = 0  # own steps since it took control or a child handed it back
     own: int = 0  # own steps in all
     after: Contingency | None = None  # the child whose restore began the current segment
+    after_rejoin: bool = False  # ... went round its door instead (``_rejoined``): no restore
     interrupted: bool = False  # a child ran during this activation
     failed: bool = False
     greedy_failure: bool = False  # it ran over its budget while pi' ran greedily (a check)
@@ -236,9 +237,10 @@ class HybridPolicy:
         (Two contingencies whose paths cross each other's buttons also take turns, but they
         restore at different cells, and each is needed.)"""
         other = top.after
-        # (the contingency being learned has no restore cell yet: its repair judges it)
+        # (the contingency being learned has no restore cell yet: its repair judges it; one
+        # that went round its door restored nothing)
         if (other is None or other is c or not self.learning or c.restore_cell is None
-                or c.restore_cell != other.restore_cell):
+                or top.after_rejoin or c.restore_cell != other.restore_cell):
             return None
         pair = (c.index, other.index)
         n = top.handoffs[pair] = top.handoffs.get(pair, 0) + 1
@@ -326,11 +328,14 @@ class HybridPolicy:
 
     def _end_segment(self, frame: _Frame, goal: bool) -> None:
         """A segment of an activation ends: it reached its goal or handed control to a child.
-        A return from a child's restore all the way to the goal is that child's return cost."""
-        if goal and frame.after is not None and not frame.failed and self.judging:
+        A return from a child's restore all the way to the goal is that child's return cost
+        (not one from where a child went round its door: that is further along)."""
+        if (goal and frame.after is not None and not frame.after_rejoin and not frame.failed
+                and self.judging):
             frame.after.returns.append(frame.segment)
         frame.segment = 0
         frame.after = None
+        frame.after_rejoin = False
 
     def _handlers(self, key: int) -> list[Contingency]:
         """The contingencies that may fire while policy ``key`` is in control (``_fireable``
@@ -485,14 +490,14 @@ class HybridPolicy:
             frame.candidate.lengths.append(frame.own)  # there and back
         if rs is not None and c is rs.contingency and self.learning:
             rs.activations.append(self._trace(frame, True))
-        self._judge(frame, success=True)
+        self._judge(frame, success=True, vote=not rejoined)
         if rejoined:
             parent.bypassed.add(c.index)
         else:
             ep.armed.pop(c.index, None)
         parent.segment = 0  # the parent's clock starts again where it takes over
         self._plain.new_segment()
-        parent.after = c
+        parent.after, parent.after_rejoin = c, rejoined
         if parent.contingency is None and not frame.refired and not rejoined:
             # Keep the restored indicator in view, once: if pi loses it again right after the
             # monitor's re-fire restored it, pi walks over the button on its way (the door it

@@ -243,8 +243,10 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         return self.root.budget()
 
     # -- step 3: a finished activation judged; a policy that fails repeatedly -------------------
-    def _judge(self, frame: _Frame, success: bool) -> None:
-        """Record a finished activation of a policy (success: it reached its goal)."""
+    def _judge(self, frame: _Frame, success: bool, vote: bool = True) -> None:
+        """Record a finished activation of a policy (success: it reached its goal). A pi_g
+        that went round its door (``_rejoined``) succeeded without restoring its percept: it
+        casts no ``vote`` on the feature that armed it."""
         if success:
             self._end_segment(frame, goal=True)
         if not self.judging:
@@ -252,7 +254,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         if success:
             self._note_takeovers(frame)
         c = frame.contingency
-        if c is not None:
+        if c is not None and vote:
             self._vote(c, frame.watch, success)
         self._outcome(self._policy(frame), self._trace(frame, success),
                       PI if c is None else c.index, baseline=not frame.interrupted)
