@@ -703,7 +703,8 @@ def test_a_percept_restored_while_a_child_acted_measures_nothing(cfg, case):
         assert record.candidates[0].restore_steps == [4] and record.candidates[0].lengths == [2]
 
 
-@pytest.mark.parametrize('case', ['merged', 'searched', 'served', 'another armed'])
+@pytest.mark.parametrize('case', ['merged', 'searched', 'served', 'another armed',
+                                  'another removed'])
 def test_a_pi_g_back_on_its_parents_path_past_the_door_hands_back(cfg, case):
     """A merged pi_g that steps into one of its ``rejoin`` cells (its parent's path where the
     failures it was learned from never came) has gone round its door: R' is paid and its way
@@ -713,7 +714,8 @@ def test_a_pi_g_back_on_its_parents_path_past_the_door_hands_back(cfg, case):
     search measures restores), nor when it fired on top of a policy that serves its parent
     ('served': another contingency of pi, learned after it, whose way is not pi's path), nor
     while another contingency is armed ('another armed': a door still to be opened, whose
-    compensatory policy may need this door open on its way)."""
+    compensatory policy may need this door open on its way), unless that one has been removed
+    since ('another removed')."""
     learner = executing_rightwards(cfg)
     q = np.zeros((40, 4))
     q[:, D] = 0.5
@@ -738,20 +740,21 @@ def test_a_pi_g_back_on_its_parents_path_past_the_door_hands_back(cfg, case):
             policy=Policy(q1, cfg.repair)))
         under = [PI, 1]
         assert learner.start_episode(percept(1, 1, [1], 0)) == Decision(R, Watch(1, 1, 0))
-    elif case == 'another armed':  # armed at the start, its zone far off
+    elif case in ('another armed', 'another removed'):  # armed at the start, its zone far off
         learner.contingencies.append(Contingency(
             index=1, parent=PI, reject_value=1, features={cell8(1, 1): 0},
             zone=frozenset([cell8(7, 4)]), trigger=(1, 1, 0), restore_cell=(6, 1),
             policy=Policy(np.zeros((40, 4)), cfg.repair)))
         assert learner.start_episode(percept(1, 1, [1], 0)) == Decision(R, None)
         assert 1 in learner._ep.armed
+        learner.contingencies[1].retired = case == 'another removed'
     else:
         learner.start_episode(percept(1, 1, [0], 0))
     assert learner.step(percept(2, 1, [1], 1, watched=1)) == Decision(D, Watch(2, 1, 0))  # fires
     assert learner.step(percept(2, 2, [0], 2, watched=1)) == Decision(D, Watch(2, 1, 0))
     d = learner.step(percept(2, 3, [0], 3, watched=1))  # a rejoin cell, the door still shut
     rejoined = [(e['x'], e['y']) for e in learner.events if e['event'] == 'contingency_rejoined']
-    if case != 'merged':
+    if case not in ('merged', 'another removed'):
         assert d == Decision(D, Watch(2, 1, 0))
         assert [f.key for f in learner._ep.stack] == [*under, 0]
         assert not rejoined and c.rejoins == 0 and q[cell8(2, 2), D] < 0.5
@@ -761,12 +764,25 @@ def test_a_pi_g_back_on_its_parents_path_past_the_door_hands_back(cfg, case):
     assert rejoined == [(2, 3)]
     assert q[cell8(2, 2), D] > 0.5  # R' reached the step before, and its replay the first
     assert q[cell8(2, 1), D] > 0.5
+    if case != 'merged':
+        return
+    # pi's segment from here is held to pi's own budget, not to returns from c's button (it
+    # has none: an infinite budget would never fail).
+    learner.root.baseline.extend([6, 6])
+    assert learner._budget(learner._ep.stack[-1]) == learner.root.budget() < math.inf
     # Still armed, but in its zone again it does not fire on top of this activation of pi.
     assert learner.step(percept(3, 3, [0], 4)) == Decision(R, None)
     assert c.activations == 1 and 0 in learner._ep.armed
-    # Going round restored nothing: no vote for the feature that armed it, and pi's way on to
-    # the goal is not a return from its button (those set pi's budget after a restore).
+    # Going round restored nothing: no vote for the feature that armed it, no restore for the
+    # undo rule, and pi's way on to the goal is not a return from its button.
     assert learner.judging and c.votes == {}
+    other = contingency8(cfg, 1, features={cell8(7, 4): 0})
+    other.restore_cell = c.restore_cell
+    learner.contingencies.append(other)
+    frame = learner._ep.stack[-1]
+    frame.handoffs[(0, 1)] = frame.handoffs[(1, 0)] = cfg.repair.undo_handoffs
+    assert learner._undoes(frame, other) is None and not other.retired
+    learner.contingencies.pop()
     learner.step(percept(4, 3, [0], 5))
     assert learner.step(percept(5, 3, [0], 6, end=True, goal=True)) is None
     assert list(c.returns) == []

@@ -443,12 +443,14 @@ class HybridPolicy:
     def _rejoins(self, c: Contingency, cell: int) -> bool:
         """Does pi_g's step into ``cell`` end its activation without its percept restored
         (``_rejoin``)? Not while another contingency is armed: a door the robot has still to
-        open may need this one's open on the way to its button."""
+        open may need this one's open on the way to its button. (One removed since it was
+        armed no longer counts.)"""
         if cell not in self._rejoin(c):
             return False
         ep = self._ep
         bypassed = ep.stack[-2].bypassed
-        return all(k == c.index or k in bypassed for k in ep.armed)
+        live = {k.index for k in self._all_contingencies()}
+        return all(k == c.index or k in bypassed or k not in live for k in ep.armed)
 
     def _rejoin(self, c: Contingency | None) -> frozenset[int]:
         """The cells where the acting ``c``'s pi_g hands back with its percept still

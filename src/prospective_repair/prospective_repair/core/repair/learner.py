@@ -223,8 +223,9 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
 
     def _budget(self, frame: _Frame) -> float:
         """Own steps the current segment of an activation may take: its policy's budget, or,
-        after a child restored its percept, what the returns from that child cost."""
-        if frame.after is None:
+        after a child restored its percept, what the returns from that child cost (not after
+        a child went round its door: those are returns from its button)."""
+        if frame.after is None or frame.after_rejoin:
             return self._policy(frame).budget()
         if not frame.after.returns:
             return math.inf
