@@ -149,6 +149,26 @@ def test_a_checkpoint_naming_the_classes_as_core_repair_py_did_loads(mid_repair,
     assert original.events == restored.events
 
 
+def test_a_checkpoint_written_before_policies_kept_percepts_given_up_loads(mid_repair, tmp_path):
+    """Written before policies kept the percepts of repairs given up apart from the others left
+    out of their trees (``Policy.given_up``), a checkpoint loads with none kept, and goes on
+    like the original."""
+    c, world, learner, e = mid_repair
+
+    def policies(lrn):
+        return [lrn.root, *(k.policy for k in lrn.contingencies), lrn._repair.contingency.policy]
+
+    original, world_a = copy.deepcopy(learner), copy.deepcopy(world)
+    assert all(p.given_up == set() for p in policies(original))
+    old = copy.deepcopy(learner)
+    for p in policies(old):
+        del p.__dict__['given_up']
+    path = save_checkpoint(old, tmp_path / 'old.ckpt')
+    restored = load_checkpoint(path, c, stream(SEED, 0, AGENT), fallback=False).learner
+    assert all(p.given_up == set() for p in policies(restored))
+    assert run(world_a, original, e, e + 100) == run(copy.deepcopy(world), restored, e, e + 100)
+
+
 def test_checkpoint_before_the_first_context_change(cfg, tmp_path):
     """A learner still acquiring pi: the stage change after the restore freezes pi as in the
     original."""

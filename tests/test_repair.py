@@ -1074,6 +1074,7 @@ def test_two_contingencies_that_undo_each_other_lose_the_newer(cfg):
     learner.mode = EXECUTE
     old, new = contingency8(cfg, 0), contingency8(cfg, 1, reject_value=0)
     learner.contingencies = [old, new]
+    learner.root.given_up = set(new.features.items()) | {(cell8(7, 4), 0)}  # (say)
     frame = repair._Frame(None, None, 0)
     removed = []
     for _ in range(cfg.repair.undo_handoffs):
@@ -1083,6 +1084,7 @@ def test_two_contingencies_that_undo_each_other_lose_the_newer(cfg):
     assert removed[:-1] == [None] * (2 * cfg.repair.undo_handoffs - 1)
     assert removed[-1] is new and new.retired and not old.retired
     assert learner.root.futile == set(new.features.items())
+    assert learner.root.given_up == {(cell8(7, 4), 0)}  # its percepts are never retried
     [event] = [e for e in learner.events if e['event'] == 'contingency_removed']
     assert event['contingency'] == 1 and event['undoes'] == 0
     # the one about to fire is the older: the newer, which just handed back, is removed
@@ -1407,11 +1409,14 @@ def test_a_nested_repairs_greedy_runs_get_the_way_to_the_button(cfg, parent):
         assert learner._exploration(frame) == (0.0, limit) and not frame.explored
 
 
-def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):
+def test_a_percept_whose_repair_was_given_up_waits_until_nothing_else_explains_failures(cfg):
     """A repair in which no candidate ever restored its percept is abandoned; the failing
     policy's later trees leave out the percepts pi_g was learned from, so the same futile
     repair does not come back every few hundred episodes. A candidate never tried stays (g
-    may have shown another door, read alike in D)."""
+    may have shown another door, read alike in D). Once a full memory of failures
+    (``failure_memory``) has come since and no other percept explains them, the percepts given
+    up get another chance (the repair may have failed for a reason of its own); one left out
+    because its contingency undid another (``_undoes``) is not retried."""
     learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
     learner.mode = EXECUTE
     sig, other = cell8(2, 1), cell8(4, 1)
@@ -1439,6 +1444,27 @@ def test_a_percept_whose_repair_was_given_up_is_not_tried_again(cfg):
     fail_repeatedly()
     assert learner._repair is None and len(learner.repairs) == 1
     assert event_kinds(learner.events)[-1] == 'no_percept_found'
+    # A full memory of failures that no percept explains, not even one given up (it reads
+    # rejecting in one of them): nothing changes, the learner's random numbers neither.
+    alike = trace(True)
+    learner.root.failures = [trace(False), *(
+        EpisodeTrace(50, False, True, alike.first_step, alike.first_bits)
+        for _ in range(cfg.repair.failure_memory - 1))]
+    state, events = learner.rng.bit_generator.state, list(learner.events)
+    learner._start_repair(learner.root, PI)
+    assert learner._repair is None and learner.root.given_up
+    assert learner.rng.bit_generator.state == state
+    assert learner.events[:-1] == events and learner.events[-1]['event'] == 'no_percept_found'
+    # A full memory of failures with nothing else to blame: the one given up is tried again,
+    # the one left out for good stays out.
+    learner.root.failures = [trace(False) for _ in range(cfg.repair.failure_memory)]
+    learner._start_repair(learner.root, PI)
+    assert event_kinds(learner.events)[-2:] == ['percepts_retried', 'tree_learned']
+    assert len(learner.repairs) == 2 and learner._repair is not None
+    assert [(c.x, c.y, c.bit) for c in learner.repairs[1].candidates] == [
+        (tried.x, tried.y, tried.bit)]
+    assert learner.root.futile == {(untried.y * 8 + untried.x, untried.bit)}
+    assert learner.root.given_up == set()
 
 
 # --- one door: a compensatory policy reaches its button ----------------------------------------

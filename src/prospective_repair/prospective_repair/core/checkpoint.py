@@ -220,6 +220,7 @@ def _restore(path: Path, header: dict, data: dict, cfg: LearningConfig, rng: np.
     for policy in [learner.root, *(c.policy for c in learner.contingencies)]:
         policy.rc = cfg.repair
         policy.__dict__.setdefault('futile', set())  # (checkpoints written before it existed)
+        policy.__dict__.setdefault('given_up', set())
     for c in learner.contingencies:
         c.__dict__.setdefault('rejoin', frozenset())  # (... and before these)
         c.__dict__.setdefault('rejoins', 0)
@@ -227,6 +228,7 @@ def _restore(path: Path, header: dict, data: dict, cfg: LearningConfig, rng: np.
         learner._repair.rc = cfg.repair
         learner._repair.contingency.policy.rc = cfg.repair
         learner._repair.contingency.policy.__dict__.setdefault('futile', set())
+        learner._repair.contingency.policy.__dict__.setdefault('given_up', set())
         learner._repair.__dict__.setdefault('reached', frozenset())
     learner._ep = None
     rng.bit_generator.state = data['rng']

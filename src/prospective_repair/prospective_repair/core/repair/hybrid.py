@@ -251,7 +251,9 @@ class HybridPolicy:
         if self._repair is not None and newer is self._repair.contingency:
             return None  # its search for an earlier trigger is under way: that search judges it
         newer.retired = True
-        self._policy_of(newer.parent).futile |= set(newer.features.items())
+        parent = self._policy_of(newer.parent)
+        parent.futile |= set(newer.features.items())
+        parent.given_up -= set(newer.features.items())  # (left out for good: not retried)
         self._event('contingency_removed', contingency=newer.index, undoes=(
             other if newer is c else c).index, handoffs=n)
         return newer

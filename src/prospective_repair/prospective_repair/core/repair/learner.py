@@ -383,14 +383,31 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         # Percepts a contingency of this policy already watches are handled: a repeated failure
         # there is not theirs (a second contingency on them would never fire).
         handled = {(cell, bit) for c in self._handlers(key) for cell, bit in c.features.items()}
-        handled |= policy.futile
-        d, g = self._find_percept([*policy.snapshot, *policy.recent], policy.failures, handled)
+        successes = [*policy.snapshot, *policy.recent]
+        d, g = self._find_percept(successes, policy.failures, handled | policy.futile)
         greedy = [t for t in policy.failures if t.greedy]
         if g is None and greedy:
             # Exploration's successes may hide the cause (they recovered by chance): D of the
             # greedy runs alone, against the context the policy was learned in.
             d, g = self._find_percept([*policy.snapshot, *(t for t in policy.recent if t.greedy)],
-                                      greedy, handled)
+                                      greedy, handled | policy.futile)
+        if (g is None and policy.given_up
+                and len(policy.failures) >= self.rc.failure_memory):
+            # A repair given up may have failed for a reason of its own (its first greedy runs
+            # did not find a far button again, say): once nothing else explains a full memory
+            # of failures since, its percepts get another chance. (A retry that finds nothing
+            # leaves the learner as it was: its random numbers, and no events.)
+            state, logged = self.rng.bit_generator.state, len(self.events)
+            retried, g = self._find_percept(successes, policy.failures,
+                                            handled | (policy.futile - policy.given_up))
+            if g is None:
+                self.rng.bit_generator.state = state
+                del self.events[logged:]
+            else:
+                d = retried
+                self._event('percepts_retried', policy=key, percepts=len(policy.given_up))
+                policy.futile -= policy.given_up
+                policy.given_up = set()
         if g is None:
             if key != PI and greedy and policy.path:
                 # A compensatory policy failing greedily with no percept to blame has learned a
@@ -584,9 +601,11 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             # button): the failing policy's later trees leave those out (a door its pi_g could
             # not open from there). The candidates never tried stay: g may have been another
             # door's percept (read alike in D), and theirs may be the failure's own.
-            tried = [record.candidates[i] for i in set(record.schedule)]
-            self._policy_of(record.policy).futile |= {(c.y * self.width + c.x, c.bit)
-                                                      for c in tried}
+            tried = {(c.y * self.width + c.x, c.bit)
+                     for c in (record.candidates[i] for i in set(record.schedule))}
+            failing = self._policy_of(record.policy)
+            failing.futile |= tried
+            failing.given_up |= tried
             self._event('repair_abandoned', repair=record.index, policy=record.policy,
                         episodes=rs.episodes, **({'restored_at_served_button': list(
                             record.restore_cell)} if own_button else {}))

@@ -82,7 +82,8 @@ class Policy:
     failures: list[EpisodeTrace] = field(default_factory=list)
     failure_episodes: list[int] = field(default_factory=list)
     checks: deque = field(default=None)  # outcomes of its greedy activations: True = failed
-    futile: set = field(default_factory=set)  # (cell, bit) of repairs given up: not tried again
+    futile: set = field(default_factory=set)  # (cell, bit) left out of its trees: not tried again
+    given_up: set = field(default_factory=set)  # those of them from repairs given up
 
     def __post_init__(self) -> None:
         rc = self.rc
