@@ -48,7 +48,6 @@ class _Frame:
     segment: int = 0  # own steps since it took control or a child handed it back
     own: int = 0  # own steps in all
     after: Contingency | None = None  # the child whose restore began the current segment
-    after_rejoin: bool = False  # ... went round its door instead (``_rejoined``): no restore
     interrupted: bool = False  # a child ran during this activation
     failed: bool = False
     greedy_failure: bool = False  # it ran over its budget while pi' ran greedily (a check)
@@ -74,6 +73,12 @@ class _Frame:
     @property
     def key(self) -> int:
         return PI if self.contingency is None else self.contingency.index
+
+    @property
+    def after_rejoin(self) -> bool:
+        """The child that began the current segment went round its door (``_rejoined``)
+        instead of restoring its percept: it is bypassed, so it cannot have restored since."""
+        return self.after is not None and self.after.index in self.bypassed
 
 
 @dataclass
@@ -337,7 +342,6 @@ class HybridPolicy:
             frame.after.returns.append(frame.segment)
         frame.segment = 0
         frame.after = None
-        frame.after_rejoin = False
 
     def _handlers(self, key: int) -> list[Contingency]:
         """The contingencies that may fire while policy ``key`` is in control (``_fireable``
@@ -501,7 +505,7 @@ class HybridPolicy:
             ep.armed.pop(c.index, None)
         parent.segment = 0  # the parent's clock starts again where it takes over
         self._plain.new_segment()
-        parent.after, parent.after_rejoin = c, rejoined
+        parent.after = c
         if parent.contingency is None and not frame.refired and not rejoined:
             # Keep the restored indicator in view, once: if pi loses it again right after the
             # monitor's re-fire restored it, pi walks over the button on its way (the door it

@@ -384,13 +384,14 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         # there is not theirs (a second contingency on them would never fire).
         handled = {(cell, bit) for c in self._handlers(key) for cell, bit in c.features.items()}
         successes = [*policy.snapshot, *policy.recent]
-        d, g = self._find_percept(successes, policy.failures, handled | policy.futile)
+        left_out = handled | policy.futile
+        d, g = self._find_percept(successes, policy.failures, left_out)
         greedy = [t for t in policy.failures if t.greedy]
         if g is None and greedy:
             # Exploration's successes may hide the cause (they recovered by chance): D of the
             # greedy runs alone, against the context the policy was learned in.
             d, g = self._find_percept([*policy.snapshot, *(t for t in policy.recent if t.greedy)],
-                                      greedy, handled | policy.futile)
+                                      greedy, left_out)
         if (g is None and policy.given_up
                 and len(policy.failures) >= self.rc.failure_memory):
             # A repair given up may have failed for a reason of its own (its first greedy runs
