@@ -439,12 +439,15 @@ def test_direct_call_only_for_a_function_of_one_signature():
     assert direct_call(add) is add  # two signatures: the dispatcher chooses
 
 
-@pytest.mark.parametrize('name', ['paper_30x30', 'suite/d2_nested'])
-def test_lane_equals_python_steps_in_the_later_stages(name):
+# (on d2_nested the run stops in the trigger search of its first contingency: its firings are
+# the Python step's)
+@pytest.mark.parametrize('name, takes_over', [('paper_30x30', True), ('suite/d2_nested', False)])
+def test_lane_equals_python_steps_in_the_later_stages(name, takes_over):
     """With contingencies merged (nested ones on d2_nested): a learner answering through the
     lane (the Python path where it declines) and one answering in Python alone, fed the same
     observations of a real world over every door configuration, give the same actions and
-    watches, Q tables, events and random stream; most steps are the lane's."""
+    watches, Q tables, events and random stream; most steps are the lane's, contingencies
+    taking over among them (the answer then keeps the contingency's percept in view)."""
     from prospective_repair.core import paths
     from prospective_repair.core.curriculum import load_curriculum, Teacher
     from prospective_repair.core.gridmap import load_map
@@ -496,6 +499,7 @@ def test_lane_equals_python_steps_in_the_later_stages(name):
         if lane.armed:
             lane.take_back()
     assert lane_steps > all_steps / 2
+    assert (lane.takeovers > 0) == takes_over
     assert fast.events == python.events
     for qf, qp in zip([fast.pi, *(c.q for c in fast.contingencies)],
                       [python.pi, *(c.q for c in python.contingencies)]):

@@ -1636,6 +1636,50 @@ def test_nested_door_off_the_path(cfg):
                for e in result['details']['events'])
 
 
+def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
+    """A contingency that fires where nothing else happens takes over inside the compiled
+    executor (``executor.plain_step``): on top of pi, and a child of door 2's pi_g on top of
+    that pi_g (OFF_PATH_NESTED_MAP). The run equals the Python step's, episode by episode;
+    firings that are more than a push (a takeover noted for an earlier trigger, a hand-over
+    counted for ``_undoes``, one held back) are left to the Python step."""
+    stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
+              {'name': 'close_door_2', 'closed': [2]},
+              {'name': 'close_both', 'closed': [1, 2]}, {'name': 'random', 'p_closed': 0.5}]
+    gmap = parse_map(OFF_PATH_NESTED_MAP, 'off_path.txt')
+    c = small_cfg(cfg)
+    cur = make_curriculum(gmap, stages, 800)
+    depths, declined = [], []
+    done, take_over = repair.PlainRuns.plain_run_done, repair.PlainRuns.plain_take_over
+
+    def noting_done(self, run):
+        watch = done(self, run)
+        if watch is not None:
+            assert watch == self._ep.stack[-1].watch
+            depths.append(len(self._ep.stack))
+        return watch
+
+    def noting_ask(self, run, j):
+        may = take_over(self, run, j)
+        declined.append(not may)
+        return may
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(repair.PlainRuns, 'plain_run_done', noting_done)
+        mp.setattr(repair.PlainRuns, 'plain_take_over', noting_ask)
+        fast = prospective.run_prospective_trial('prospective', gmap, c, 1, 0, cur.episodes,
+                                                 curriculum=cur)
+    ref = prospective.run_prospective_trial('prospective', gmap, c, 1, 0, cur.episodes,
+                                            curriculum=cur, fast=False)
+    assert 2 in depths and 3 in depths, 'no takeover on top of pi and of a pi_g'
+    assert any(declined) and not all(declined)
+    for key in ('reward', 'steps', 'stage', 'greedy_steps', 'epsilon_steps'):
+        np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)
+    assert fast['details']['events'] == ref['details']['events']
+    np.testing.assert_array_equal(fast['details']['pi'], ref['details']['pi'])
+    for qf, qr in zip(fast['details']['pi_g'], ref['details']['pi_g'], strict=True):
+        np.testing.assert_array_equal(qf, qr)
+
+
 def test_a_trigger_learned_late_moves_earlier_where_that_pays(cfg):
     """``d4_corridor``: door 4's button lies beside the path, so its first failures came of
     the robot pressing it on its way (the door shut behind it) and its contingency was learned
@@ -1714,14 +1758,15 @@ def test_repair_module_imports_only_percepts_from_the_world():
 
 def test_executor_module_sees_percepts_only():
     """The learner's compiled step (core/executor.py, also run by the learner node's lane)
-    imports only the learner's state layout and the step rules, and names nothing hidden."""
+    imports only the learner's state layout (``repair.plain``) and the step rules, and names
+    nothing hidden."""
     source = Path(repair.__file__).parents[1].joinpath('executor.py').read_text(encoding='utf-8')
     tree = ast.parse(source)
     local = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.level:
             local.add(node.module)
-    assert local == {'repair', 'rules'}, local
+    assert local == {'repair.plain', 'rules'}, local
     used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
     used |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     assert not used & HIDDEN_NAMES

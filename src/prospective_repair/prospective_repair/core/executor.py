@@ -5,10 +5,13 @@ or a compensatory pi_g on its way to restore its percept) backs up its last tran
 on its own path, P10), notes the cell's first visit for every running activation, arms or disarms
 the contingencies that read a feature there, and chooses its next action epsilon-greedily.
 ``plain_step`` does exactly that, with the step rules of ``rules.py``, on the arrays of a
-``repair.PlainRun``; whatever else a step would do (a restore, a contingency that may fire, a
-monitor that sees its percept lost, a budget overrun, the episode's end, a change of
-exploration) it declines before changing anything, and the learner's Python step
-(``ProspectiveLearner.step``) makes that step and every decision in it.
+``repair.PlainRun``. A contingency armed in its zone fires there too (``hybrid._push``): once per
+run, when the firing is a push and nothing else (the learner says so when first asked,
+``plain_take_over``), the parent makes the step, the contingency goes on top of the stack and
+its pi_g chooses and acts from there, with its percept kept in view. Whatever else a step
+would do (a restore, any other firing, a monitor that sees its percept lost, a budget overrun,
+the episode's end, a change of exploration) it declines before changing anything, and the
+learner's Python step (``ProspectiveLearner.step``) makes that step and every decision in it.
 
 Two callers run it: the batch runner (``prospective.run_plain``, which fuses it with
 ``rules.world_move``: the world steps, the learner sees the percepts, cell, indicator bits,
@@ -21,25 +24,36 @@ from __future__ import annotations
 
 import numba
 
-from .repair import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
-                     I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_EPOCH, I_HELD_REJECT,
-                     I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN,
-                     I_REPAIR, I_S, I_SEG, I_TOP_REJECT)
+from .repair.plain import (C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN, C_LIMIT,
+                           C_LIMITED, C_PUSHABLE, C_Q, F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA,
+                           F_LIMIT, I_A, I_ACTING_G, I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET,
+                           I_DEPTH, I_EPOCH, I_HELD_REJECT, I_HELD_REJECTING, I_LEARN, I_LIMITED,
+                           I_MON_REJECT, I_N, I_NV, I_OWN, I_PUSH_AT, I_PUSH_J, I_PUSH_OK, I_Q,
+                           I_REPAIR, I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH)
 from .rules import backup, bumped, choose, greedy_lead, looped, note_choice, stale
 
 DECLINED = -1
 
 
 @numba.njit(cache=True, nogil=True)
-def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reject, armed,
-               fire, zones, seen, start, ist, fst, cells, prev, rewards, visits, src
-               ):  # pragma: no cover - compiled; tested against the Python step
+def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, reject, armed,
+               fires, zones, seen, start, ist, fst, cells, prev, rewards, visits, src, child_i,
+               child_f):  # pragma: no cover - compiled; tested against the Python step
     """One plain step of the learner from the percepts after a move: the next action, or
     DECLINED (nothing changed). ``src`` is a block of random numbers, ``(draws, pos)``, with
-    room for one choice."""
+    room for one choice.
+
+    The acting policy is row ``ist[I_ROW]`` of ``paths`` and ``fires`` (its Q table
+    ``qs[ist[I_Q]]``). Once per run a contingency of row 0's list may take over (a firing):
+    its parent makes the step, the contingency goes on top of the stack and chooses, and row
+    ``1 + j`` is then the acting one (``child_i``/``child_f`` row ``j``: its exploration and
+    budget); its frame's start and first visit are written to the spare last rows of
+    ``start`` and ``seen``."""
     # Is it plain? (the order of the Python step's checks)
     if ist[I_ACTING_G] and watched >= 0 and watched != ist[I_TOP_REJECT]:
         return DECLINED  # pi_g restored its percept
+    r = ist[I_ROW]
+    path = paths[r]
     if path[cell] >= 2:
         return DECLINED  # pi_g went round its door to its parent's path (a rejoin cell)
     own = ist[I_OWN] + 1
@@ -50,27 +64,39 @@ def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reje
         return DECLINED  # a repair's greedy run got long: it explores from here
     if ist[I_MON_REJECT] >= 0 and watched == ist[I_MON_REJECT]:
         return DECLINED  # the percept a contingency restored is lost again
-    for j in range(fire.shape[0]):
-        if zones[j, cell]:
-            k = fire[j]
-            bit = features[k, cell]
-            if (((bits >> bit) & 1) == reject[k]) if bit >= 0 else armed[k] >= 0:
-                return DECLINED  # armed in its zone: it may take over
+    j = _firing(fires, r, zones, features, reject, armed, cell, bits)
+    if j >= 0:
+        # Armed in its zone: it takes over, if the Python step would do nothing else there
+        # (once per run, from the stack the run began with, and none of its own fires next).
+        if r != 0 or not ist[I_PUSH_OK]:
+            return DECLINED
+        if not child_i[j, C_ASKED]:
+            ist[I_WANTS] = j  # may it? (the caller asks the learner, then tries again)
+            return DECLINED
+        if (not child_i[j, C_PUSHABLE]
+                or _firing(fires, 1 + j, zones, features, reject, armed, cell, bits) >= 0):
+            return DECLINED
     n = ist[I_N]
-    if n >= cells.shape[0] or ist[I_NV] + seen.shape[0] > visits.shape[0]:
+    depth = ist[I_DEPTH]
+    if n >= cells.shape[0] or ist[I_NV] + depth + 1 > visits.shape[0]:
         return DECLINED  # the logs are full: hand back first
+    q = qs[ist[I_Q]]
     s, a = ist[I_S], ist[I_A]
     old = q[s, a]
     if ist[I_LEARN]:
         backup(q, s, a, reward, cell, False, fst[F_ALPHA], fst[F_GAMMA], (path[s] & 1) != 0)
     avoid = bumped(ist[I_AVOID], s, a, cell)
-    epoch = ist[I_EPOCH]
-    greedy = fst[F_EPSILON] == 0.0
-    left_out = stale(looped(avoid, tried, cell, epoch, greedy), ist[I_LEARN] != 0,
-                     (path[cell] & 1) != 0)
+    # The policy that chooses: the acting one, or the contingency that takes over (a new
+    # segment: the moves chosen so far no longer close a loop).
+    epoch, epsilon, learn, qc, pc = ist[I_EPOCH], fst[F_EPSILON], ist[I_LEARN], q, path
+    if j >= 0:
+        epoch, epsilon, learn = epoch + 1, child_f[j, C_EPSILON], child_i[j, C_LEARN]
+        qc, pc = qs[child_i[j, C_Q]], paths[1 + j]
+    left_out = stale(looped(avoid, tried, cell, epoch, epsilon == 0.0), learn != 0,
+                     (pc[cell] & 1) != 0)
     draws, pos = src
     lead = greedy_lead(left_out)
-    if draws[pos[0]] >= fst[F_EPSILON] and q[cell, lead] != q[cell, lead]:
+    if draws[pos[0]] >= epsilon and qc[cell, lead] != qc[cell, lead]:
         q[s, a] = old  # the greedy choice would read a NaN: the Python step raises there
         return DECLINED
     # The step.
@@ -81,7 +107,7 @@ def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reje
     ist[I_OWN], ist[I_SEG] = own, seg
     if ist[I_HELD_REJECT] >= 0 and watched != ist[I_HELD_REJECT]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept was restored without it
-    for f in range(seen.shape[0]):
+    for f in range(depth):
         if seen[f, cell] < 0:
             seen[f, cell] = step - start[f]
             v = ist[I_NV]
@@ -93,11 +119,50 @@ def plain_step(cell, bits, reward, watched, step, q, path, tried, features, reje
             armed[k] = cell * 16 + bit if ((bits >> bit) & 1) == reject[k] else -1
     if ist[I_REPAIR] >= 0 and armed[ist[I_REPAIR]] >= 0:
         ist[I_ARMED_REPAIR] = 1
+    if j >= 0:
+        _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst,
+                   child_i, child_f)
     if ist[I_ACTING_G]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept is out of view
-    action = choose(q, cell, fst[F_EPSILON], src, left_out)
+    action = choose(qc, cell, epsilon, src, left_out)
     note_choice(tried, cell, epoch, action)
     ist[I_S] = cell
     ist[I_A] = action
     ist[I_AVOID] = avoid
     return action
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _firing(fires, r, zones, features, reject, armed, cell, bits):
+    """The first contingency of row ``r`` of ``fires`` armed in its zone at ``cell`` (its index
+    in the row), or -1. Armed: its feature here reads the rejecting value, or, with no feature
+    here, it was armed before."""
+    for j in range(fires[r, 0]):
+        k = fires[r, 1 + j]
+        if zones[k, cell]:
+            bit = features[k, cell]
+            if (((bits >> bit) & 1) == reject[k]) if bit >= 0 else armed[k] >= 0:
+                return j
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst, child_i,
+               child_f):
+    """Contingency ``j`` of row 0 goes on top of the stack at ``cell`` (``hybrid._push``): its
+    frame starts here, its percept's watch is where it was armed, and it acts from now on."""
+    k = fires[0, 1 + j]
+    seen[depth, :] = -1
+    seen[depth, cell] = 0
+    start[depth] = step
+    ist[I_DEPTH] = depth + 1
+    ist[I_PUSH_AT], ist[I_PUSH_J], ist[I_WATCH] = n, j, armed[k]
+    ist[I_ROW], ist[I_Q] = 1 + j, child_i[j, C_Q]
+    ist[I_OWN] = ist[I_SEG] = 0
+    ist[I_EPOCH] += 1
+    ist[I_ACTING_G], ist[I_TOP_REJECT] = 1, reject[k]
+    ist[I_MON_REJECT] = ist[I_HELD_REJECT] = -1
+    ist[I_LEARN] = child_i[j, C_LEARN]
+    ist[I_CHECK_BUDGET], ist[I_LIMITED] = child_i[j, C_CHECK_BUDGET], child_i[j, C_LIMITED]
+    fst[F_EPSILON], fst[F_LIMIT], fst[F_BUDGET] = (child_f[j, C_EPSILON], child_f[j, C_LIMIT],
+                                                   child_f[j, C_BUDGET])

@@ -20,7 +20,8 @@ from .curriculum import Curriculum, Teacher
 from .executor import DECLINED, plain_step
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
-from .repair import ACQUIRE, Decision, EpisodeTrace, I_A, I_N, ProspectiveLearner
+from .repair import (ACQUIRE, Decision, EpisodeTrace, I_A, I_N, I_WANTS, I_WATCH,
+                     ProspectiveLearner)
 from .rules import indicator_bits, world_move
 from .results import write_json, write_npz
 from .seeding import TrialStreams
@@ -34,15 +35,16 @@ W_CELL, W_MASK, W_LIVE, W_STEP = range(4)
 @numba.njit(cache=True, nogil=True)
 def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
               ind_doors: np.ndarray, goal: int, step_cap: int, step_reward: float, ret: float,
-              wst: np.ndarray, watch_cell: int, watch_bit: int, q: np.ndarray, path: np.ndarray,
-              tried: np.ndarray, features: np.ndarray, reject: np.ndarray, armed: np.ndarray,
-              fire: np.ndarray, zones: np.ndarray, seen: np.ndarray, start: np.ndarray,
-              ist: np.ndarray, fst: np.ndarray, cells: np.ndarray, prev: np.ndarray,
-              rewards: np.ndarray, visits: np.ndarray, src: tuple
+              wst: np.ndarray, qs: object, paths: np.ndarray, tried: np.ndarray,
+              features: np.ndarray, reject: np.ndarray, armed: np.ndarray, fires: np.ndarray,
+              zones: np.ndarray, child_i: np.ndarray, child_f: np.ndarray, seen: np.ndarray,
+              start: np.ndarray, ist: np.ndarray, fst: np.ndarray, cells: np.ndarray,
+              prev: np.ndarray, rewards: np.ndarray, visits: np.ndarray, src: tuple
               ) -> float:  # pragma: no cover - compiled
     """World steps and the learner's plain steps (``executor.plain_step``) until one is
     declined (or the random block runs low); returns ``ret`` plus their rewards, added one by
-    one. The world's state is ``wst`` (W_* slots); the learner sees only the percepts."""
+    one. The world's state is ``wst`` (W_* slots); the learner sees only the percepts, and the
+    indicator it keeps in view (``ist[I_WATCH]``)."""
     draws, pos = src
     while pos[0] + 2 <= draws.shape[0]:
         nxt, mask, _ = world_move(move, door_of, button_of, wst[W_CELL], wst[W_MASK],
@@ -50,11 +52,12 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
         step = wst[W_STEP] + 1
         if nxt == goal or step >= step_cap:
             break  # the episode ends: the Python step's
-        watched = -1 if watch_cell < 0 else (mask >> ind_doors[watch_cell, watch_bit]) & 1
+        watch = ist[I_WATCH]
+        watched = -1 if watch < 0 else (mask >> ind_doors[watch // 16, watch % 16]) & 1
         bits = indicator_bits(ind_doors, nxt, mask)
-        action = plain_step(nxt, bits, step_reward, watched, step, q, path, tried, features,
-                            reject, armed, fire, zones, seen, start, ist, fst, cells, prev,
-                            rewards, visits, src)
+        action = plain_step(nxt, bits, step_reward, watched, step, qs, paths, tried, features,
+                            reject, armed, fires, zones, seen, start, ist, fst, cells, prev,
+                            rewards, visits, src, child_i, child_f)
         if action == DECLINED:
             break
         wst[W_CELL], wst[W_MASK], wst[W_STEP] = nxt, mask, step
@@ -97,6 +100,7 @@ class Executor:
         self.width = gmap.width
         self.skip = self.backoff = 0
         self.first_skips: dict[int, int] = {}  # policy key -> first steps left to the Python step
+        self.takeovers = 0  # contingencies that took over in a compiled run
 
     def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
             ) -> tuple[Decision, float]:
@@ -115,21 +119,29 @@ class Executor:
         wst[W_CELL], wst[W_MASK], wst[W_LIVE], wst[W_STEP] = (h.cell, h.closed_mask,
                                                               h.buttons_live, h.step)
         w = decision.watch
-        watch_cell = -1 if w is None else w.y * self.width + w.x
-        watch_bit = 0 if w is None else w.bit
+        run.ist[I_WATCH] = -1 if w is None else (w.y * self.width + w.x) * 16 + w.bit
         while True:
             run.draws.ready(2)
             ret = run_plain(self.move, self.door_of, self.button_of, self.ind_doors, self.goal,
-                            self.step_cap, self.step_reward, ret, wst, watch_cell, watch_bit,
-                            run.q, run.path, run.tried, run.features, run.reject, run.armed,
-                            run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
-                            run.prev, run.rewards, run.visits, run.source)
+                            self.step_cap, self.step_reward, ret, wst, run.qs, run.paths,
+                            run.tried, run.features, run.reject, run.armed, run.fires, run.zones,
+                            run.child_i, run.child_f, run.seen, run.start, run.ist, run.fst,
+                            run.cells, run.prev, run.rewards, run.visits, run.source)
             draws, pos = run.source
-            if pos[0] + 2 <= draws.shape[0]:
-                break  # declined (not the random block running low)
+            if pos[0] + 2 > draws.shape[0]:
+                continue  # the random block ran low
+            j = int(run.ist[I_WANTS])
+            if j < 0:
+                break  # declined
+            run.ist[I_WANTS] = -1  # a contingency may take over: if the learner lets it, on
+            if not learner.plain_take_over(run, j):
+                break
         slots = wst.tolist()
         h.cell, h.closed_mask, h.step = slots[W_CELL], slots[W_MASK], slots[W_STEP]
-        learner.plain_run_done(run)
+        took_over = learner.plain_run_done(run)
+        if took_over is not None:
+            w = took_over  # a contingency took over: its percept is kept in view
+            self.takeovers += 1
         made, action = int(run.ist[I_N]), int(run.ist[I_A])
         if first is not None:
             if made == 0:

@@ -12,9 +12,10 @@ message. Where each value sits in the messages comes from their layouts (``obser
 
 Whatever it is not sure of, it declines before changing anything, and the node's Python path
 takes over after ``take_back``: an episode's start or end, a gap, a repeat, a message it does
-not accept, and every step ``plain_step`` declines (a restore, a contingency that may fire, a
-budget overrun, a NaN where the greedy choice reads, ...). Results are bit for bit those of the
-Python path (tested).
+not accept, and every step ``plain_step`` declines (a restore, a firing that is more than a
+push, a budget overrun, a NaN where the greedy choice reads, ...). A contingency that takes
+over in a step keeps its percept in view in the answers from then on. Results are bit for bit
+those of the Python path (tested).
 
 Like the node, this sees percepts only: the observation's bytes and the learner's own state.
 """
@@ -27,13 +28,15 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numba.typed import List
 from std_msgs.msg import Float64MultiArray, Int32MultiArray
 
 from .messages import ACTION_FIELDS, OK, observation_fields, observation_problem
 from .wire import direct_call, WireFormat
 from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
-from ..core.repair import I_N, N_SLOTS, PlainRun, ProspectiveLearner
+from ..core.repair import (I_N, I_PUSH_AT, I_WANTS, I_WATCH, N_SLOTS, PlainRun,
+                           ProspectiveLearner)
 from ..core.world import Watch
 
 # Slots of the lane's int64 state array
@@ -56,11 +59,12 @@ EMPTY = -3  # the random block has no room for a choice
 
 
 @numba.njit(cache=True, nogil=True)
-def _lane_step(buf, st, out, q, path, tried, features, reject, armed, fire, zones, seen, start,
-               ist, fst, cells, prev, rewards, visits, draws, pos
+def _lane_step(buf, st, out, qs, paths, tried, features, reject, armed, fires, zones, child_i,
+               child_f, seen, start, ist, fst, cells, prev, rewards, visits, draws, pos
                ):  # pragma: no cover - compiled; tested through the node
     """One plain step from an observation's bytes: the action (0..3) written to ``out``, or
-    DECLINED / EMPTY, with nothing changed."""
+    DECLINED / EMPTY, with nothing changed. A contingency that took over in the step keeps
+    its percept in view from this answer on."""
     n = st[N_VALUES]
     off = st[OFFSET]
     # The little-endian doubles of buf (the message's bytes, read without numpy: np.frombuffer
@@ -91,11 +95,16 @@ def _lane_step(buf, st, out, q, path, tried, features, reject, armed, fire, zone
     if pos[0] + 2 > draws.shape[0]:
         return EMPTY
     cell = np.int64(y) * st[WIDTH] + np.int64(x)
-    action = plain_step(cell, bits, reward, np.int64(watched), step, q, path, tried, features,
-                        reject, armed, fire, zones, seen, start, ist, fst, cells, prev, rewards,
-                        visits, (draws, pos))
+    pushed = ist[I_PUSH_AT]
+    action = plain_step(cell, bits, reward, np.int64(watched), step, qs, paths, tried, features,
+                        reject, armed, fires, zones, seen, start, ist, fst, cells, prev, rewards,
+                        visits, (draws, pos), child_i, child_f)
     if action < 0:
         return DECLINED
+    if ist[I_PUSH_AT] != pushed:  # it took over here: its watch, where it was armed
+        watch = ist[I_WATCH]
+        st[WATCH_X], st[WATCH_Y] = (watch // 16) % st[WIDTH], (watch // 16) // st[WIDTH]
+        st[WATCH_BIT] = watch % 16
     st[LAST_SEQ], st[EXP_EPISODE], st[EXP_STEP] = seq, episode, step + 1
     out[st[A_SEQ]], out[st[A_EPISODE]], out[st[A_STEP]], out[st[A_ACTION]] = (seq, episode, step,
                                                                              action)
@@ -129,12 +138,15 @@ def warm_up() -> None:
 def _warm_run() -> PlainRun:
     i64 = np.zeros(1, dtype=np.int64)
     i64_2 = np.zeros((1, 1), dtype=np.int64)
-    return PlainRun(q=np.zeros((1, 4)), path=np.zeros(1, dtype=np.uint8), tried=i64.copy(),
-                    features=i64_2, reject=i64, armed=i64.copy(), fire=i64.copy(),
-                    zones=np.zeros((1, 1), dtype=np.uint8), seen=i64_2.copy(), start=i64.copy(),
-                    ist=np.zeros(N_SLOTS, dtype=np.int64), fst=np.zeros(5), cells=i64.copy(),
-                    prev=i64_2.copy(), rewards=np.zeros(1), visits=i64_2.copy(),
-                    draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS), contingencies=[])
+    q = np.zeros((1, 4))
+    return PlainRun(q=q, qs=List([q]), paths=np.zeros((1, 1), dtype=np.uint8),
+                    tried=i64.copy(), features=i64_2, reject=i64, armed=i64.copy(),
+                    fires=i64_2.copy(), zones=np.zeros((1, 1), dtype=np.uint8),
+                    child_i=np.zeros((0, 6), dtype=np.int64), child_f=np.zeros((0, 3)),
+                    seen=i64_2.copy(), start=i64.copy(), ist=np.zeros(N_SLOTS, dtype=np.int64),
+                    fst=np.zeros(5), cells=i64.copy(), prev=i64_2.copy(), rewards=np.zeros(1),
+                    visits=i64_2.copy(), draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS),
+                    contingencies=[])
 
 
 class PlainStepLane:
@@ -169,6 +181,7 @@ class PlainStepLane:
         self.learner: ProspectiveLearner | None = None
         self.run: PlainRun | None = None
         self.steps = 0
+        self.takeovers = 0  # runs in which a contingency took over
         self._step = direct_call(_lane_step)  # after warm_up(): its one signature
 
     def arm(self, learner: ProspectiveLearner, last_seq: int, expect: tuple[int, int],
@@ -188,6 +201,8 @@ class PlainStepLane:
         st[LAST_SEQ], (st[EXP_EPISODE], st[EXP_STEP]) = last_seq, expect
         st[WATCH_X], st[WATCH_Y], st[WATCH_BIT] = (-1, -1, -1) if watch is None else \
             (watch.x, watch.y, watch.bit)
+        run.ist[I_WATCH] = -1 if watch is None else \
+            (watch.y * st[WIDTH] + watch.x) * 16 + watch.bit
         self.learner, self.run = learner, run
         self.steps = 0
         self.armed = True
@@ -195,17 +210,24 @@ class PlainStepLane:
 
     def _call(self, fn: Callable[..., int], msg: bytes, run: PlainRun) -> int:
         draws, pos = run.source
-        return fn(msg, self.st, self.out, run.q, run.path, run.tried, run.features, run.reject,
-                  run.armed, run.fire, run.zones, run.seen, run.start, run.ist, run.fst, run.cells,
-                  run.prev, run.rewards, run.visits, draws, pos)
+        return fn(msg, self.st, self.out, run.qs, run.paths, run.tried, run.features,
+                  run.reject, run.armed, run.fires, run.zones, run.child_i, run.child_f, run.seen,
+                  run.start, run.ist, run.fst, run.cells, run.prev, run.rewards, run.visits, draws,
+                  pos)
 
     def step(self, msg: bytes) -> bytes | None:
         if type(msg) is not bytes or not self.matches(msg):
             return None
-        code = self._call(self._step, msg, self.run)
+        run = self.run
+        code = self._call(self._step, msg, run)
         if code == EMPTY:
-            self.run.draws.ready(STEP_DRAWS)
-            code = self._call(self._step, msg, self.run)
+            run.draws.ready(STEP_DRAWS)
+            code = self._call(self._step, msg, run)
+        if code == DECLINED and run.ist[I_WANTS] >= 0:
+            j = int(run.ist[I_WANTS])  # a contingency may take over: if the learner lets it
+            run.ist[I_WANTS] = -1
+            if self.learner.plain_take_over(run, j):
+                code = self._call(self._step, msg, run)
         if code >= 0:
             self.steps += 1
             return bytes(self.out_buf)
@@ -216,6 +238,7 @@ class PlainStepLane:
         is then disarmed."""
         run, st = self.run, self.st
         visited = run.cells[:int(run.ist[I_N])].tolist()  # the cells it stepped into
+        self.takeovers += int(run.ist[I_PUSH_AT] >= 0)
         self.learner.plain_run_done(run)
         self.armed = False
         self.learner = self.run = None

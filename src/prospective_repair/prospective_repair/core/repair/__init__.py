@@ -61,7 +61,8 @@ from .merge import choose_trigger, merge_contingency
 from .plain import (F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
                     I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_EPOCH, I_HELD_REJECT,
                     I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NV, I_OWN,
-                    I_REPAIR, I_S, I_SEG, I_TOP_REJECT, N_SLOTS, PLAIN_LOG, PlainRun, PlainRuns)
+                    I_PUSH_AT, I_REPAIR, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH, N_SLOTS,
+                    PLAIN_LOG, PlainRun, PlainRuns)
 from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy, REPAIR,
                      RepairRecord)
 
@@ -75,7 +76,8 @@ __all__ = [
     'HybridPolicy', 'I_A', 'I_ACTING_G', 'I_ARMED_REPAIR', 'I_AVOID', 'I_CHECK_BUDGET', 'I_EPOCH',
     'I_HELD_REJECT',
     'I_HELD_REJECTING', 'I_LEARN', 'I_LIMITED', 'I_MON_REJECT', 'I_N', 'I_NV', 'I_OWN',
-    'I_REPAIR', 'I_S', 'I_SEG', 'I_TOP_REJECT', 'merge_contingency', 'N_SLOTS', 'percept_restored',
+    'I_PUSH_AT', 'I_REPAIR', 'I_S', 'I_SEG', 'I_TOP_REJECT', 'I_WANTS', 'I_WATCH',
+    'merge_contingency', 'N_SLOTS', 'percept_restored',
     'PI', 'PLAIN_LOG', 'PlainRun', 'PlainRuns', 'Policy', 'ProspectiveLearner',
     'REPAIR', 'RepairRecord', 'subgoal_reward', 'TreeResult', 'TriggerSearch',
 ]

@@ -241,12 +241,9 @@ class HybridPolicy:
 
         (Two contingencies whose paths cross each other's buttons also take turns, but they
         restore at different cells, and each is needed.)"""
-        other = top.after
-        # (the contingency being learned has no restore cell yet: its repair judges it; one
-        # that went round its door restored nothing)
-        if (other is None or other is c or not self.learning or c.restore_cell is None
-                or top.after_rejoin or c.restore_cell != other.restore_cell):
+        if not self._counts_handoff(top, c):
             return None
+        other = top.after
         pair = (c.index, other.index)
         n = top.handoffs[pair] = top.handoffs.get(pair, 0) + 1
         need = self.rc.undo_handoffs
@@ -263,6 +260,22 @@ class HybridPolicy:
             other if newer is c else c).index, handoffs=n)
         return newer
 
+    def _counts_handoff(self, top: _Frame, c: Contingency) -> bool:
+        """Does ``c`` taking over from ``top`` now count for ``_undoes``: right after another
+        contingency's restore at the same cell? (The contingency being learned has no restore
+        cell yet: its repair judges it; one that went round its door restored nothing.)"""
+        other = top.after
+        return not (other is None or other is c or not self.learning or c.restore_cell is None
+                    or top.after_rejoin or c.restore_cell != other.restore_cell)
+
+    def _takes_over_plainly(self, top: _Frame, c: Contingency) -> bool:
+        """Would ``c`` firing on top of ``top`` now be ``_push`` and nothing else: not the
+        contingency being learned, no takeover to note, no hand-over to count for
+        ``_undoes``, not one to hold back? (The compiled executor makes such firings.)"""
+        rs = self._repair
+        return not ((rs is not None and c is rs.contingency) or self._notes_takeover(c)
+                    or self._counts_handoff(top, c) or self._may_hold_back(c))
+
     def _policy_of(self, key: int) -> Policy:
         return self.root if key == PI else self.contingencies[key].policy
 
@@ -272,14 +285,20 @@ class HybridPolicy:
         ep = self._ep
         if ep.held_back is not None:
             return ep.held_back is c
-        if (ep.check and not ep.check_over and self.learning and self.mode == EXECUTE
-                and c.last_check_ok and c.needed == 0 and len(ep.stack) == 1
-                and c.not_needed < self.rc.ablation_tests and c.index not in ep.fired_set):
+        if self._may_hold_back(c):
             ep.held_back = c
             ep.held_watch = ep.armed[c.index]
             ep.held_rejecting = True
             return True
         return False
+
+    def _may_hold_back(self, c: Contingency) -> bool:
+        """Would ``_hold_back`` hold ``c`` back where it fires now (none is held back yet)?"""
+        ep = self._ep
+        return (ep.held_back is None and ep.check and not ep.check_over and self.learning
+                and self.mode == EXECUTE and c.last_check_ok and c.needed == 0
+                and len(ep.stack) == 1 and c.not_needed < self.rc.ablation_tests
+                and c.index not in ep.fired_set)
 
     def _fireable(self, stack: list[_Frame], rows: Rows | None = None,
                   keys: tuple[int, ...] | None = None) -> list[Contingency]:
@@ -299,23 +318,21 @@ class HybridPolicy:
         return out
 
     def _push(self, c: Contingency, watch: Watch, p: Percept, cell: int) -> None:
+        """``c`` fires at ``cell``: what the repair under way and an earlier trigger's search
+        note of it, then ``_stack``."""
         ep = self._ep
         parent = ep.stack[-1]
-        frame = _Frame(c, watch, p.step)
-        frame.cells.append(cell)
-        frame.first_step[cell] = 0
-        frame.first_bits[cell] = parent.first_bits.get(cell, 0)
+        candidate = None
         rs = self._repair
         if rs is not None and c is rs.contingency and not ep.fired_repair:
             # The first firing measures the designated candidate; a re-fire (the monitor's, at
             # the button) is part of the same run, not another measure.
-            frame.candidate = rs.candidates[ep.designated]
+            candidate = rs.candidates[ep.designated]
             ep.fired_repair = True
             ep.fire_step = p.step - parent.start
             if self.learning:
                 rs.greedy_path(parent.first_step)
-        if (self.learning and self.rc.refine_after and c.lookups < self.rc.refine_lookups
-                and c.restore_cell is not None):
+        if self._notes_takeover(c):
             # What its parent had seen when it took over (on top of the parent, or of a policy
             # the parent's activation runs): percepts there that predict its takeovers may let
             # it take over earlier (``learner._look_earlier``).
@@ -324,6 +341,18 @@ class HybridPolicy:
                 owner.took_over[c.index] = EpisodeTrace(
                     p.step - owner.start, False, True, dict(owner.first_step),
                     dict(owner.first_bits))
+        self._stack(c, watch, p.step, cell).candidate = candidate
+
+    def _stack(self, c: Contingency, watch: Watch, step: int, cell: int) -> _Frame:
+        """``c`` takes over at ``cell`` at episode step ``step``, keeping ``watch`` in view: a
+        new activation on top of the stack (its parent's segment ends). The compiled executor's
+        firings end here too (``plain.plain_run_done``)."""
+        ep = self._ep
+        parent = ep.stack[-1]
+        frame = _Frame(c, watch, step)
+        frame.cells.append(cell)
+        frame.first_step[cell] = 0
+        frame.first_bits[cell] = parent.first_bits.get(cell, 0)
         self._end_segment(parent, goal=False)
         self._plain.new_segment()
         c.activations += 1
@@ -332,6 +361,12 @@ class HybridPolicy:
         ep.stack.append(frame)
         ep.fired = True
         ep.fired_set.add(c.index)
+        return frame
+
+    def _notes_takeover(self, c: Contingency) -> bool:
+        """Does ``_push`` note what ``c``'s parent had seen when it took over?"""
+        return (self.learning and self.rc.refine_after and c.lookups < self.rc.refine_lookups
+                and c.restore_cell is not None)
 
     def _end_segment(self, frame: _Frame, goal: bool) -> None:
         """A segment of an activation ends: it reached its goal or handed control to a child.
@@ -458,15 +493,19 @@ class HybridPolicy:
         live = {k.index for k in self._all_contingencies()}
         return all(k == c.index or k in bypassed or k not in live for k in ep.armed)
 
-    def _rejoin(self, c: Contingency | None) -> frozenset[int]:
+    def _rejoin(self, c: Contingency | None, under: int | None = None) -> frozenset[int]:
         """The cells where the acting ``c``'s pi_g hands back with its percept still
         rejecting: the cells of its parent's path further along it than any the failures it
         was learned from reached (``Contingency.rejoin``): the parent's way on from there does
         not pass the door. Only while it acts for its parent (fired on top of a policy it
         serves, that policy's way is not its parent's path), and not while a trigger search
-        for ``c`` is under way (it measures restores)."""
-        stack = self._ep.stack
-        if (c is None or not c.rejoin or stack[-2].key != c.parent
+        for ``c`` is under way (it measures restores). ``under``: the key of the policy it
+        runs on top of (default: the one below the top of the stack)."""
+        if c is None:
+            return frozenset()
+        if under is None:
+            under = self._ep.stack[-2].key
+        if (not c.rejoin or under != c.parent
                 or (self._repair is not None and self._repair.contingency is c)):
             return frozenset()
         return c.rejoin

@@ -13,9 +13,11 @@ from itertools import islice
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba.typed import List
 
 from ..draws import DrawBlock
 from ..world import Watch
+from .hybrid import _Frame
 
 if TYPE_CHECKING:
     from .hybrid import _EpisodeState
@@ -28,20 +30,28 @@ class PlainRun:
     to make the hybrid policy's plain steps, as arrays it updates in place, and what it logs
     for ``plain_run_done``. A plain step is one in which the acting policy (pi, or a pi_g on
     its way to restore its percept) backs up, notes first visits, arms contingencies and
-    chooses, and nothing else happens: no restore, no firing, no budget overrun, no episode
-    end, no change of exploration. The executor declines any other step, changing nothing."""
+    chooses, and nothing else happens: no restore, no budget overrun, no episode end, no
+    change of exploration. A firing is made too, once per run, when nothing else happens in
+    it (``ProspectiveLearner._takes_over_plainly``): the contingency goes on top and its pi_g
+    acts from there. The executor declines any other step, changing nothing."""
 
-    q: np.ndarray  # the acting policy's Q table
-    path: np.ndarray  # uint8[cell]: 1 on its path, where it learns raise-only (P10); 2 added
-    # where its step ends the activation (a pi_g's ``rejoin`` cells)
+    q: np.ndarray  # the acting policy's Q table (``qs[ist[I_Q]]``)
+    qs: object  # numba typed List: pi's Q table, then each live contingency's, by row
+    paths: np.ndarray  # uint8[row, cell]: row 0 the acting policy's path, row 1 + j that of
+    # contingency j of row 0 of ``fires``: 1 on its path, where it learns raise-only (P10); 2
+    # added where its step ends the activation (a pi_g's ``rejoin`` cells)
     tried: np.ndarray  # int64[cell]: the moves chosen there in a segment (``rules.looped``)
     features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
     reject: np.ndarray  # int64[contingency]: the reading it rejects
     armed: np.ndarray  # int64[contingency]: cell * 16 + bit of its arming watch, or -1
-    fire: np.ndarray  # int64[k]: the contingencies that may take over, in order (_fireable)
-    zones: np.ndarray  # uint8[k, cell]: their zones
-    seen: np.ndarray  # int64[frame, cell]: the running activations' first visits (-1: none)
-    start: np.ndarray  # int64[frame]: the episode step at which each took control
+    fires: np.ndarray  # int64[row, 1 + k]: how many contingencies may take over from the
+    # acting policy (row 0; _fireable), then they, in order; row 1 + j: from contingency j
+    zones: np.ndarray  # uint8[contingency, cell]: the live contingencies' zones
+    child_i: np.ndarray  # int64[j, C_*]: contingency j of row 0, were it to take over
+    child_f: np.ndarray  # float64[j, C_*]
+    seen: np.ndarray  # int64[frame, cell]: the running activations' first visits (-1: none),
+    # and a spare last row
+    start: np.ndarray  # int64[frame]: the episode step at which each took control (and spare)
     ist: np.ndarray  # int64 slots (I_*)
     fst: np.ndarray  # float64 slots (F_*)
     cells: np.ndarray  # log: the cell of each plain step made
@@ -50,6 +60,7 @@ class PlainRun:
     visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
     draws: DrawBlock  # the learner's random numbers, drawn ahead
     contingencies: list  # the Contingency of each row of ``features``
+    fire: list = field(default_factory=list)  # the Contingency of each entry of row 0
     armed_at: list = field(default_factory=list)  # ``armed`` as handed over (plain_run_done)
 
     @property
@@ -61,10 +72,24 @@ class PlainRun:
 # PlainRun.ist slots
 (I_S, I_A, I_OWN, I_SEG, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
  I_MON_REJECT, I_HELD_REJECT, I_HELD_REJECTING, I_REPAIR, I_ARMED_REPAIR, I_N, I_NV,
- I_AVOID, I_EPOCH) = range(18)
-N_SLOTS = 18
+ I_AVOID, I_EPOCH,
+ I_ROW,  # the acting policy's row of ``paths`` and ``fires`` (0, or 1 + j once j took over)
+ I_Q,  # its Q table in ``qs``
+ I_DEPTH,  # the running activations (rows of ``seen`` and ``start`` in use)
+ I_PUSH_OK,  # 1: a contingency may take over in the run (``executor.plain_step``)
+ I_PUSH_AT,  # the logged step at which one did, or -1
+ I_PUSH_J,  # ... which (its index in row 0 of ``fires``)
+ I_WATCH,  # the indicator kept in view (cell * 16 + bit, or -1): set by the caller, and
+ # where the contingency that took over was armed
+ I_WANTS,  # a step was declined because contingency j of row 0 may take over, and whether
+ ) = range(26)  # it may do so in the run is not yet known (``plain_take_over``), or -1
+N_SLOTS = 26
 # PlainRun.fst slots
 F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
+# PlainRun.child_i columns, per contingency that may take over (row 0 of ``fires``)
+C_ASKED, C_PUSHABLE, C_LEARN, C_CHECK_BUDGET, C_LIMITED, C_Q = range(6)
+# PlainRun.child_f columns
+C_EPSILON, C_LIMIT, C_BUDGET = range(3)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
 
 
@@ -83,6 +108,13 @@ class Rows:
         self.reject = np.array([k.reject_value for k in conts], dtype=np.int64)
         self.fireable: dict[tuple[int, ...], list[Contingency]] = {}  # stack keys -> them
         self.features: tuple[list[int], np.ndarray] | None = None
+        # (stack keys, held back, bypassed) -> (row 0's contingencies, the ``fires`` table)
+        self.fires: dict[tuple, tuple[list[Contingency], np.ndarray]] = {}
+        self.qs: tuple[list[np.ndarray], object] | None = None  # (the tables, typed List)
+
+    def __getstate__(self) -> dict:
+        # (a copy makes its own typed List, of its own tables: numba's cannot be copied)
+        return {**self.__dict__, 'qs': None}
 
 
 class PlainCache:
@@ -99,6 +131,7 @@ class PlainCache:
         self._xy: list[tuple[int, int]] | None = None
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
         self._paths: dict[tuple[int, int], tuple[frozenset, frozenset, np.ndarray]] = {}
+        self._fresh: dict[int, tuple[Contingency, _Frame]] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
@@ -154,6 +187,16 @@ class PlainCache:
         self._paths[key] = (path, rejoin, out)
         return out
 
+    def qs(self, rows: Rows, pi: np.ndarray) -> object:
+        """pi's Q table, then each of ``rows``' contingencies', as a numba typed List (kept
+        while they are the same arrays: making one costs a few hundred microseconds)."""
+        tables = [pi] + [k.q for k in rows.conts]
+        hit = rows.qs
+        if hit is None or len(hit[0]) != len(tables) or any(
+                a is not b for a, b in zip(hit[0], tables)):
+            hit = rows.qs = (tables, List(tables))
+        return hit[1]
+
     def zones(self, zones: list[frozenset]) -> np.ndarray:
         """uint8[k, cell]: the masks of ``zones`` stacked."""
         key = tuple(map(id, zones))  # (the entry holds the sets, so their ids stay theirs)
@@ -166,6 +209,14 @@ class PlainCache:
             self._zones.clear()
         self._zones[key] = (list(zones), out)
         return out
+
+    def fresh(self, c: Contingency) -> _Frame:
+        """An activation of ``c`` that has just taken over (read, never run: what its
+        exploration and budget would be)."""
+        hit = self._fresh.get(id(c))
+        if hit is None or hit[0] is not c:
+            hit = self._fresh[id(c)] = (c, _Frame(c, None, 0))
+        return hit[1]
 
     def features_changed(self) -> None:
         if self._rows is not None:
@@ -232,29 +283,78 @@ class PlainRuns:
         if rs is not None:
             v[I_REPAIR] = rows.row[id(rs.contingency)]
         ist, fst = cache.ist, cache.fst
-        ist[:] = v
         fv = [0.0] * 5
         fv[F_ALPHA], fv[F_GAMMA] = self.qc.alpha, self.qc.gamma
         fv[F_EPSILON], fv[F_BUDGET], fv[F_LIMIT] = epsilon, budget, limit
         fst[:] = fv
+        v[I_ROW] = 0
+        v[I_Q] = 0 if c is None else 1 + rows.row[id(c)]
+        v[I_DEPTH] = len(ep.stack)
+        v[I_PUSH_OK] = 1
+        v[I_PUSH_AT] = v[I_PUSH_J] = v[I_WANTS] = -1
+        ist[:] = v
         w = self.width
         armed = ep.armed
         watches = [armed.get(k.index) for k in conts]
         armed_at = [-1 if x is None else (x.y * w + x.x) * 16 + x.bit for x in watches]
         keys = tuple([frame.key for frame in ep.stack])
-        fire = [k for k in self._fireable(ep.stack, rows, keys)
-                if k is not ep.held_back and k.index not in top.bypassed]
-        row = rows.row
+        fire, fires = self._fires(ep, top, rows, keys)
+        paths = np.empty((1 + len(fire), self.n_cells), dtype=np.uint8)
+        paths[0] = cache.path(policy.path, self._rejoin(c))
         logs = cache.logs
         return PlainRun(
-            q=policy.q, path=cache.path(policy.path, self._rejoin(c)), tried=cache.tried,
+            q=policy.q, qs=cache.qs(rows, self.pi), paths=paths, tried=cache.tried,
             features=cache.features(conts), reject=rows.reject,
-            armed=np.array(armed_at, dtype=np.int64),
-            fire=np.array([row[id(k)] for k in fire], dtype=np.int64),
-            zones=cache.zones([self._zone(k) for k in fire]),
-            seen=self._mirror(ep), start=np.array([f.start for f in ep.stack], dtype=np.int64),
+            armed=np.array(armed_at, dtype=np.int64), fires=fires,
+            zones=cache.zones([self._zone(k) for k in conts]),
+            child_i=np.zeros((len(fire), 6), dtype=np.int64), child_f=np.zeros((len(fire), 3)),
+            seen=self._mirror(ep), start=np.array([f.start for f in ep.stack] + [0],
+                                                  dtype=np.int64),
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
-            draws=self._draws, contingencies=conts, armed_at=armed_at)
+            draws=self._draws, contingencies=conts, fire=fire, armed_at=armed_at)
+
+    def plain_take_over(self, run: PlainRun, j: int) -> bool:
+        """May contingency ``j`` of ``run``'s row 0 take over in the run where it fires
+        (``_takes_over_plainly``)? Asked once per run, when the executor first declines a step
+        for it (``I_WANTS``); if so, what it needs to act (its row of ``child_i``,
+        ``child_f`` and ``paths``) is filled in, and the executor can go on from that step."""
+        ep = self._ep
+        top = ep.stack[-1]
+        k = run.fire[j]
+        run.child_i[j, C_ASKED] = 1
+        if not self._takes_over_plainly(top, k):
+            return False
+        cache = self._plain
+        fresh = cache.fresh(k)
+        # (as for the acting policy in ``plain_run``; a fresh activation has not failed)
+        check = self.judging or (self.learning and ep.held_back is not None)
+        eps, lim = self._exploration(fresh)
+        run.child_i[j] = (1, 1, 1 if self._learns(k) else 0, 1 if check else 0,
+                          1 if lim < math.inf else 0, 1 + cache.rows(run.contingencies).row[id(k)])
+        run.child_f[j] = (eps, lim, self._budget(fresh) if check else math.inf)
+        run.paths[1 + j] = cache.path(k.policy.path, self._rejoin(k, top.key))
+        return True
+
+    def _fires(self, ep: _EpisodeState, top: _Frame, rows: Rows, keys: tuple[int, ...]
+               ) -> tuple[list[Contingency], np.ndarray]:
+        """The contingencies that may take over from the acting policy now (``_maybe_fire``:
+        the fireable ones but the one held back and those gone round their doors in this
+        activation), and ``PlainRun.fires`` (kept per stack while the live contingencies are
+        the same)."""
+        key = (keys, None if ep.held_back is None else ep.held_back.index,
+               tuple(sorted(top.bypassed)))
+        hit = rows.fires.get(key)
+        if hit is None:
+            fire = [k for k in self._fireable(ep.stack, rows, keys)
+                    if k is not ep.held_back and k.index not in top.bypassed]
+            lists = [fire] + [[k2 for k2 in self._fireable(ep.stack, rows, keys + (k.index,))
+                               if k2 is not ep.held_back] for k in fire]
+            table = np.zeros((len(lists), 1 + max(map(len, lists))), dtype=np.int64)
+            for r, ks in enumerate(lists):
+                table[r, 0] = len(ks)
+                table[r, 1:1 + len(ks)] = [rows.row[id(k)] for k in ks]
+            hit = rows.fires[key] = (fire, table)
+        return hit
 
     def just_took_control(self) -> int | None:
         """The policy on top (its key: PI or a contingency's index) if it has made no step of
@@ -265,11 +365,13 @@ class PlainRuns:
         top = ep.stack[-1]
         return top.key if top.own == 0 else None
 
-    def plain_run_done(self, run: PlainRun) -> None:
-        """Take back what the executor did in ``run``: the steps it made, in order."""
+    def plain_run_done(self, run: PlainRun) -> Watch | None:
+        """Take back what the executor did in ``run``: the steps it made, in order. Returns
+        the indicator the acting policy keeps in view if a contingency took over in the run
+        (its percept), else None (the one kept in view before stays)."""
         ep = self._ep
         ist = run.ist.tolist()  # (one call for every slot)
-        n, nv = ist[I_N], ist[I_NV]
+        n, nv, at = ist[I_N], ist[I_NV], ist[I_PUSH_AT]
         top = ep.stack[-1]
         ep.s, ep.a, ep.avoid = ist[I_S], ist[I_A], ist[I_AVOID]
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
@@ -284,38 +386,74 @@ class PlainRuns:
                     cell, bit = divmod(v, 16)
                     ep.armed[k.index] = Watch(cell % w, cell // w, bit)
         if n == 0:
-            return
-        top.own, top.segment = ist[I_OWN], ist[I_SEG]
+            return None
         cells = run.cells[:n].tolist()
-        top.own_cells.update(cells)  # it chose the next move at each
+        if at < 0:
+            top.own, top.segment = ist[I_OWN], ist[I_SEG]
+            self._steps_made(ep, run, cells, 0, n, n)
+            if nv and len(ep.stack) == 1:  # (pi alone: its visits at once)
+                _, where, steps, bits = run.visits[:nv].T.tolist()
+                top.first_step.update(zip(where, steps))
+                top.first_bits.update(zip(where, bits))
+                top.mirrored += nv
+            elif nv:
+                self._visits_made(ep, run.visits[:nv].tolist())
+            return None
+        # Contingency j took over at logged step ``at`` (``hybrid._push``): its parent made
+        # steps 0..at, choosing at every cell but the last, where the contingency chose; the
+        # contingency made the rest.
+        depth = len(ep.stack)
+        visits = run.visits[:nv].tolist()
+        top.own += at + 1
+        self._steps_made(ep, run, cells, 0, at + 1, at)
+        self._visits_made(ep, [v for v in visits if v[0] < depth])
+        cell, bit = divmod(ist[I_WATCH], 16)
+        here = cells[at]
+        frame = self._stack(run.fire[ist[I_PUSH_J]], Watch(cell % w, cell // w, bit),
+                            int(run.start[depth]), here)  # (a new segment: the run's epoch)
+        frame.own_cells.add(here)  # (it chose there)
+        ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
+        frame.mirrored = 1
+        frame.own, frame.segment = ist[I_OWN], ist[I_SEG]
+        self._steps_made(ep, run, cells, at + 1, n, n)
+        self._visits_made(ep, [v for v in visits if v[0] == depth])
+        return frame.watch
+
+    def _steps_made(self, ep: _EpisodeState, run: PlainRun, cells: list[int], lo: int,
+                    hi: int, chose: int) -> None:
+        """The acting policy (on top) made logged steps ``lo`` to ``hi`` - 1 into ``cells`` and
+        chose the next move at the cells of steps ``lo`` to ``chose`` - 1."""
+        if hi <= lo:
+            return
+        top = ep.stack[-1]
+        part = cells[lo:hi]
+        top.own_cells.update(cells[lo:chose])
         for frame in ep.stack:
             if frame.contingency is not None and frame.phase == 0:
-                frame.cells.extend(cells)  # the way there, a nested child's steps included
+                frame.cells.extend(part)  # the way there, a nested child's steps included
         if top.contingency is not None:
-            top.path.extend(map(self._plain.xy(w).__getitem__, cells))
+            top.path.extend(map(self._plain.xy(self.width).__getitem__, part))
             if self.learning:
-                prev = run.prev[:n]
+                prev = run.prev[lo:hi]
                 top.transitions.extend(zip(prev[:, 0].tolist(), prev[:, 1].tolist(),
-                                           run.rewards[:n].tolist(), cells))
-        if nv == 0:
-            return
-        # The first visits, frame by frame in the order they were made (the rows of
-        # ``visits`` are (frame, cell, step, bits)).
-        visits = run.visits[:nv]
-        alone = len(ep.stack) == 1
-        for f, frame in enumerate(ep.stack):
-            mine = visits if alone else visits[visits[:, 0] == f]
-            if mine.shape[0]:
-                _, where, steps, bits = mine.T.tolist()
-                frame.first_step.update(zip(where, steps))
-                frame.first_bits.update(zip(where, bits))
-                frame.mirrored += len(where)
+                                           run.rewards[lo:hi].tolist(), part))
+
+    @staticmethod
+    def _visits_made(ep: _EpisodeState, visits: list[list[int]]) -> None:
+        """First visits the run logged, (frame, cell, step, bits), in the order made."""
+        stack = ep.stack
+        for f, cell, step, bits in visits:
+            frame = stack[f]
+            frame.first_step[cell] = step
+            frame.first_bits[cell] = bits
+            frame.mirrored += 1
 
     def _mirror(self, ep: _EpisodeState) -> np.ndarray:
-        """The running activations' first visits as rows of ``ep.seen`` (brought up to date)."""
+        """The running activations' first visits as rows of ``ep.seen`` (brought up to date),
+        and a spare row for one that takes over."""
         depth = len(ep.stack)
-        if ep.seen is None or ep.seen.shape[0] < depth:
-            rows = max(depth, 4 if ep.seen is None else 2 * ep.seen.shape[0])
+        if ep.seen is None or ep.seen.shape[0] <= depth:
+            rows = max(depth + 1, 4 if ep.seen is None else 2 * ep.seen.shape[0])
             ep.seen = np.full((rows, self.n_cells), -1, dtype=np.int64)
             ep.owners = []
         del ep.owners[depth:]
@@ -331,4 +469,4 @@ class PlainRuns:
                 for cell in islice(frame.first_step, frame.mirrored, None):
                     row[cell] = frame.first_step[cell]
                 frame.mirrored = len(frame.first_step)
-        return ep.seen[:depth]
+        return ep.seen[:depth + 1]
