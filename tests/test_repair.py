@@ -1639,19 +1639,22 @@ def test_nested_door_off_the_path(cfg):
 def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
     """A contingency that fires where nothing else happens takes over inside the compiled
     executor (``executor.plain_step``): on top of pi, and a child of door 2's pi_g on top of
-    that pi_g (OFF_PATH_NESTED_MAP). The run equals the Python step's, episode by episode;
-    firings that are more than a push (a takeover noted for an earlier trigger, a hand-over
-    counted for ``_undoes``, one held back) are left to the Python step."""
+    that pi_g (OFF_PATH_NESTED_MAP); in the final evaluation (nothing learned) its pi_g also
+    hands back there. The run equals the Python step's, episode by episode; firings that are
+    more than a push (a takeover noted for an earlier trigger, a hand-over counted for
+    ``_undoes``, one held back) are left to the Python step."""
     stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
               {'name': 'close_door_2', 'closed': [2]},
               {'name': 'close_both', 'closed': [1, 2]}, {'name': 'random', 'p_closed': 0.5}]
     gmap = parse_map(OFF_PATH_NESTED_MAP, 'off_path.txt')
     c = small_cfg(cfg)
     cur = make_curriculum(gmap, stages, 800)
-    depths, declined = [], []
+    depths, declined, hand_backs = [], [], []
     done, take_over = repair.PlainRuns.plain_run_done, repair.PlainRuns.plain_take_over
 
     def noting_done(self, run):
+        kinds = run.events[:run.ist[repair.I_NE], 0].tolist()
+        hand_backs.append((self.learning, kinds.count(repair.plain.EV_RETURN)))
         watch = done(self, run)
         if watch is not None:
             assert watch == self._ep.stack[-1].watch
@@ -1671,6 +1674,8 @@ def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
     ref = prospective.run_prospective_trial('prospective', gmap, c, 1, 0, cur.episodes,
                                             curriculum=cur, fast=False)
     assert 2 in depths and 3 in depths, 'no takeover on top of pi and of a pi_g'
+    assert sum(n for learning, n in hand_backs if not learning) > 0
+    assert sum(n for learning, n in hand_backs if learning) == 0
     assert any(declined) and not all(declined)
     for key in ('reward', 'steps', 'stage', 'greedy_steps', 'epsilon_steps'):
         np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)

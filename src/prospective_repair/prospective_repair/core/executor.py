@@ -8,10 +8,13 @@ the contingencies that read a feature there, and chooses its next action epsilon
 ``repair.PlainRun``. A contingency armed in its zone fires there too (``hybrid._push``): once per
 run, when the firing is a push and nothing else (the learner says so when first asked,
 ``plain_take_over``), the parent makes the step, the contingency goes on top of the stack and
-its pi_g chooses and acts from there, with its percept kept in view. Whatever else a step
-would do (a restore, any other firing, a monitor that sees its percept lost, a budget overrun,
-the episode's end, a change of exploration) it declines before changing anything, and the
-learner's Python step (``ProspectiveLearner.step``) makes that step and every decision in it.
+its pi_g chooses and acts from there, with its percept kept in view. A learner that does not
+learn judges nothing: there that pi_g also hands back where it restores its percept, if its
+parent knows its way there (``_hand_back``), and the parent goes on. Whatever else a step would
+do (a restore while learning, any other firing, a monitor that sees its percept lost, a budget
+overrun, the episode's end, a change of exploration) it declines before changing anything, and
+the learner's Python step (``ProspectiveLearner.step``) makes that step and every decision in
+it.
 
 Two callers run it: the batch runner (``prospective.run_plain``, which fuses it with
 ``rules.world_move``: the world steps, the learner sees the percepts, cell, indicator bits,
@@ -25,11 +28,12 @@ from __future__ import annotations
 import numba
 
 from .repair.plain import (C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN, C_LIMIT,
-                           C_LIMITED, C_PUSHABLE, C_Q, F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA,
-                           F_LIMIT, I_A, I_ACTING_G, I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET,
-                           I_DEPTH, I_EPOCH, I_HELD_REJECT, I_HELD_REJECTING, I_LEARN, I_LIMITED,
-                           I_MON_REJECT, I_N, I_NV, I_OWN, I_PUSH_AT, I_PUSH_J, I_PUSH_OK, I_Q,
-                           I_REPAIR, I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH)
+                           C_LIMITED, C_PUSHABLE, C_Q, EV_PUSH, EV_RETURN, F_ALPHA, F_BUDGET,
+                           F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G, I_ARMED_REPAIR,
+                           I_AVOID, I_CHECK_BUDGET, I_DEPTH, I_EPOCH, I_HELD_REJECT,
+                           I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE, I_NV,
+                           I_OWN, I_PUSH_J, I_PUSH_OK, I_Q, I_RECORD, I_REPAIR, I_RETURN_OK,
+                           I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH)
 from .rules import backup, bumped, choose, greedy_lead, looped, note_choice, stale
 
 DECLINED = -1
@@ -38,21 +42,29 @@ DECLINED = -1
 @numba.njit(cache=True, nogil=True)
 def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, reject, armed,
                fires, zones, seen, start, ist, fst, cells, prev, rewards, visits, src, child_i,
-               child_f):  # pragma: no cover - compiled; tested against the Python step
+               child_f, knows, sav_i, sav_f, events
+               ):  # pragma: no cover - compiled; tested against the Python step
     """One plain step of the learner from the percepts after a move: the next action, or
     DECLINED (nothing changed). ``src`` is a block of random numbers, ``(draws, pos)``, with
     room for one choice.
 
     The acting policy is row ``ist[I_ROW]`` of ``paths`` and ``fires`` (its Q table
-    ``qs[ist[I_Q]]``). Once per run a contingency of row 0's list may take over (a firing):
+    ``qs[ist[I_Q]]``). A contingency of row 0's list may take over (a firing, ``_take_over``):
     its parent makes the step, the contingency goes on top of the stack and chooses, and row
     ``1 + j`` is then the acting one (``child_i``/``child_f`` row ``j``: its exploration and
-    budget); its frame's start and first visit are written to the spare last rows of
-    ``start`` and ``seen``."""
+    budget; the parent's slots are kept in ``sav_i``/``sav_f``); its frame's start and first
+    visit are written to the spare last rows of ``start`` and ``seen``. Not learning, its pi_g
+    hands back where it restores its percept, if its parent knows its way there (``knows``,
+    ``_hand_back``). Both are logged in ``events``."""
+    r = ist[I_ROW]
     # Is it plain? (the order of the Python step's checks)
     if ist[I_ACTING_G] and watched >= 0 and watched != ist[I_TOP_REJECT]:
-        return DECLINED  # pi_g restored its percept
-    r = ist[I_ROW]
+        # pi_g restored its percept
+        if not ist[I_RETURN_OK] or r == 0 or not knows[cell]:
+            return DECLINED
+        return _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed,
+                          fires, zones, ist, fst, cells, prev, rewards, src, sav_i, sav_f,
+                          events)
     path = paths[r]
     if path[cell] >= 2:
         return DECLINED  # pi_g went round its door to its parent's path (a rejoin cell)
@@ -67,8 +79,8 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
     j = _firing(fires, r, zones, features, reject, armed, cell, bits)
     if j >= 0:
         # Armed in its zone: it takes over, if the Python step would do nothing else there
-        # (once per run, from the stack the run began with, and none of its own fires next).
-        if r != 0 or not ist[I_PUSH_OK]:
+        # (from the stack the run began with, and none of its own fires next).
+        if r != 0 or not ist[I_PUSH_OK] or ist[I_NE] >= events.shape[0]:
             return DECLINED
         if not child_i[j, C_ASKED]:
             ist[I_WANTS] = j  # may it? (the caller asks the learner, then tries again)
@@ -107,21 +119,18 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
     ist[I_OWN], ist[I_SEG] = own, seg
     if ist[I_HELD_REJECT] >= 0 and watched != ist[I_HELD_REJECT]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept was restored without it
-    for f in range(depth):
-        if seen[f, cell] < 0:
-            seen[f, cell] = step - start[f]
-            v = ist[I_NV]
-            visits[v, 0], visits[v, 1], visits[v, 2], visits[v, 3] = f, cell, seen[f, cell], bits
-            ist[I_NV] = v + 1
-    for k in range(features.shape[0]):
-        bit = features[k, cell]
-        if bit >= 0:
-            armed[k] = cell * 16 + bit if ((bits >> bit) & 1) == reject[k] else -1
-    if ist[I_REPAIR] >= 0 and armed[ist[I_REPAIR]] >= 0:
-        ist[I_ARMED_REPAIR] = 1
+    if ist[I_RECORD]:
+        for f in range(depth):
+            if seen[f, cell] < 0:
+                seen[f, cell] = step - start[f]
+                v = ist[I_NV]
+                visits[v, 0], visits[v, 1], visits[v, 2], visits[v, 3] = (f, cell,
+                                                                          seen[f, cell], bits)
+                ist[I_NV] = v + 1
+    _arm(features, reject, armed, cell, bits, ist)
     if j >= 0:
         _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst,
-                   child_i, child_f)
+                   child_i, child_f, sav_i, sav_f, events)
     if ist[I_ACTING_G]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept is out of view
     action = choose(qc, cell, epsilon, src, left_out)
@@ -130,6 +139,18 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
     ist[I_A] = action
     ist[I_AVOID] = avoid
     return action
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _arm(features, reject, armed, cell, bits, ist):
+    """Arm every contingency whose feature here reads the rejecting value; disarm it on an
+    accepting one (``hybrid._arm``)."""
+    for k in range(features.shape[0]):
+        bit = features[k, cell]
+        if bit >= 0:
+            armed[k] = cell * 16 + bit if ((bits >> bit) & 1) == reject[k] else -1
+    if ist[I_REPAIR] >= 0 and armed[ist[I_REPAIR]] >= 0:
+        ist[I_ARMED_REPAIR] = 1
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -148,15 +169,21 @@ def _firing(fires, r, zones, features, reject, armed, cell, bits):
 
 @numba.njit(cache=True, nogil=True, inline='always')
 def _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst, child_i,
-               child_f):
-    """Contingency ``j`` of row 0 goes on top of the stack at ``cell`` (``hybrid._push``): its
-    frame starts here, its percept's watch is where it was armed, and it acts from now on."""
+               child_f, sav_i, sav_f, events):
+    """Contingency ``j`` of row 0 goes on top of the stack at ``cell`` (``hybrid._stack``): its
+    frame starts here, its percept's watch is where it was armed, and it acts from now on (its
+    parent's slots kept for ``_hand_back``)."""
     k = fires[0, 1 + j]
+    sav_i[:] = ist
+    sav_f[:] = fst
+    ne = ist[I_NE]
+    events[ne, 0], events[ne, 1], events[ne, 2], events[ne, 3] = EV_PUSH, n, j, armed[k]
+    ist[I_NE] = ne + 1
     seen[depth, :] = -1
     seen[depth, cell] = 0
     start[depth] = step
     ist[I_DEPTH] = depth + 1
-    ist[I_PUSH_AT], ist[I_PUSH_J], ist[I_WATCH] = n, j, armed[k]
+    ist[I_PUSH_J], ist[I_WATCH] = j, armed[k]
     ist[I_ROW], ist[I_Q] = 1 + j, child_i[j, C_Q]
     ist[I_OWN] = ist[I_SEG] = 0
     ist[I_EPOCH] += 1
@@ -166,3 +193,58 @@ def _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, 
     ist[I_CHECK_BUDGET], ist[I_LIMITED] = child_i[j, C_CHECK_BUDGET], child_i[j, C_LIMITED]
     fst[F_EPSILON], fst[F_LIMIT], fst[F_BUDGET] = (child_f[j, C_EPSILON], child_f[j, C_LIMIT],
                                                    child_f[j, C_BUDGET])
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed, fires, zones,
+               ist, fst, cells, prev, rewards, src, sav_i, sav_f, events):
+    """The pi_g acting restored its percept where its parent knows its way, not learning
+    (``hybrid._restored`` and ``_returned``): it is disarmed and hands back, and its parent
+    (row 0) chooses here, unless a contingency fires on it here (then DECLINED)."""
+    n, ne = ist[I_N], ist[I_NE]
+    if n >= cells.shape[0] or ne >= events.shape[0]:
+        return DECLINED
+    j = ist[I_PUSH_J]
+    k = fires[0, 1 + j]
+    was = armed[k]
+    armed[k] = -1
+    if _firing(fires, 0, zones, features, reject, armed, cell, bits) >= 0:
+        armed[k] = was
+        return DECLINED
+    s, a = ist[I_S], ist[I_A]
+    avoid = bumped(ist[I_AVOID], s, a, cell)
+    epoch, epsilon, q, path = ist[I_EPOCH] + 1, sav_f[F_EPSILON], qs[sav_i[I_Q]], paths[0]
+    left_out = stale(looped(avoid, tried, cell, epoch, epsilon == 0.0), sav_i[I_LEARN] != 0,
+                     (path[cell] & 1) != 0)
+    draws, pos = src
+    lead = greedy_lead(left_out)
+    if draws[pos[0]] >= epsilon and q[cell, lead] != q[cell, lead]:
+        armed[k] = was
+        return DECLINED
+    # The step.
+    cells[n] = cell
+    prev[n, 0], prev[n, 1] = s, a
+    rewards[n] = reward
+    ist[I_N] = n + 1
+    events[ne, 0], events[ne, 1], events[ne, 2], events[ne, 3] = EV_RETURN, n, j, -1
+    ist[I_NE] = ne + 1
+    watch = ist[I_WATCH]
+    for slot in (I_Q, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
+                 I_MON_REJECT, I_HELD_REJECT, I_OWN, I_WATCH):
+        ist[slot] = sav_i[slot]
+    fst[F_EPSILON], fst[F_LIMIT], fst[F_BUDGET] = (sav_f[F_EPSILON], sav_f[F_LIMIT],
+                                                   sav_f[F_BUDGET])
+    if not ist[I_ACTING_G]:
+        # pi keeps the restored indicator in view (``_returned``'s monitor)
+        ist[I_MON_REJECT], ist[I_WATCH] = reject[k], watch
+    ist[I_ROW], ist[I_PUSH_J], ist[I_SEG], ist[I_EPOCH] = 0, -1, 0, epoch
+    ist[I_DEPTH] -= 1
+    _arm(features, reject, armed, cell, bits, ist)
+    if ist[I_ACTING_G]:
+        ist[I_HELD_REJECTING] = 0
+    action = choose(q, cell, epsilon, src, left_out)
+    note_choice(tried, cell, epoch, action)
+    ist[I_S] = cell
+    ist[I_A] = action
+    ist[I_AVOID] = avoid
+    return action

@@ -39,7 +39,8 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
               features: np.ndarray, reject: np.ndarray, armed: np.ndarray, fires: np.ndarray,
               zones: np.ndarray, child_i: np.ndarray, child_f: np.ndarray, seen: np.ndarray,
               start: np.ndarray, ist: np.ndarray, fst: np.ndarray, cells: np.ndarray,
-              prev: np.ndarray, rewards: np.ndarray, visits: np.ndarray, src: tuple
+              prev: np.ndarray, rewards: np.ndarray, visits: np.ndarray, src: tuple,
+              knows: np.ndarray, sav_i: np.ndarray, sav_f: np.ndarray, events: np.ndarray
               ) -> float:  # pragma: no cover - compiled
     """World steps and the learner's plain steps (``executor.plain_step``) until one is
     declined (or the random block runs low); returns ``ret`` plus their rewards, added one by
@@ -57,7 +58,8 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
         bits = indicator_bits(ind_doors, nxt, mask)
         action = plain_step(nxt, bits, step_reward, watched, step, qs, paths, tried, features,
                             reject, armed, fires, zones, seen, start, ist, fst, cells, prev,
-                            rewards, visits, src, child_i, child_f)
+                            rewards, visits, src, child_i, child_f, knows, sav_i, sav_f,
+                            events)
         if action == DECLINED:
             break
         wst[W_CELL], wst[W_MASK], wst[W_STEP] = nxt, mask, step
@@ -100,7 +102,7 @@ class Executor:
         self.width = gmap.width
         self.skip = self.backoff = 0
         self.first_skips: dict[int, int] = {}  # policy key -> first steps left to the Python step
-        self.takeovers = 0  # contingencies that took over in a compiled run
+        self.takeovers = 0  # compiled runs in which contingencies took over (or handed back)
 
     def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
             ) -> tuple[Decision, float]:
@@ -126,7 +128,8 @@ class Executor:
                             self.step_cap, self.step_reward, ret, wst, run.qs, run.paths,
                             run.tried, run.features, run.reject, run.armed, run.fires, run.zones,
                             run.child_i, run.child_f, run.seen, run.start, run.ist, run.fst,
-                            run.cells, run.prev, run.rewards, run.visits, run.source)
+                            run.cells, run.prev, run.rewards, run.visits, run.source,
+                            run.knows, run.sav_i, run.sav_f, run.events)
             draws, pos = run.source
             if pos[0] + 2 > draws.shape[0]:
                 continue  # the random block ran low
@@ -138,9 +141,9 @@ class Executor:
                 break
         slots = wst.tolist()
         h.cell, h.closed_mask, h.step = slots[W_CELL], slots[W_MASK], slots[W_STEP]
-        took_over = learner.plain_run_done(run)
-        if took_over is not None:
-            w = took_over  # a contingency took over: its percept is kept in view
+        watch = learner.plain_run_done(run)
+        if watch is not None:
+            w = watch  # contingencies took over or handed back: what is kept in view now
             self.takeovers += 1
         made, action = int(run.ist[I_N]), int(run.ist[I_A])
         if first is not None:

@@ -35,7 +35,7 @@ from .messages import ACTION_FIELDS, OK, observation_fields, observation_problem
 from .wire import direct_call, WireFormat
 from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
-from ..core.repair import (I_N, I_PUSH_AT, I_WANTS, I_WATCH, N_SLOTS, PlainRun,
+from ..core.repair import (EVENTS, I_N, I_NE, I_WANTS, I_WATCH, N_SLOTS, PlainRun,
                            ProspectiveLearner)
 from ..core.world import Watch
 
@@ -60,8 +60,8 @@ EMPTY = -3  # the random block has no room for a choice
 
 @numba.njit(cache=True, nogil=True)
 def _lane_step(buf, st, out, qs, paths, tried, features, reject, armed, fires, zones, child_i,
-               child_f, seen, start, ist, fst, cells, prev, rewards, visits, draws, pos
-               ):  # pragma: no cover - compiled; tested through the node
+               child_f, seen, start, ist, fst, cells, prev, rewards, visits, draws, pos, knows,
+               sav_i, sav_f, events):  # pragma: no cover - compiled; tested through the node
     """One plain step from an observation's bytes: the action (0..3) written to ``out``, or
     DECLINED / EMPTY, with nothing changed. A contingency that took over in the step keeps
     its percept in view from this answer on."""
@@ -95,16 +95,19 @@ def _lane_step(buf, st, out, qs, paths, tried, features, reject, armed, fires, z
     if pos[0] + 2 > draws.shape[0]:
         return EMPTY
     cell = np.int64(y) * st[WIDTH] + np.int64(x)
-    pushed = ist[I_PUSH_AT]
+    kept = ist[I_WATCH]
     action = plain_step(cell, bits, reward, np.int64(watched), step, qs, paths, tried, features,
                         reject, armed, fires, zones, seen, start, ist, fst, cells, prev, rewards,
-                        visits, (draws, pos), child_i, child_f)
+                        visits, (draws, pos), child_i, child_f, knows, sav_i, sav_f, events)
     if action < 0:
         return DECLINED
-    if ist[I_PUSH_AT] != pushed:  # it took over here: its watch, where it was armed
+    if ist[I_WATCH] != kept:  # a contingency took over (or handed back): what is in view now
         watch = ist[I_WATCH]
-        st[WATCH_X], st[WATCH_Y] = (watch // 16) % st[WIDTH], (watch // 16) // st[WIDTH]
-        st[WATCH_BIT] = watch % 16
+        if watch < 0:
+            st[WATCH_X] = st[WATCH_Y] = st[WATCH_BIT] = -1
+        else:
+            st[WATCH_X], st[WATCH_Y] = (watch // 16) % st[WIDTH], (watch // 16) // st[WIDTH]
+            st[WATCH_BIT] = watch % 16
     st[LAST_SEQ], st[EXP_EPISODE], st[EXP_STEP] = seq, episode, step + 1
     out[st[A_SEQ]], out[st[A_EPISODE]], out[st[A_STEP]], out[st[A_ACTION]] = (seq, episode, step,
                                                                              action)
@@ -146,6 +149,8 @@ def _warm_run() -> PlainRun:
                     seen=i64_2.copy(), start=i64.copy(), ist=np.zeros(N_SLOTS, dtype=np.int64),
                     fst=np.zeros(5), cells=i64.copy(), prev=i64_2.copy(), rewards=np.zeros(1),
                     visits=i64_2.copy(), draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS),
+                    knows=np.zeros(1, dtype=np.uint8), sav_i=np.zeros(N_SLOTS, dtype=np.int64),
+                    sav_f=np.zeros(5), events=np.zeros((EVENTS, 4), dtype=np.int64),
                     contingencies=[])
 
 
@@ -213,7 +218,7 @@ class PlainStepLane:
         return fn(msg, self.st, self.out, run.qs, run.paths, run.tried, run.features,
                   run.reject, run.armed, run.fires, run.zones, run.child_i, run.child_f, run.seen,
                   run.start, run.ist, run.fst, run.cells, run.prev, run.rewards, run.visits, draws,
-                  pos)
+                  pos, run.knows, run.sav_i, run.sav_f, run.events)
 
     def step(self, msg: bytes) -> bytes | None:
         if type(msg) is not bytes or not self.matches(msg):
@@ -238,7 +243,7 @@ class PlainStepLane:
         is then disarmed."""
         run, st = self.run, self.st
         visited = run.cells[:int(run.ist[I_N])].tolist()  # the cells it stepped into
-        self.takeovers += int(run.ist[I_PUSH_AT] >= 0)
+        self.takeovers += int(run.ist[I_NE] > 0)
         self.learner.plain_run_done(run)
         self.armed = False
         self.learner = self.run = None

@@ -135,10 +135,11 @@ class HybridPolicy:
         self._maybe_fire(p, cell)
         top = ep.stack[-1]
         while top.phase == 1 and not _adjacent(cell, top.route[0], self.width):
-            self._returned(p)  # a child moved it off its way back: hand over here
+            self._returned()  # a child moved it off its way back: hand over here
             top = ep.stack[-1]
         c = top.contingency
-        top.own_cells.add(cell)
+        if self.learning:  # (what its activation is judged by)
+            top.own_cells.add(cell)
         if top.phase == 1:
             a = _move_towards(cell, top.route[0], self.width)
         else:
@@ -477,7 +478,7 @@ class HybridPolicy:
         parent = self._policy(ep.stack[-2])
         route = _retrace(frame.cells, parent.knows)
         if parent.knows(cell) or not route:
-            self._returned(p)
+            self._returned()
         else:
             frame.phase, frame.route = 1, route
 
@@ -522,9 +523,9 @@ class HybridPolicy:
         c.rejoins += 1
         if c.rejoins == 1:
             self._event('contingency_rejoined', contingency=c.index, x=p.x, y=p.y)
-        self._returned(p, rejoined=True)
+        self._returned(rejoined=True)
 
-    def _returned(self, p: Percept, rejoined: bool = False) -> None:
+    def _returned(self, rejoined: bool = False) -> None:
         """pi_g is done (its percept restored, and where its parent knows its way, or
         ``rejoined``): judge the activation and hand control back to the policy it
         interrupted."""
@@ -563,7 +564,10 @@ class HybridPolicy:
 
     # -- what the running activations keep --------------------------------------------------------
     def _record(self, p: Percept, cell: int) -> None:
-        """Note the cell's indicator bits on the first visit of every running activation."""
+        """Note the cell's indicator bits on the first visit of every running activation
+        (learning: nothing reads them otherwise)."""
+        if not self.learning:
+            return
         bits = -1
         for frame in self._ep.stack:
             if cell not in frame.first_step:

@@ -169,7 +169,8 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 self._backup(self.root, self.pi, ep.s, ep.a, p.reward, cell, p.reached_goal)
         elif acting.phase == 0:
             restored = percept_restored(p, c)
-            acting.path.append((p.x, p.y))
+            if self.learning:
+                acting.path.append((p.x, p.y))  # (a repair's candidate run keeps it)
             if restored and self._restored_under_child(acting, p):
                 # Restored while a child acted (its percept was in view, not this one): the
                 # step earns no R' and is not backed up, and it measures nothing.
@@ -193,11 +194,11 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             if p.watched == c.reject_value:
                 acting.phase, acting.route = 0, []  # its button was pressed again (P9)
             elif cell != acting.route[0]:
-                self._returned(p)  # blocked on the way back: hand over here
+                self._returned()  # blocked on the way back: hand over here
             else:
                 acting.route.pop(0)
                 if not acting.route or self._policy(ep.stack[-2]).knows(cell):
-                    self._returned(p)  # back where its parent knows its way
+                    self._returned()  # back where its parent knows its way
         self._record(p, cell)
         if p.episode_end:
             self._end_episode(p)

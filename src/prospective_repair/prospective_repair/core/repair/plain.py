@@ -21,7 +21,7 @@ from .hybrid import _Frame
 
 if TYPE_CHECKING:
     from .hybrid import _EpisodeState
-    from .schema import Contingency
+    from .schema import Contingency, Policy
 
 
 @dataclass(eq=False)
@@ -59,9 +59,13 @@ class PlainRun:
     rewards: np.ndarray  # log: the reward of each step
     visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
     draws: DrawBlock  # the learner's random numbers, drawn ahead
+    knows: np.ndarray  # uint8[cell]: where the acting policy knows its way (not learning)
+    sav_i: np.ndarray  # the acting policy's slots while a contingency that took over acts
+    sav_f: np.ndarray
+    events: np.ndarray  # log: int64[event, 4], (EV_*, logged step, j, watch) of takeovers and
+    # hand-backs
     contingencies: list  # the Contingency of each row of ``features``
     fire: list = field(default_factory=list)  # the Contingency of each entry of row 0
-    armed_at: list = field(default_factory=list)  # ``armed`` as handed over (plain_run_done)
 
     @property
     def source(self) -> tuple[np.ndarray, np.ndarray]:
@@ -77,13 +81,19 @@ class PlainRun:
  I_Q,  # its Q table in ``qs``
  I_DEPTH,  # the running activations (rows of ``seen`` and ``start`` in use)
  I_PUSH_OK,  # 1: a contingency may take over in the run (``executor.plain_step``)
- I_PUSH_AT,  # the logged step at which one did, or -1
- I_PUSH_J,  # ... which (its index in row 0 of ``fires``)
+ I_PUSH_J,  # the one acting now, if one took over in the run (its index in row 0 of ``fires``)
  I_WATCH,  # the indicator kept in view (cell * 16 + bit, or -1): set by the caller, and
  # where the contingency that took over was armed
  I_WANTS,  # a step was declined because contingency j of row 0 may take over, and whether
- ) = range(26)  # it may do so in the run is not yet known (``plain_take_over``), or -1
-N_SLOTS = 26
+ # it may do so in the run is not yet known (``plain_take_over``), or -1
+ I_RETURN_OK,  # 1: a pi_g that took over in the run may hand back in it (not learning)
+ I_RECORD,  # 1: first visits are noted (learning: nothing reads them otherwise)
+ I_NE,  # events logged (``events``)
+ ) = range(28)
+N_SLOTS = 28
+# PlainRun.events rows: (kind, logged step, j, watch)
+EV_PUSH, EV_RETURN = 1, 2
+EVENTS = 512
 # PlainRun.fst slots
 F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
 # PlainRun.child_i columns, per contingency that may take over (row 0 of ``fires``)
@@ -136,6 +146,10 @@ class PlainCache:
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
         self.fst = np.zeros(5)
+        self.sav_i, self.sav_f = self.ist.copy(), self.fst.copy()
+        self.events = np.zeros((EVENTS, 4), dtype=np.int64)
+        self._knows: dict[int, tuple[Policy, np.ndarray]] = {}
+        self._no_cells = np.zeros(n_cells, dtype=np.uint8)
         # The moves chosen at each cell in the acting policy's current segment, which is
         # ``epoch`` (``rules.looped``): a new segment starts a new epoch, so the record is never
         # cleared.
@@ -209,6 +223,18 @@ class PlainCache:
             self._zones.clear()
         self._zones[key] = (list(zones), out)
         return out
+
+    def knows(self, policy: Policy, frozen: bool) -> np.ndarray:
+        """uint8[cell], 1 where ``policy`` knows its way (``Policy.knows``); for a learner that
+        does not learn (its policies do not change): all 0 otherwise (unread)."""
+        if not frozen:
+            return self._no_cells
+        hit = self._knows.get(id(policy))
+        if hit is None or hit[0] is not policy:
+            mask = np.array([policy.knows(cell) for cell in range(self.n_cells)],
+                            dtype=np.uint8)
+            hit = self._knows[id(policy)] = (policy, mask)
+        return hit[1]
 
     def fresh(self, c: Contingency) -> _Frame:
         """An activation of ``c`` that has just taken over (read, never run: what its
@@ -291,7 +317,13 @@ class PlainRuns:
         v[I_Q] = 0 if c is None else 1 + rows.row[id(c)]
         v[I_DEPTH] = len(ep.stack)
         v[I_PUSH_OK] = 1
-        v[I_PUSH_AT] = v[I_PUSH_J] = v[I_WANTS] = -1
+        v[I_PUSH_J] = v[I_WANTS] = -1
+        v[I_RETURN_OK] = v[I_RECORD] = 0
+        if self.learning:
+            v[I_RECORD] = 1
+        else:
+            v[I_RETURN_OK] = 1  # (nothing is judged: a hand-back is the stack's alone)
+        v[I_NE] = 0
         ist[:] = v
         w = self.width
         armed = ep.armed
@@ -311,7 +343,8 @@ class PlainRuns:
             seen=self._mirror(ep), start=np.array([f.start for f in ep.stack] + [0],
                                                   dtype=np.int64),
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
-            draws=self._draws, contingencies=conts, fire=fire, armed_at=armed_at)
+            draws=self._draws, knows=cache.knows(policy, not self.learning), sav_i=cache.sav_i,
+            sav_f=cache.sav_f, events=cache.events, contingencies=conts, fire=fire)
 
     def plain_take_over(self, run: PlainRun, j: int) -> bool:
         """May contingency ``j`` of ``run``'s row 0 take over in the run where it fires
@@ -366,29 +399,21 @@ class PlainRuns:
         return top.key if top.own == 0 else None
 
     def plain_run_done(self, run: PlainRun) -> Watch | None:
-        """Take back what the executor did in ``run``: the steps it made, in order. Returns
-        the indicator the acting policy keeps in view if a contingency took over in the run
-        (its percept), else None (the one kept in view before stays)."""
+        """Take back what the executor did in ``run``: the steps it made, in order, with the
+        takeovers and hand-backs among them. Returns the indicator the acting policy keeps in
+        view if that changed in the run, else None (the one kept in view before stays)."""
         ep = self._ep
         ist = run.ist.tolist()  # (one call for every slot)
-        n, nv, at = ist[I_N], ist[I_NV], ist[I_PUSH_AT]
+        n, nv, ne = ist[I_N], ist[I_NV], ist[I_NE]
         top = ep.stack[-1]
         ep.s, ep.a, ep.avoid = ist[I_S], ist[I_A], ist[I_AVOID]
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
         ep.armed_repair = bool(ist[I_ARMED_REPAIR])
-        # Only what the run armed or disarmed: where a row is as it was, so is its watch.
-        w = self.width
-        for k, was, v in zip(run.contingencies, run.armed_at, run.armed.tolist()):
-            if v != was:
-                if v < 0:
-                    ep.armed.pop(k.index, None)
-                else:
-                    cell, bit = divmod(v, 16)
-                    ep.armed[k.index] = Watch(cell % w, cell // w, bit)
+        self._armed_back(run)
         if n == 0:
             return None
         cells = run.cells[:n].tolist()
-        if at < 0:
+        if ne == 0:
             top.own, top.segment = ist[I_OWN], ist[I_SEG]
             self._steps_made(ep, run, cells, 0, n, n)
             if nv and len(ep.stack) == 1:  # (pi alone: its visits at once)
@@ -399,25 +424,52 @@ class PlainRuns:
             elif nv:
                 self._visits_made(ep, run.visits[:nv].tolist())
             return None
-        # Contingency j took over at logged step ``at`` (``hybrid._push``): its parent made
-        # steps 0..at, choosing at every cell but the last, where the contingency chose; the
-        # contingency made the rest.
+        # The run's takeovers and hand-backs, in order: the acting policy made the steps up to
+        # each (choosing at every cell but the last, where the policy acting next chose).
         depth = len(ep.stack)
-        visits = run.visits[:nv].tolist()
-        top.own += at + 1
-        self._steps_made(ep, run, cells, 0, at + 1, at)
+        visits = run.visits[:nv].tolist()  # (noted while learning: one takeover at most)
         self._visits_made(ep, [v for v in visits if v[0] < depth])
-        cell, bit = divmod(ist[I_WATCH], 16)
-        here = cells[at]
-        frame = self._stack(run.fire[ist[I_PUSH_J]], Watch(cell % w, cell // w, bit),
-                            int(run.start[depth]), here)  # (a new segment: the run's epoch)
-        frame.own_cells.add(here)  # (it chose there)
-        ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
-        frame.mirrored = 1
-        frame.own, frame.segment = ist[I_OWN], ist[I_SEG]
-        self._steps_made(ep, run, cells, at + 1, n, n)
+        w = self.width
+        lo = 0
+        for kind, at, j, watch in run.events[:ne].tolist():
+            acting = ep.stack[-1]
+            acting.own += at + 1 - lo
+            self._steps_made(ep, run, cells, lo, at + 1, at)
+            here = cells[at]
+            if kind == EV_PUSH:
+                cell, bit = divmod(watch, 16)
+                frame = self._stack(run.fire[j], Watch(cell % w, cell // w, bit),
+                                    int(run.start[depth]), here)
+                ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
+                frame.mirrored = 1
+            else:
+                acting.transitions = []  # (``_restored``: nothing learned, nothing replayed)
+                self._returned()
+                ep.owners.pop()
+            if self.learning:
+                ep.stack[-1].own_cells.add(here)  # (it chose there)
+            lo = at + 1
+        top = ep.stack[-1]
+        top.own, top.segment = ist[I_OWN], ist[I_SEG]
+        self._plain.epoch = ist[I_EPOCH]
+        self._steps_made(ep, run, cells, lo, n, n)
         self._visits_made(ep, [v for v in visits if v[0] == depth])
-        return frame.watch
+        self._armed_back(run)  # (again: hand-backs disarmed in Python too)
+        return top.watch if top.contingency is not None else top.monitor[1]
+
+    def _armed_back(self, run: PlainRun) -> None:
+        """The run's arming and disarming, from what it handed over to what it left."""
+        ep = self._ep
+        w = self.width
+        for k, v in zip(run.contingencies, run.armed.tolist()):
+            was = ep.armed.get(k.index)
+            if v < 0:
+                if was is not None:
+                    del ep.armed[k.index]
+            else:
+                cell, bit = divmod(v, 16)
+                if was is None or (was.y * w + was.x) * 16 + was.bit != v:
+                    ep.armed[k.index] = Watch(cell % w, cell // w, bit)
 
     def _steps_made(self, ep: _EpisodeState, run: PlainRun, cells: list[int], lo: int,
                     hi: int, chose: int) -> None:
@@ -427,16 +479,17 @@ class PlainRuns:
             return
         top = ep.stack[-1]
         part = cells[lo:hi]
-        top.own_cells.update(cells[lo:chose])
         for frame in ep.stack:
             if frame.contingency is not None and frame.phase == 0:
                 frame.cells.extend(part)  # the way there, a nested child's steps included
+        if not self.learning:
+            return  # (what an activation is judged by: nothing reads it)
+        top.own_cells.update(cells[lo:chose])
         if top.contingency is not None:
             top.path.extend(map(self._plain.xy(self.width).__getitem__, part))
-            if self.learning:
-                prev = run.prev[lo:hi]
-                top.transitions.extend(zip(prev[:, 0].tolist(), prev[:, 1].tolist(),
-                                           run.rewards[lo:hi].tolist(), part))
+            prev = run.prev[lo:hi]
+            top.transitions.extend(zip(prev[:, 0].tolist(), prev[:, 1].tolist(),
+                                       run.rewards[lo:hi].tolist(), part))
 
     @staticmethod
     def _visits_made(ep: _EpisodeState, visits: list[list[int]]) -> None:
@@ -457,6 +510,8 @@ class PlainRuns:
             ep.seen = np.full((rows, self.n_cells), -1, dtype=np.int64)
             ep.owners = []
         del ep.owners[depth:]
+        if not self.learning:
+            return ep.seen[:depth + 1]  # (first visits are not noted: nothing reads them)
         for i, frame in enumerate(ep.stack):
             row = ep.seen[i]
             if i >= len(ep.owners) or ep.owners[i] is not frame:
