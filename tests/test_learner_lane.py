@@ -17,7 +17,8 @@ from std_msgs.msg import Float64MultiArray, Int32MultiArray
 from prospective_repair.core import draws as draws_module
 from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.draws import DrawBlock
-from prospective_repair.core.repair import EXECUTE, ProspectiveLearner
+from prospective_repair.core.repair import EXECUTE, I_NE, ProspectiveLearner
+from prospective_repair.core.repair.plain import EV_RETURN
 from prospective_repair.core.world import Percept
 from prospective_repair.nodes import learner_lane
 from prospective_repair.nodes.gridworld_sim import GridworldSim
@@ -440,9 +441,12 @@ def test_direct_call_only_for_a_function_of_one_signature():
 
 
 # (on d2_nested the run stops in the trigger search of its first contingency: its firings are
-# the Python step's)
-@pytest.mark.parametrize('name, takes_over', [('paper_30x30', True), ('suite/d2_nested', False)])
-def test_lane_equals_python_steps_in_the_later_stages(name, takes_over):
+# the Python step's; frozen: the evaluation's learner, which does not learn, where pi_g hands
+# back in the lane too)
+@pytest.mark.parametrize('name, takes_over, frozen', [('paper_30x30', True, False),
+                                                      ('paper_30x30', True, True),
+                                                      ('suite/d2_nested', False, False)])
+def test_lane_equals_python_steps_in_the_later_stages(name, takes_over, frozen):
     """With contingencies merged (nested ones on d2_nested): a learner answering through the
     lane (the Python path where it declines) and one answering in Python alone, fed the same
     observations of a real world over every door configuration, give the same actions and
@@ -470,6 +474,16 @@ def test_lane_equals_python_steps_in_the_later_stages(name, takes_over):
             learner.set_stage(teacher.stage_index)
     assert learner.contingencies, 'no contingency to test the lane on'
     python, fast = learner, copy.deepcopy(learner)
+    if frozen:
+        python, fast = (x.frozen(np.random.default_rng(5), 0.1) for x in (python, fast))
+    hand_backs = []
+    done = fast.plain_run_done
+
+    def noting_done(run):
+        hand_backs.extend(run.events[:run.ist[I_NE], 0].tolist())
+        return done(run)
+
+    fast.plain_run_done = noting_done
     lane = PlainStepLane(gmap.width, gmap.height, world.n_indicators)
     act = ActionReader(gmap.width, gmap.height, world.n_indicators)
     seq, lane_steps, all_steps = 0, 0, 0
@@ -500,6 +514,7 @@ def test_lane_equals_python_steps_in_the_later_stages(name, takes_over):
             lane.take_back()
     assert lane_steps > all_steps / 2
     assert (lane.takeovers > 0) == takes_over
+    assert (EV_RETURN in hand_backs) == frozen
     assert fast.events == python.events
     for qf, qp in zip([fast.pi, *(c.q for c in fast.contingencies)],
                       [python.pi, *(c.q for c in python.contingencies)]):
