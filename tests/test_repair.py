@@ -1641,8 +1641,8 @@ def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
     executor (``executor.plain_step``): on top of pi, and a child of door 2's pi_g on top of
     that pi_g (OFF_PATH_NESTED_MAP); in the final evaluation (nothing learned) its pi_g also
     hands back there. The run equals the Python step's, episode by episode; firings that are
-    more than a push (a takeover noted for an earlier trigger, a hand-over counted for
-    ``_undoes``, one held back) are left to the Python step."""
+    more than a push (the contingency being learned, a hand-over counted for ``_undoes``, one
+    held back) are left to the Python step."""
     stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
               {'name': 'close_door_2', 'closed': [2]},
               {'name': 'close_both', 'closed': [1, 2]}, {'name': 'random', 'p_closed': 0.5}]

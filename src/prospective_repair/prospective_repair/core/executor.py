@@ -177,7 +177,8 @@ def _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, 
     sav_i[:] = ist
     sav_f[:] = fst
     ne = ist[I_NE]
-    events[ne, 0], events[ne, 1], events[ne, 2], events[ne, 3] = EV_PUSH, n, j, armed[k]
+    events[ne, 0], events[ne, 1], events[ne, 2] = EV_PUSH, n, j
+    events[ne, 3], events[ne, 4] = armed[k], step
     ist[I_NE] = ne + 1
     seen[depth, :] = -1
     seen[depth, cell] = 0
@@ -226,7 +227,8 @@ def _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed, fi
     prev[n, 0], prev[n, 1] = s, a
     rewards[n] = reward
     ist[I_N] = n + 1
-    events[ne, 0], events[ne, 1], events[ne, 2], events[ne, 3] = EV_RETURN, n, j, -1
+    events[ne, 0], events[ne, 1], events[ne, 2] = EV_RETURN, n, j
+    events[ne, 3] = events[ne, 4] = -1
     ist[I_NE] = ne + 1
     watch = ist[I_WATCH]
     for slot in (I_Q, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,

@@ -150,7 +150,7 @@ def _warm_run() -> PlainRun:
                     fst=np.zeros(5), cells=i64.copy(), prev=i64_2.copy(), rewards=np.zeros(1),
                     visits=i64_2.copy(), draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS),
                     knows=np.zeros(1, dtype=np.uint8), sav_i=np.zeros(N_SLOTS, dtype=np.int64),
-                    sav_f=np.zeros(5), events=np.zeros((EVENTS, 4), dtype=np.int64),
+                    sav_f=np.zeros(5), events=np.zeros((EVENTS, 5), dtype=np.int64),
                     contingencies=[])
 
 

@@ -270,12 +270,12 @@ class HybridPolicy:
                     or top.after_rejoin or c.restore_cell != other.restore_cell)
 
     def _takes_over_plainly(self, top: _Frame, c: Contingency) -> bool:
-        """Would ``c`` firing on top of ``top`` now be ``_push`` and nothing else: not the
-        contingency being learned, no takeover to note, no hand-over to count for
+        """Would ``c`` firing on top of ``top`` now be ``_push`` and nothing else but noting
+        the takeover: not the contingency being learned, no hand-over to count for
         ``_undoes``, not one to hold back? (The compiled executor makes such firings.)"""
         rs = self._repair
-        return not ((rs is not None and c is rs.contingency) or self._notes_takeover(c)
-                    or self._counts_handoff(top, c) or self._may_hold_back(c))
+        return not ((rs is not None and c is rs.contingency) or self._counts_handoff(top, c)
+                    or self._may_hold_back(c))
 
     def _policy_of(self, key: int) -> Policy:
         return self.root if key == PI else self.contingencies[key].policy
@@ -334,15 +334,19 @@ class HybridPolicy:
             if self.learning:
                 rs.greedy_path(parent.first_step)
         if self._notes_takeover(c):
-            # What its parent had seen when it took over (on top of the parent, or of a policy
-            # the parent's activation runs): percepts there that predict its takeovers may let
-            # it take over earlier (``learner._look_earlier``).
-            owner = next((f for f in reversed(ep.stack) if f.key == c.parent), None)
-            if owner is not None and c.index not in owner.took_over:
-                owner.took_over[c.index] = EpisodeTrace(
-                    p.step - owner.start, False, True, dict(owner.first_step),
-                    dict(owner.first_bits))
+            self._note_takeover(c, p.step)
         self._stack(c, watch, p.step, cell).candidate = candidate
+
+    def _note_takeover(self, c: Contingency, step: int) -> None:
+        """What ``c``'s parent had seen when ``c`` took over at episode step ``step`` (on top
+        of the parent, or of a policy the parent's activation runs): percepts there that
+        predict its takeovers may let it take over earlier (``learner._look_earlier``)."""
+        ep = self._ep
+        owner = next((f for f in reversed(ep.stack) if f.key == c.parent), None)
+        if owner is not None and c.index not in owner.took_over:
+            owner.took_over[c.index] = EpisodeTrace(
+                step - owner.start, False, True, dict(owner.first_step),
+                dict(owner.first_bits))
 
     def _stack(self, c: Contingency, watch: Watch, step: int, cell: int) -> _Frame:
         """``c`` takes over at ``cell`` at episode step ``step``, keeping ``watch`` in view: a

@@ -62,8 +62,8 @@ class PlainRun:
     knows: np.ndarray  # uint8[cell]: where the acting policy knows its way (not learning)
     sav_i: np.ndarray  # the acting policy's slots while a contingency that took over acts
     sav_f: np.ndarray
-    events: np.ndarray  # log: int64[event, 4], (EV_*, logged step, j, watch) of takeovers and
-    # hand-backs
+    events: np.ndarray  # log: int64[event, 5], (EV_*, logged step, j, watch, episode step) of
+    # takeovers and hand-backs
     contingencies: list  # the Contingency of each row of ``features``
     fire: list = field(default_factory=list)  # the Contingency of each entry of row 0
 
@@ -91,7 +91,7 @@ class PlainRun:
  I_NE,  # events logged (``events``)
  ) = range(28)
 N_SLOTS = 28
-# PlainRun.events rows: (kind, logged step, j, watch)
+# PlainRun.events rows: (kind, logged step, j, then for EV_PUSH the watch and episode step)
 EV_PUSH, EV_RETURN = 1, 2
 EVENTS = 512
 # PlainRun.fst slots
@@ -147,7 +147,7 @@ class PlainCache:
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
         self.fst = np.zeros(5)
         self.sav_i, self.sav_f = self.ist.copy(), self.fst.copy()
-        self.events = np.zeros((EVENTS, 4), dtype=np.int64)
+        self.events = np.zeros((EVENTS, 5), dtype=np.int64)
         self._knows: dict[int, tuple[Policy, np.ndarray]] = {}
         self._no_cells = np.zeros(n_cells, dtype=np.uint8)
         # The moves chosen at each cell in the acting policy's current segment, which is
@@ -427,19 +427,26 @@ class PlainRuns:
         # The run's takeovers and hand-backs, in order: the acting policy made the steps up to
         # each (choosing at every cell but the last, where the policy acting next chose).
         depth = len(ep.stack)
-        visits = run.visits[:nv].tolist()  # (noted while learning: one takeover at most)
-        self._visits_made(ep, [v for v in visits if v[0] < depth])
+        # (first visits are noted while learning, with one takeover at most: those of the
+        # frames below it up to and including its step, then after it)
+        visits = run.visits[:nv].tolist()
+        starts = [f.start for f in ep.stack]
+        pushed = int(run.events[0, 4])
+        before = [v for v in visits if v[0] < depth and v[2] + starts[v[0]] <= pushed]
+        self._visits_made(ep, before)
         w = self.width
         lo = 0
-        for kind, at, j, watch in run.events[:ne].tolist():
+        for kind, at, j, watch, step in run.events[:ne].tolist():
             acting = ep.stack[-1]
             acting.own += at + 1 - lo
             self._steps_made(ep, run, cells, lo, at + 1, at)
             here = cells[at]
             if kind == EV_PUSH:
+                c = run.fire[j]
+                if self._notes_takeover(c):
+                    self._note_takeover(c, step)
                 cell, bit = divmod(watch, 16)
-                frame = self._stack(run.fire[j], Watch(cell % w, cell // w, bit),
-                                    int(run.start[depth]), here)
+                frame = self._stack(c, Watch(cell % w, cell // w, bit), step, here)
                 ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
                 frame.mirrored = 1
             else:
@@ -453,7 +460,8 @@ class PlainRuns:
         top.own, top.segment = ist[I_OWN], ist[I_SEG]
         self._plain.epoch = ist[I_EPOCH]
         self._steps_made(ep, run, cells, lo, n, n)
-        self._visits_made(ep, [v for v in visits if v[0] == depth])
+        self._visits_made(ep, [v for v in visits
+                               if v[0] == depth or v[2] + starts[v[0]] > pushed])
         self._armed_back(run)  # (again: hand-backs disarmed in Python too)
         return top.watch if top.contingency is not None else top.monitor[1]
 
