@@ -429,6 +429,9 @@ class PlainRuns:
         depth = len(ep.stack)
         # (first visits are noted while learning, with one takeover at most: those of the
         # frames below it up to and including its step, then after it)
+        if nv and ne > 1:
+            raise RuntimeError(f'a plain run noted first visits and made {ne} takeovers and '
+                               'hand-backs: it notes them with one takeover at most')
         visits = run.visits[:nv].tolist()
         starts = [f.start for f in ep.stack]
         pushed = int(run.events[0, 4])
