@@ -931,11 +931,13 @@ def test_a_policy_knows_only_the_cells_where_it_chose_a_move(cfg):
     """A child's steps belong to its parent's activation (their percepts are in D), but they
     are not where the parent knows its way (``Policy.passed``) nor its path (P10): on
     ``d3_nested_near`` a child's return at its button, a cell only the child had walked, left
-    its parent there to loop greedily against a wall."""
+    its parent there to loop greedily against a wall. (A learner that learns: one that does
+    not judges nothing and notes none of this.)"""
     policy = hand_built(cfg, [
         {'features': {cell8(1, 2): 0}, 'zone': [cell8(1, 2), cell8(2, 2)], 'action': R},
         {'features': {cell8(1, 1): 1}, 'zone': [cell8(1, 1)], 'action': D},
     ], n_indicators=2)
+    policy.learning = True
     c0, c1 = policy.contingencies
     policy.start_episode(percept(1, 1, [0, 1], 0))  # contingency 1 acts at (1, 1)
     policy.step(percept(1, 2, [1, 1], 1, watched=1))  # contingency 0 on top of it at (1, 2)

@@ -131,9 +131,15 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
     if j >= 0:
         _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst,
                    child_i, child_f, sav_i, sav_f, events)
+    return _chooses(qc, cell, epsilon, src, left_out, tried, epoch, avoid, ist)
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _chooses(q, cell, epsilon, src, left_out, tried, epoch, avoid, ist):
+    """The acting policy chooses its next action at ``cell`` (``hybrid._decide``)."""
     if ist[I_ACTING_G]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept is out of view
-    action = choose(qc, cell, epsilon, src, left_out)
+    action = choose(q, cell, epsilon, src, left_out)
     note_choice(tried, cell, epoch, action)
     ist[I_S] = cell
     ist[I_A] = action
@@ -242,11 +248,4 @@ def _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed, fi
     ist[I_ROW], ist[I_PUSH_J], ist[I_SEG], ist[I_EPOCH] = 0, -1, 0, epoch
     ist[I_DEPTH] -= 1
     _arm(features, reject, armed, cell, bits, ist)
-    if ist[I_ACTING_G]:
-        ist[I_HELD_REJECTING] = 0
-    action = choose(q, cell, epsilon, src, left_out)
-    note_choice(tried, cell, epoch, action)
-    ist[I_S] = cell
-    ist[I_A] = action
-    ist[I_AVOID] = avoid
-    return action
+    return _chooses(q, cell, epsilon, src, left_out, tried, epoch, avoid, ist)
