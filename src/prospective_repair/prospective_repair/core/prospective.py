@@ -102,7 +102,6 @@ class Executor:
         self.width = gmap.width
         self.skip = self.backoff = 0
         self.first_skips: dict[int, int] = {}  # policy key -> first steps left to the Python step
-        self.takeovers = 0  # compiled runs in which contingencies took over (or handed back)
 
     def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
             ) -> tuple[Decision, float]:
@@ -144,7 +143,6 @@ class Executor:
         watch = learner.plain_run_done(run)
         if watch is not None:
             w = watch  # contingencies took over or handed back: what is kept in view now
-            self.takeovers += 1
         made, action = int(run.ist[I_N]), int(run.ist[I_A])
         if first is not None:
             if made == 0:

@@ -409,7 +409,8 @@ class PlainRuns:
         ep.s, ep.a, ep.avoid = ist[I_S], ist[I_A], ist[I_AVOID]
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
         ep.armed_repair = bool(ist[I_ARMED_REPAIR])
-        self._armed_back(run)
+        if ne == 0:
+            self._armed_back(run)
         if n == 0:
             return None
         cells = run.cells[:n].tolist()
@@ -465,7 +466,7 @@ class PlainRuns:
         self._steps_made(ep, run, cells, lo, n, n)
         self._visits_made(ep, [v for v in visits
                                if v[0] == depth or v[2] + starts[v[0]] > pushed])
-        self._armed_back(run)  # (again: hand-backs disarmed in Python too)
+        self._armed_back(run)  # (after the replay: ``_returned`` disarms in Python too)
         return top.watch if top.contingency is not None else top.monitor[1]
 
     def _armed_back(self, run: PlainRun) -> None:
