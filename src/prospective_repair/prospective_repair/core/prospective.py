@@ -21,7 +21,7 @@ from .executor import DECLINED, plain_step
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
 from .repair import (ACQUIRE, Decision, EpisodeTrace, I_A, I_N, I_WANTS, I_WATCH,
-                     ProspectiveLearner)
+                     ProspectiveLearner, watch_code)
 from .rules import indicator_bits, world_move
 from .results import write_json, write_npz
 from .seeding import TrialStreams
@@ -120,7 +120,7 @@ class Executor:
         wst[W_CELL], wst[W_MASK], wst[W_LIVE], wst[W_STEP] = (h.cell, h.closed_mask,
                                                               h.buttons_live, h.step)
         w = decision.watch
-        run.ist[I_WATCH] = -1 if w is None else (w.y * self.width + w.x) * 16 + w.bit
+        run.ist[I_WATCH] = watch_code(w, self.width)
         while True:
             run.draws.ready(2)
             ret = run_plain(self.move, self.door_of, self.button_of, self.ind_doors, self.goal,

@@ -36,7 +36,7 @@ from .wire import direct_call, WireFormat
 from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
 from ..core.repair import (EVENTS, I_N, I_NE, I_WANTS, I_WATCH, N_SLOTS, PlainRun,
-                           ProspectiveLearner)
+                           ProspectiveLearner, watch_code)
 from ..core.world import Watch
 
 # Slots of the lane's int64 state array
@@ -206,8 +206,7 @@ class PlainStepLane:
         st[LAST_SEQ], (st[EXP_EPISODE], st[EXP_STEP]) = last_seq, expect
         st[WATCH_X], st[WATCH_Y], st[WATCH_BIT] = (-1, -1, -1) if watch is None else \
             (watch.x, watch.y, watch.bit)
-        run.ist[I_WATCH] = -1 if watch is None else \
-            (watch.y * st[WIDTH] + watch.x) * 16 + watch.bit
+        run.ist[I_WATCH] = watch_code(watch, int(st[WIDTH]))
         self.learner, self.run = learner, run
         self.steps = 0
         self.armed = True

@@ -62,7 +62,7 @@ from .plain import (EVENTS, F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A,
                     I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_EPOCH, I_HELD_REJECT,
                     I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE, I_NV, I_OWN,
                     I_REPAIR, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH, N_SLOTS, PLAIN_LOG,
-                    PlainRun, PlainRuns)
+                    PlainRun, PlainRuns, watch_code)
 from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy, REPAIR,
                      RepairRecord)
 
@@ -79,5 +79,5 @@ __all__ = [
     'I_REPAIR', 'I_S', 'I_SEG', 'I_TOP_REJECT', 'I_WANTS', 'I_WATCH',
     'merge_contingency', 'N_SLOTS', 'percept_restored',
     'PI', 'PLAIN_LOG', 'PlainRun', 'PlainRuns', 'Policy', 'ProspectiveLearner',
-    'REPAIR', 'RepairRecord', 'subgoal_reward', 'TreeResult', 'TriggerSearch',
+    'REPAIR', 'RepairRecord', 'subgoal_reward', 'TreeResult', 'TriggerSearch', 'watch_code',
 ]

@@ -103,6 +103,17 @@ C_EPSILON, C_LIMIT, C_BUDGET = range(3)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
 
 
+def watch_code(watch: Watch | None, width: int) -> int:
+    """A watch as the compiled code keeps it: cell * 16 + bit, or -1 for none."""
+    return -1 if watch is None else (watch.y * width + watch.x) * 16 + watch.bit
+
+
+def watch_of(code: int, width: int) -> Watch:
+    """The watch of a ``watch_code`` (not -1)."""
+    cell, bit = divmod(code, 16)
+    return Watch(cell % width, cell // width, bit)
+
+
 class Rows:
     """The live contingencies (``_all_contingencies``) as the rows of a plain run's arrays,
     and what follows from that list alone (contingencies keep their index, parent and
@@ -328,7 +339,7 @@ class PlainRuns:
         w = self.width
         armed = ep.armed
         watches = [armed.get(k.index) for k in conts]
-        armed_at = [-1 if x is None else (x.y * w + x.x) * 16 + x.bit for x in watches]
+        armed_at = [watch_code(x, w) for x in watches]
         keys = tuple([frame.key for frame in ep.stack])
         fire, fires = self._fires(ep, top, rows, keys)
         paths = np.empty((1 + len(fire), self.n_cells), dtype=np.uint8)
@@ -449,8 +460,7 @@ class PlainRuns:
                 c = run.fire[j]
                 if self._notes_takeover(c):
                     self._note_takeover(c, step)
-                cell, bit = divmod(watch, 16)
-                frame = self._stack(c, Watch(cell % w, cell // w, bit), step, here)
+                frame = self._stack(c, watch_of(watch, w), step, here)
                 ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
                 frame.mirrored = 1
             else:
@@ -479,9 +489,8 @@ class PlainRuns:
                 if was is not None:
                     del ep.armed[k.index]
             else:
-                cell, bit = divmod(v, 16)
-                if was is None or (was.y * w + was.x) * 16 + was.bit != v:
-                    ep.armed[k.index] = Watch(cell % w, cell // w, bit)
+                if watch_code(was, w) != v:
+                    ep.armed[k.index] = watch_of(v, w)
 
     def _steps_made(self, ep: _EpisodeState, run: PlainRun, cells: list[int], lo: int,
                     hi: int, chose: int) -> None:
