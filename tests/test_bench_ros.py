@@ -32,6 +32,7 @@ def test_bench_ros_measures_both_sides_in_one_configuration(tmp_path):
     assert res['ratio_of_best_repeats'] == res['ratio_to_pingpong']  # one repeat: the same
     cpu = res['cpu_us_per_step']
     assert res['failed_repeats'] == {'pingpong': 0, 'sim_learner': 0, 'later_stage': 0}
+    assert out['lanes_compile_s'] >= 0  # compiled before any measurement, outside its timeout
     # the later stage: the learner resumed with contingencies, its lane making most steps
     assert res['later_stage_steps_per_s'] > 0
     assert cpu['later_stage']['learner_compiled_share'] > 0.5

@@ -226,6 +226,18 @@ def _tail(path: Path, n: int = 400) -> str:
 
 
 # -- simulator and learner ------------------------------------------------------------------------
+def compile_lanes() -> float:
+    """Compile the nodes' lanes here first, untimed: numba caches them, and each node then loads
+    them at its start, so that no measurement's timeout holds a cold compile (about 20 s of one
+    core on a fresh clone). Returns the seconds it took."""
+    from ..nodes import learner_lane, sim_lane
+    t = time.perf_counter()
+    learner_lane.warm_up()
+    sim_lane.warm_up()
+    log(f'compiled the lanes (or loaded them from the cache) in {time.perf_counter() - t:.1f} s')
+    return time.perf_counter() - t
+
+
 def sim_learner(steps: int, timeout: float, map_file: str, cpu: int | None,
                 profile: str | None, compiled: bool = True) -> dict | None:
     """The two nodes; with ``cpu``, pinned there by their own ``cpus`` parameter; without
@@ -490,6 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = {c: {name: [] for name in MEASURES} for c in configs}
     cpu_us = {c: {name: [] for name in MEASURES} for c in configs}
     load0 = os.getloadavg()[0]
+    compile_s = compile_lanes()
     t0 = time.perf_counter()
     for r in range(args.repeats):
         for c in configs:
@@ -534,6 +547,7 @@ def main(argv: list[str] | None = None) -> int:
         'python': platform.python_version(),
         'cpus': len(allowed),
         'load_average_1min': {'start': sig(load0, 3), 'end': sig(os.getloadavg()[0], 3)},
+        'lanes_compile_s': sig(compile_s, 3),
         'steps_per_repeat': args.steps,
         'repeats': args.repeats,
         'headline_config': HEADLINE if HEADLINE in results else configs[0],
