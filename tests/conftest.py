@@ -27,6 +27,22 @@ OPTIMAL_JSON = next((p for p in (SHARED_DESIGN / 'paper_30x30.optimal.json',
 # The interpreter running the tests is the venv's; subprocesses use the same one.
 PYTHON = sys.executable
 
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the nodes' lanes once, before any test starts a node: on a fresh clone numba's
+    cache is cold, and the compile (about 20 s of one core) would otherwise count against the
+    first node test's timeouts. The xdist workers take turns under a file lock, so the first
+    compiles and the others load the cache."""
+    import fcntl
+    import hashlib
+    import tempfile
+    from prospective_repair.nodes import learner_lane, sim_lane
+    key = hashlib.sha256(str(REPO_ROOT).encode()).hexdigest()[:12]
+    with open(Path(tempfile.gettempdir()) / f'prospective_repair_lanes_{key}.lock', 'w') as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        learner_lane.warm_up()
+        sim_lane.warm_up()
+
 # 6 x 5, one inner wall: the shortest path S -> G is 6 steps (down, down, right x3, up).
 TINY_MAP = '\n'.join([
     '######',
