@@ -229,17 +229,28 @@ def test_core_does_not_import_rclpy():
 
 
 @pytest.mark.parametrize('name', ['d2_nested', 'd4_depth2_anywhere', 'd6_rooms'])
-def test_executor_equals_the_python_step_on_suite_maps(cfg, name):
+def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name):
     """The compiled executor makes the plain steps of every policy of the tree (pi, nested
-    pi_g, held-back checks, repairs): a whole trial with it equals the trial made by the
-    learner's Python step alone, episode by episode, event by event, and in the evaluation."""
+    pi_g, held-back checks, repairs) and pi's last steps of episodes (at the goal and at the
+    step cap): a whole trial with it equals the trial made by the learner's Python step alone,
+    episode by episode, event by event, and in the evaluation."""
     from prospective_repair.core import paths
     from prospective_repair.core.curriculum import load_curriculum
     from prospective_repair.core.gridmap import load_map
     gmap = load_map(paths.config_dir() / 'maps' / 'suite' / f'{name}.txt')
     cur = load_curriculum(paths.default_curriculum(), gmap)
-    runs = [prospective.run_prospective_trial('prospective', gmap, cfg, 7, 1, 1500,
-                                              curriculum=cur, fast=fast) for fast in (True, False)]
+    ended = {True: [], False: []}  # episodes whose last step the executor made, by fast
+    episode_ended = prospective.ProspectiveLearner.episode_ended
+
+    def spy(self, p):
+        ended[fast].append(p.reached_goal)
+        episode_ended(self, p)
+    monkeypatch.setattr(prospective.ProspectiveLearner, 'episode_ended', spy)
+    runs = []
+    for fast in (True, False):
+        runs.append(prospective.run_prospective_trial('prospective', gmap, cfg, 7, 1, 1500,
+                                                      curriculum=cur, fast=fast))
+    assert set(ended[True]) == {True, False} and not ended[False]
     fast, ref = runs
     for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
                 'epsilon_steps', 'epsilon_success'):

@@ -10,11 +10,13 @@ run, when the firing is a push and nothing else (the learner says so when first 
 ``plain_take_over``), the parent makes the step, the contingency goes on top of the stack and
 its pi_g chooses and acts from there, with its percept kept in view. A learner that does not
 learn judges nothing: there that pi_g also hands back where it restores its percept, if its
-parent knows its way there (``_hand_back``), and the parent goes on. Whatever else a step would
-do (a restore while learning, any other firing, a monitor that sees its percept lost, a budget
-overrun, the episode's end, a change of exploration) it declines before changing anything, and
-the learner's Python step (``ProspectiveLearner.step``) makes that step and every decision in
-it.
+parent knows its way there (``_hand_back``), and the parent goes on. pi's last step of an
+episode is plain too (``_ends``: the backup and the first visit; the learner's episode end
+follows in Python, ``ProspectiveLearner.episode_ended``). Whatever else a step would do (a
+restore while learning, any other firing, a monitor that sees its percept lost, a budget
+overrun, a pi_g's last step, a change of exploration) it declines before changing anything,
+and the learner's Python step (``ProspectiveLearner.step``) makes that step and every decision
+in it.
 
 Two callers run it: the batch runner (``prospective.run_plain``, which fuses it with
 ``rules.world_move``: the world steps, the learner sees the percepts, cell, indicator bits,
@@ -30,23 +32,25 @@ import numba
 from .repair.plain import (C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN, C_LIMIT,
                            C_LIMITED, C_PUSHABLE, C_Q, EV_PUSH, EV_RETURN, F_ALPHA, F_BUDGET,
                            F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G, I_ARMED_REPAIR,
-                           I_AVOID, I_CHECK_BUDGET, I_DEPTH, I_EPOCH, I_HELD_REJECT,
+                           I_AVOID, I_CHECK_BUDGET, I_DEPTH, I_ENDED, I_EPOCH, I_HELD_REJECT,
                            I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE, I_NV,
                            I_OWN, I_PUSH_J, I_PUSH_OK, I_Q, I_RECORD, I_REPAIR, I_RETURN_OK,
                            I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH)
 from .rules import backup, bumped, choose, greedy_lead, looped, note_choice, stale
 
 DECLINED = -1
+ENDED = -2  # the step ended the episode (pi's last step, ``_ends``)
 
 
 @numba.njit(cache=True, nogil=True)
-def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, reject, armed,
-               fires, zones, seen, start, ist, fst, cells, prev, rewards, visits, src, child_i,
-               child_f, knows, sav_i, sav_f, events
+def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, tried, features,
+               reject, armed, fires, zones, seen, start, ist, fst, cells, prev, rewards, visits,
+               src, child_i, child_f, knows, sav_i, sav_f, events
                ):  # pragma: no cover - compiled; tested against the Python step
     """One plain step of the learner from the percepts after a move: the next action, or
     DECLINED (nothing changed). ``src`` is a block of random numbers, ``(draws, pos)``, with
-    room for one choice.
+    room for one choice. A move that ``ends`` the episode (``at_goal`` or not) is pi's last
+    step (``_ends``): ENDED, and the learner's episode end follows in Python.
 
     The acting policy is row ``ist[I_ROW]`` of ``paths`` and ``fires`` (its Q table
     ``qs[ist[I_Q]]``). A contingency of row 0's list may take over (a firing, ``_take_over``):
@@ -56,6 +60,9 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
     visit are written to the spare last rows of ``start`` and ``seen``. Not learning, its pi_g
     hands back where it restores its percept, if its parent knows its way there (``knows``,
     ``_hand_back``). Both are logged in ``events``."""
+    if ends:
+        return _ends(cell, bits, reward, watched, step, at_goal, qs, paths, seen, start, ist,
+                     fst, cells, prev, rewards, visits)
     r = ist[I_ROW]
     # Is it plain? (the order of the Python step's checks)
     if ist[I_ACTING_G] and watched >= 0 and watched != ist[I_TOP_REJECT]:
@@ -119,6 +126,45 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
     ist[I_OWN], ist[I_SEG] = own, seg
     if ist[I_HELD_REJECT] >= 0 and watched != ist[I_HELD_REJECT]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept was restored without it
+    _note_visits(cell, bits, step, depth, seen, start, ist, visits)
+    _arm(features, reject, armed, cell, bits, ist)
+    if j >= 0:
+        _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst,
+                   child_i, child_f, sav_i, sav_f, events)
+    return _chooses(qc, cell, epsilon, src, left_out, tried, epoch, avoid, ist)
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _ends(cell, bits, reward, watched, step, at_goal, qs, paths, seen, start, ist, fst, cells,
+          prev, rewards, visits):
+    """pi's last step of an episode (``ProspectiveLearner.step`` at ``episode_end``): it backs
+    up the transition, terminal at the goal, and the cell's first visit is noted; nothing is
+    armed or chosen. ENDED, or DECLINED when a pi_g acts (its last step is judged in Python)."""
+    n, depth = ist[I_N], ist[I_DEPTH]
+    if ist[I_ACTING_G] or n >= cells.shape[0] or ist[I_NV] + depth > visits.shape[0]:
+        return DECLINED
+    q = qs[ist[I_Q]]
+    s, a = ist[I_S], ist[I_A]
+    if ist[I_LEARN]:
+        backup(q, s, a, reward, cell, at_goal, fst[F_ALPHA], fst[F_GAMMA],
+               (paths[ist[I_ROW]][s] & 1) != 0)
+    cells[n] = cell
+    prev[n, 0], prev[n, 1] = s, a
+    rewards[n] = reward
+    ist[I_N] = n + 1
+    ist[I_OWN] += 1
+    ist[I_SEG] += 1
+    if ist[I_HELD_REJECT] >= 0 and watched != ist[I_HELD_REJECT]:
+        ist[I_HELD_REJECTING] = 0  # the held-back percept was restored without it
+    _note_visits(cell, bits, step, depth, seen, start, ist, visits)
+    ist[I_ENDED] = 1
+    return ENDED
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _note_visits(cell, bits, step, depth, seen, start, ist, visits):
+    """The cell's first visit for each of the ``depth`` running activations that has not been
+    here (learning: ``hybrid._record``), logged in ``visits``."""
     if ist[I_RECORD]:
         for f in range(depth):
             if seen[f, cell] < 0:
@@ -127,11 +173,6 @@ def plain_step(cell, bits, reward, watched, step, qs, paths, tried, features, re
                 visits[v, 0], visits[v, 1], visits[v, 2], visits[v, 3] = (f, cell,
                                                                           seen[f, cell], bits)
                 ist[I_NV] = v + 1
-    _arm(features, reject, armed, cell, bits, ist)
-    if j >= 0:
-        _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst,
-                   child_i, child_f, sav_i, sav_f, events)
-    return _chooses(qc, cell, epsilon, src, left_out, tried, epoch, avoid, ist)
 
 
 @numba.njit(cache=True, nogil=True, inline='always')

@@ -20,7 +20,7 @@ import numpy as np
 
 from .config import QConfig, WorldConfig
 from .gridmap import GridMap
-from .rules import backup, choose, NO_AVOID, world_move
+from .rules import backup, choose, move_reward, NO_AVOID, world_move
 
 ENCODINGS = ('xy', 'indicators', 'doors')
 
@@ -122,10 +122,8 @@ def _episodes(q, rng, start_masks, buttons_live, move, door_of, button_of, table
             if record and out_first_step[e, cell] < 0:
                 out_first_step[e, cell] = steps
                 out_first_bits[e, cell] = ind_table[cell, mask]
-            r = step_reward
             at_goal = cell == goal
-            if at_goal:
-                r += goal_reward
+            r = move_reward(at_goal, step_reward, goal_reward)
             s2 = cell * stride + table[cell, mask]
             if learn:
                 backup(q, s, a, r, s2, at_goal, alpha, gamma, False)

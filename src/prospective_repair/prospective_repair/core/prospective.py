@@ -17,25 +17,26 @@ import numpy as np
 
 from .config import LearningConfig
 from .curriculum import Curriculum, Teacher
-from .executor import DECLINED, plain_step
+from .executor import DECLINED, ENDED, plain_step
 from .gridmap import GridMap
 from .kernel import KernelWorld, obs_table, run_episodes
-from .repair import (ACQUIRE, Decision, EpisodeTrace, I_A, I_N, I_WANTS, I_WATCH,
+from .repair import (ACQUIRE, Decision, EpisodeTrace, I_A, I_ENDED, I_N, I_WANTS, I_WATCH,
                      ProspectiveLearner, watch_code)
-from .rules import indicator_bits, world_move
+from .rules import indicator_bits, move_reward, world_move
 from .results import write_json, write_npz
 from .seeding import TrialStreams
-from .world import GridWorld, draw_indicators
+from .world import GridWorld, draw_indicators, Percept
 
 
-# run_plain's world state slots
-W_CELL, W_MASK, W_LIVE, W_STEP = range(4)
+# run_plain's world state slots (W_BUMPED: its last move bumped)
+W_CELL, W_MASK, W_LIVE, W_STEP, W_BUMPED = range(5)
 
 
 @numba.njit(cache=True, nogil=True)
 def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
-              ind_doors: np.ndarray, goal: int, step_cap: int, step_reward: float, ret: float,
-              wst: np.ndarray, qs: object, paths: np.ndarray, tried: np.ndarray,
+              ind_doors: np.ndarray, goal: int, step_cap: int, step_reward: float,
+              goal_reward: float, ret: float, wst: np.ndarray, qs: object, paths: np.ndarray,
+              tried: np.ndarray,
               features: np.ndarray, reject: np.ndarray, armed: np.ndarray, fires: np.ndarray,
               zones: np.ndarray, child_i: np.ndarray, child_f: np.ndarray, seen: np.ndarray,
               start: np.ndarray, ist: np.ndarray, fst: np.ndarray, cells: np.ndarray,
@@ -43,27 +44,30 @@ def run_plain(move: np.ndarray, door_of: np.ndarray, button_of: np.ndarray,
               knows: np.ndarray, sav_i: np.ndarray, sav_f: np.ndarray, events: np.ndarray
               ) -> float:  # pragma: no cover - compiled
     """World steps and the learner's plain steps (``executor.plain_step``) until one is
-    declined (or the random block runs low); returns ``ret`` plus their rewards, added one by
-    one. The world's state is ``wst`` (W_* slots); the learner sees only the percepts, and the
-    indicator it keeps in view (``ist[I_WATCH]``)."""
+    declined, the episode ends (``ist[I_ENDED]``) or the random block runs low; returns
+    ``ret`` plus their rewards, added one by one. The world's state is ``wst`` (W_* slots);
+    the learner sees only the percepts, and the indicator it keeps in view
+    (``ist[I_WATCH]``)."""
     draws, pos = src
     while pos[0] + 2 <= draws.shape[0]:
-        nxt, mask, _ = world_move(move, door_of, button_of, wst[W_CELL], wst[W_MASK],
-                                  wst[W_LIVE], ist[I_A])
+        nxt, mask, bump = world_move(move, door_of, button_of, wst[W_CELL], wst[W_MASK],
+                                     wst[W_LIVE], ist[I_A])
         step = wst[W_STEP] + 1
-        if nxt == goal or step >= step_cap:
-            break  # the episode ends: the Python step's
+        at_goal = nxt == goal
+        reward = move_reward(at_goal, step_reward, goal_reward)
         watch = ist[I_WATCH]
         watched = -1 if watch < 0 else (mask >> ind_doors[watch // 16, watch % 16]) & 1
         bits = indicator_bits(ind_doors, nxt, mask)
-        action = plain_step(nxt, bits, step_reward, watched, step, qs, paths, tried, features,
-                            reject, armed, fires, zones, seen, start, ist, fst, cells, prev,
-                            rewards, visits, src, child_i, child_f, knows, sav_i, sav_f,
-                            events)
+        action = plain_step(nxt, bits, reward, watched, step, at_goal or step >= step_cap,
+                            at_goal, qs, paths, tried, features, reject, armed, fires, zones,
+                            seen, start, ist, fst, cells, prev, rewards, visits, src, child_i,
+                            child_f, knows, sav_i, sav_f, events)
         if action == DECLINED:
             break
-        wst[W_CELL], wst[W_MASK], wst[W_STEP] = nxt, mask, step
-        ret += step_reward
+        wst[W_CELL], wst[W_MASK], wst[W_STEP], wst[W_BUMPED] = nxt, mask, step, bump
+        ret += reward
+        if action == ENDED:
+            break
     return ret
 
 
@@ -98,23 +102,26 @@ class Executor:
         self.ind_doors = np.ascontiguousarray(world.indicator_doors, dtype=np.int64)
         self.goal, self.step_cap = gmap.goal, world.cfg.step_cap
         self.step_reward = float(world.cfg.step_reward)
-        self.wst = np.zeros(4, dtype=np.int64)
+        self.goal_reward = float(world.cfg.goal_reward)
+        self.wst = np.zeros(5, dtype=np.int64)
         self.width = gmap.width
         self.skip = self.backoff = 0
         self.first_skips: dict[int, int] = {}  # policy key -> first steps left to the Python step
 
     def run(self, learner: ProspectiveLearner, decision: Decision, ret: float
-            ) -> tuple[Decision, float]:
+            ) -> tuple[Decision, float, Percept | None]:
+        """Plain steps from ``decision``: the decision to act on next, ``ret`` plus their
+        rewards, and the last percept if the episode ended in them (else None)."""
         if self.skip:
             self.skip -= 1
-            return decision, ret
+            return decision, ret, None
         first = learner.just_took_control()
         if first is not None and self.first_skips.get(first, 0) > 0:
             self.first_skips[first] -= 1
-            return decision, ret
+            return decision, ret, None
         run = learner.plain_run()
         if run is None:
-            return decision, ret
+            return decision, ret, None
         h = self.world.hidden_state()
         wst = self.wst
         wst[W_CELL], wst[W_MASK], wst[W_LIVE], wst[W_STEP] = (h.cell, h.closed_mask,
@@ -124,7 +131,8 @@ class Executor:
         while True:
             run.draws.ready(2)
             ret = run_plain(self.move, self.door_of, self.button_of, self.ind_doors, self.goal,
-                            self.step_cap, self.step_reward, ret, wst, run.qs, run.paths,
+                            self.step_cap, self.step_reward, self.goal_reward, ret, wst,
+                            run.qs, run.paths,
                             run.tried, run.features, run.reject, run.armed, run.fires, run.zones,
                             run.child_i, run.child_f, run.seen, run.start, run.ist, run.fst,
                             run.cells, run.prev, run.rewards, run.visits, run.source,
@@ -140,9 +148,14 @@ class Executor:
                 break
         slots = wst.tolist()
         h.cell, h.closed_mask, h.step = slots[W_CELL], slots[W_MASK], slots[W_STEP]
+        ended = bool(run.ist[I_ENDED])
         watch = learner.plain_run_done(run)
         if watch is not None:
             w = watch  # contingencies took over or handed back: what is kept in view now
+        if ended:
+            p = self.world.moved(bool(slots[W_BUMPED]), w)
+            learner.episode_ended(p)
+            return decision, ret, p
         made, action = int(run.ist[I_N]), int(run.ist[I_A])
         if first is not None:
             if made == 0:
@@ -154,7 +167,7 @@ class Executor:
             self.skip = self.backoff
         else:
             self.backoff = 0
-        return Decision(action, w), ret
+        return Decision(action, w), ret, None
 
 
 def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int, buttons_live: bool,
@@ -167,7 +180,9 @@ def run_episode(world: GridWorld, learner: ProspectiveLearner, mask: int, button
     ret = 0.0
     while d is not None:
         if executor is not None:
-            d, ret = executor.run(learner, d, ret)
+            d, ret, end = executor.run(learner, d, ret)
+            if end is not None:
+                return ret, end.step, end.reached_goal
         p = world.step(d.action, d.watch)
         ret += p.reward
         d = learner.step(p)

@@ -73,6 +73,12 @@ def world_move(move, door_of, button_of, cell, mask, buttons_live, action):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
+def move_reward(at_goal, step_reward, goal_reward):
+    """The world's reward for a move: the step's, plus the goal's on entering the goal."""
+    return step_reward + goal_reward if at_goal else step_reward
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
 def indicator_bits(ind_doors, cell, mask):
     """The cell's indicator bits packed (bit i = its indicator i: 1 = that door is closed);
     ``ind_doors`` is the (cell, i) -> door table."""
@@ -254,6 +260,12 @@ def stale_py(avoid, learns, raise_only):  # pragma: no cover - compiled
 def backup_py(q, s, a, r, s2, terminal, alpha, gamma, raise_only):  # pragma: no cover
     """``backup`` for a Python caller."""
     backup(q, s, a, r, s2, terminal, alpha, gamma, raise_only)
+
+
+@numba.njit(cache=True, nogil=True)
+def move_reward_py(at_goal, step_reward, goal_reward):  # pragma: no cover - compiled
+    """``move_reward`` for a Python caller."""
+    return move_reward(at_goal, step_reward, goal_reward)
 
 
 @numba.njit(cache=True, nogil=True)

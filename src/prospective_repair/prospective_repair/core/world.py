@@ -18,7 +18,7 @@ import numpy as np
 
 from .config import WorldConfig
 from .gridmap import GridMap, N_ACTIONS
-from .rules import world_move_py
+from .rules import move_reward_py, world_move_py
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,13 +130,18 @@ class GridWorld:
                                           h.closed_mask, h.buttons_live, action)
         h.cell, h.closed_mask = nxt, mask
         h.step += 1
+        return self.moved(bumped, watch)
+
+    def moved(self, bumped: bool, watch: Watch | None) -> Percept:
+        """The percept after a move (``step``'s, or the last of the moves the batch executor
+        made on this world's hidden state, ``prospective.run_plain``), which ``bumped`` or
+        not: its reward, and whether the episode ended."""
+        h = self._hidden
         cfg = self.cfg
-        reward = cfg.step_reward
-        at_goal = nxt == self.map.goal
-        if at_goal:
-            reward += cfg.goal_reward
+        at_goal = h.cell == self.map.goal
         h.done = at_goal or h.step >= cfg.step_cap
-        return self._percept(reward, bumped, watch, False)
+        return self._percept(move_reward_py(at_goal, cfg.step_reward, cfg.goal_reward), bumped,
+                             watch, False)
 
     def read_indicator(self, watch: Watch) -> int:
         """The current reading of a watched indicator (SPEC P1: one bit the robot already saw)."""

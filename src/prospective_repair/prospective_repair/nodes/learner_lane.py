@@ -96,9 +96,11 @@ def _lane_step(buf, st, out, qs, paths, tried, features, reject, armed, fires, z
         return EMPTY
     cell = np.int64(y) * st[WIDTH] + np.int64(x)
     kept = ist[I_WATCH]
-    action = plain_step(cell, bits, reward, np.int64(watched), step, qs, paths, tried, features,
-                        reject, armed, fires, zones, seen, start, ist, fst, cells, prev, rewards,
-                        visits, (draws, pos), child_i, child_f, knows, sav_i, sav_f, events)
+    # (an episode's end is declined above: the node's session reports it)
+    action = plain_step(cell, bits, reward, np.int64(watched), step, False, False, qs, paths,
+                        tried, features, reject, armed, fires, zones, seen, start, ist, fst,
+                        cells, prev, rewards, visits, (draws, pos), child_i, child_f, knows,
+                        sav_i, sav_f, events)
     if action < 0:
         return DECLINED
     if ist[I_WATCH] != kept:  # a contingency took over (or handed back): what is in view now

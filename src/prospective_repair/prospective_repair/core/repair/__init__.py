@@ -59,7 +59,7 @@ from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy  # noqa: F401 
 from .learner import ProspectiveLearner
 from .merge import choose_trigger, merge_contingency
 from .plain import (EVENTS, F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
-                    I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_EPOCH, I_HELD_REJECT,
+                    I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_ENDED, I_EPOCH, I_HELD_REJECT,
                     I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE, I_NV, I_OWN,
                     I_REPAIR, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH, N_SLOTS, PLAIN_LOG,
                     PlainRun, PlainRuns, watch_code)
@@ -73,7 +73,8 @@ __all__ = [
     'common_path', 'Contingency', 'DataSet', 'Decision', 'earlier_triggers', 'EpisodeTrace',
     'EVENTS', 'EXECUTE',
     'F_ALPHA', 'F_BUDGET', 'F_EPSILON', 'F_GAMMA', 'F_LIMIT', 'find_percept', 'fit_classifier',
-    'HybridPolicy', 'I_A', 'I_ACTING_G', 'I_ARMED_REPAIR', 'I_AVOID', 'I_CHECK_BUDGET', 'I_EPOCH',
+    'HybridPolicy', 'I_A', 'I_ACTING_G', 'I_ARMED_REPAIR', 'I_AVOID', 'I_CHECK_BUDGET', 'I_ENDED',
+    'I_EPOCH',
     'I_HELD_REJECT',
     'I_HELD_REJECTING', 'I_LEARN', 'I_LIMITED', 'I_MON_REJECT', 'I_N', 'I_NE', 'I_NV', 'I_OWN',
     'I_REPAIR', 'I_S', 'I_SEG', 'I_TOP_REJECT', 'I_WANTS', 'I_WATCH',

@@ -212,6 +212,12 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 ep.check_over = True  # the check failed: explore again from here
         return self._decide(p)
 
+    def episode_ended(self, p: Percept) -> None:
+        """The episode ended on pi's last step, made by the compiled executor (its backup and
+        first visit, as ``step`` makes them; ``executor.plain_step``'s ``ends``) and taken
+        back (``plain_run_done``): what ``step`` does at the end after that."""
+        self._end_episode(p)
+
     def _backup(self, policy: Policy, q: np.ndarray, s: int, a: int, r: float, s2: int,
                 terminal: bool, qc: QConfig | None = None) -> None:
         """A Q-learning backup of one of the schema's policies. While a policy is being

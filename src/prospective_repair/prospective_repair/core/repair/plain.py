@@ -89,8 +89,9 @@ class PlainRun:
  I_RETURN_OK,  # 1: a pi_g that took over in the run may hand back in it (not learning)
  I_RECORD,  # 1: first visits are noted (learning: nothing reads them otherwise)
  I_NE,  # events logged (``events``)
- ) = range(28)
-N_SLOTS = 28
+ I_ENDED,  # 1: the run's last step ended the episode (``executor.plain_step``'s ``ends``)
+ ) = range(29)
+N_SLOTS = 29
 # PlainRun.events rows: (kind, logged step, j, then for EV_PUSH the watch and episode step)
 EV_PUSH, EV_RETURN = 1, 2
 EVENTS = 512
@@ -334,7 +335,7 @@ class PlainRuns:
             v[I_RECORD] = 1
         else:
             v[I_RETURN_OK] = 1  # (nothing is judged: a hand-back is the stack's alone)
-        v[I_NE] = 0
+        v[I_NE] = v[I_ENDED] = 0
         ist[:] = v
         w = self.width
         armed = ep.armed
@@ -416,6 +417,7 @@ class PlainRuns:
         ep = self._ep
         ist = run.ist.tolist()  # (one call for every slot)
         n, nv, ne = ist[I_N], ist[I_NV], ist[I_NE]
+        chose = n - ist[I_ENDED]  # (pi chooses nowhere on its episode's last step)
         top = ep.stack[-1]
         ep.s, ep.a, ep.avoid = ist[I_S], ist[I_A], ist[I_AVOID]
         ep.held_rejecting = bool(ist[I_HELD_REJECTING])
@@ -427,7 +429,7 @@ class PlainRuns:
         cells = run.cells[:n].tolist()
         if ne == 0:
             top.own, top.segment = ist[I_OWN], ist[I_SEG]
-            self._steps_made(ep, run, cells, 0, n, n)
+            self._steps_made(ep, run, cells, 0, n, chose)
             if nv and len(ep.stack) == 1:  # (pi alone: its visits at once)
                 _, where, steps, bits = run.visits[:nv].T.tolist()
                 top.first_step.update(zip(where, steps))
@@ -473,7 +475,7 @@ class PlainRuns:
         top = ep.stack[-1]
         top.own, top.segment = ist[I_OWN], ist[I_SEG]
         self._plain.epoch = ist[I_EPOCH]
-        self._steps_made(ep, run, cells, lo, n, n)
+        self._steps_made(ep, run, cells, lo, n, chose)
         self._visits_made(ep, [v for v in visits
                                if v[0] == depth or v[2] + starts[v[0]] > pushed])
         self._armed_back(run)  # (after the replay: ``_returned`` disarms in Python too)
