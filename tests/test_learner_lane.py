@@ -441,8 +441,8 @@ def test_direct_call_only_for_a_function_of_one_signature():
 
 
 # (on d2_nested the run stops in the trigger search of its first contingency: its firings are
-# the Python step's; frozen: the evaluation's learner, which does not learn, where pi_g hands
-# back in the lane too)
+# the Python step's; frozen: the evaluation's learner, which does not learn; where pi_g takes
+# over in the lane, it hands back there too, learning or not)
 @pytest.mark.parametrize('name, takes_over, frozen', [('paper_30x30', True, False),
                                                       ('paper_30x30', True, True),
                                                       ('suite/d2_nested', False, False)])
@@ -514,7 +514,7 @@ def test_lane_equals_python_steps_in_the_later_stages(name, takes_over, frozen):
             lane.take_back()
     assert lane_steps > all_steps / 2
     assert (lane.takeovers > 0) == takes_over
-    assert (EV_RETURN in hand_backs) == frozen
+    assert (EV_RETURN in hand_backs) == takes_over
     assert fast.events == python.events
     for qf, qp in zip([fast.pi, *(c.q for c in fast.contingencies)],
                       [python.pi, *(c.q for c in python.contingencies)]):

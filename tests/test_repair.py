@@ -1641,10 +1641,10 @@ def test_nested_door_off_the_path(cfg):
 def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
     """A contingency that fires where nothing else happens takes over inside the compiled
     executor (``executor.plain_step``): on top of pi, and a child of door 2's pi_g on top of
-    that pi_g (OFF_PATH_NESTED_MAP); in the final evaluation (nothing learned) its pi_g also
-    hands back there. The run equals the Python step's, episode by episode; firings that are
-    more than a push (the contingency being learned, a hand-over counted for ``_undoes``, one
-    held back) are left to the Python step."""
+    that pi_g (OFF_PATH_NESTED_MAP); its pi_g also hands back there, while learning (judged
+    in Python after the run) and in the final evaluation. The run equals the Python step's,
+    episode by episode; firings that are more than a push (the contingency being learned, a
+    hand-over counted for ``_undoes``, one held back) are left to the Python step."""
     stages = [ALL_OPEN, {'name': 'close_door_1', 'closed': [1]},
               {'name': 'close_door_2', 'closed': [2]},
               {'name': 'close_both', 'closed': [1, 2]}, {'name': 'random', 'p_closed': 0.5}]
@@ -1659,7 +1659,8 @@ def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
         hand_backs.append((self.learning, kinds.count(repair.plain.EV_RETURN)))
         watch = done(self, run)
         if watch is not None:
-            assert watch == self._ep.stack[-1].watch
+            top = self._ep.stack[-1]
+            assert watch == (top.monitor[1] if top.contingency is None else top.watch)
             depths.append(len(self._ep.stack))
         return watch
 
@@ -1677,7 +1678,7 @@ def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
                                             curriculum=cur, fast=False)
     assert 2 in depths and 3 in depths, 'no takeover on top of pi and of a pi_g'
     assert sum(n for learning, n in hand_backs if not learning) > 0
-    assert sum(n for learning, n in hand_backs if learning) == 0
+    assert sum(n for learning, n in hand_backs if learning) > 0
     assert any(declined) and not all(declined)
     for key in ('reward', 'steps', 'stage', 'greedy_steps', 'epsilon_steps'):
         np.testing.assert_array_equal(fast[key], ref[key], err_msg=key)

@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import numba
 
-from .repair.plain import (C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN, C_LIMIT,
-                           C_LIMITED, C_PUSHABLE, C_Q, EV_PUSH, EV_RETURN, F_ALPHA, F_BUDGET,
-                           F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G, I_ARMED_REPAIR,
-                           I_AVOID, I_CHECK_BUDGET, I_DEPTH, I_ENDED, I_EPOCH, I_HELD_REJECT,
-                           I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE, I_NV,
-                           I_OWN, I_PUSH_J, I_PUSH_OK, I_Q, I_RECORD, I_REPAIR, I_RETURN_OK,
-                           I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH)
+from .repair.plain import (C_AFTER, C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN,
+                           C_LIMIT, C_LIMITED, C_PUSHABLE, C_Q, C_RESTORE, EV_PUSH, EV_RETURN,
+                           F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, F_SUBGOAL, I_A,
+                           I_ACTING_G, I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_DEPTH, I_ENDED,
+                           I_EPOCH, I_HELD_REJECT, I_HELD_REJECTING, I_LEARN, I_LIMITED,
+                           I_MON_REJECT, I_N, I_NE, I_NV, I_OWN, I_PUSH_J, I_PUSH_OK, I_Q,
+                           I_RECORD, I_REPAIR, I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS,
+                           I_WATCH)
 from .rules import backup, bumped, choose, greedy_lead, looped, note_choice, stale
 
 DECLINED = -1
@@ -66,12 +67,17 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
     r = ist[I_ROW]
     # Is it plain? (the order of the Python step's checks)
     if ist[I_ACTING_G] and watched >= 0 and watched != ist[I_TOP_REJECT]:
-        # pi_g restored its percept
-        if not ist[I_RETURN_OK] or r == 0 or not knows[cell]:
+        # pi_g restored its percept: a pi_g that took over in the run hands back where its
+        # parent knows its way; learning, only at its button's cell (elsewhere the restore
+        # was another door's, ``_restored``'s ``foreign``, which a learner judges)
+        if r == 0 or not knows[cell]:
             return DECLINED
-        return _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed,
-                          fires, zones, ist, fst, cells, prev, rewards, src, sav_i, sav_f,
-                          events)
+        restore = child_i[ist[I_PUSH_J], C_RESTORE]
+        if ist[I_RECORD] and restore >= 0 and restore != cell:
+            return DECLINED
+        return _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, armed,
+                          fires, zones, seen, start, ist, fst, cells, prev, rewards, visits, src,
+                          child_i, child_f, sav_i, sav_f, events)
     path = paths[r]
     if path[cell] >= 2:
         return DECLINED  # pi_g went round its door to its parent's path (a rejoin cell)
@@ -244,13 +250,18 @@ def _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, 
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed, fires, zones,
-               ist, fst, cells, prev, rewards, src, sav_i, sav_f, events):
-    """The pi_g acting restored its percept where its parent knows its way, not learning
-    (``hybrid._restored`` and ``_returned``): it is disarmed and hands back, and its parent
-    (row 0) chooses here, unless a contingency fires on it here (then DECLINED)."""
+def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, armed, fires,
+               zones, seen, start, ist, fst, cells, prev, rewards, visits, src, child_i,
+               child_f, sav_i, sav_f, events):
+    """The pi_g acting restored its percept at its button's cell, where its parent knows its
+    way (``hybrid._restored`` and ``_returned``): it backs up with R' (learning), is disarmed
+    and hands back, the cell's first visit is noted for the activations left, and its parent
+    (row 0) chooses here, unless a contingency fires on it here (then DECLINED). Its judging
+    is the learner's, in Python, after the run (``hybrid._handed_back``), and it does not
+    take over again in the run (what it is judged by may change its budget)."""
     n, ne = ist[I_N], ist[I_NE]
-    if n >= cells.shape[0] or ne >= events.shape[0]:
+    if (n >= cells.shape[0] or ne >= events.shape[0]
+            or ist[I_NV] + ist[I_DEPTH] > visits.shape[0]):
         return DECLINED
     j = ist[I_PUSH_J]
     k = fires[0, 1 + j]
@@ -269,24 +280,33 @@ def _hand_back(cell, bits, reward, qs, paths, tried, features, reject, armed, fi
     if draws[pos[0]] >= epsilon and q[cell, lead] != q[cell, lead]:
         armed[k] = was
         return DECLINED
-    # The step.
+    # The step: pi_g's last (R' paid, a terminal backup), then its parent's choice.
+    r = reward + fst[F_SUBGOAL]
+    if ist[I_LEARN]:
+        backup(qs[ist[I_Q]], s, a, r, cell, True, fst[F_ALPHA], fst[F_GAMMA],
+               (paths[ist[I_ROW]][s] & 1) != 0)
     cells[n] = cell
     prev[n, 0], prev[n, 1] = s, a
-    rewards[n] = reward
+    rewards[n] = r
     ist[I_N] = n + 1
     events[ne, 0], events[ne, 1], events[ne, 2] = EV_RETURN, n, j
-    events[ne, 3] = events[ne, 4] = -1
+    events[ne, 3], events[ne, 4] = -1, step
     ist[I_NE] = ne + 1
+    if ist[I_RECORD]:
+        child_i[j, C_PUSHABLE] = 0
     watch = ist[I_WATCH]
     for slot in (I_Q, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
                  I_MON_REJECT, I_HELD_REJECT, I_OWN, I_WATCH):
         ist[slot] = sav_i[slot]
+    # (its budget from here: what the returns from this contingency cost, ``_budget``)
     fst[F_EPSILON], fst[F_LIMIT], fst[F_BUDGET] = (sav_f[F_EPSILON], sav_f[F_LIMIT],
-                                                   sav_f[F_BUDGET])
+                                                   child_f[j, C_AFTER])
     if not ist[I_ACTING_G]:
         # pi keeps the restored indicator in view (``_returned``'s monitor)
         ist[I_MON_REJECT], ist[I_WATCH] = reject[k], watch
     ist[I_ROW], ist[I_PUSH_J], ist[I_SEG], ist[I_EPOCH] = 0, -1, 0, epoch
-    ist[I_DEPTH] -= 1
+    depth = ist[I_DEPTH] - 1
+    ist[I_DEPTH] = depth
+    _note_visits(cell, bits, step, depth, seen, start, ist, visits)
     _arm(features, reject, armed, cell, bits, ist)
     return _chooses(q, cell, epsilon, src, left_out, tried, epoch, avoid, ist)

@@ -37,6 +37,7 @@ from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
 from ..core.repair import (EVENTS, I_N, I_NE, I_WANTS, I_WATCH, N_SLOTS, PlainRun,
                            ProspectiveLearner, watch_code)
+from ..core.repair.plain import C_AFTER, C_RESTORE, N_FSLOTS
 from ..core.world import Watch
 
 # Slots of the lane's int64 state array
@@ -147,12 +148,14 @@ def _warm_run() -> PlainRun:
     return PlainRun(q=q, qs=List([q]), paths=np.zeros((1, 1), dtype=np.uint8),
                     tried=i64.copy(), features=i64_2, reject=i64, armed=i64.copy(),
                     fires=i64_2.copy(), zones=np.zeros((1, 1), dtype=np.uint8),
-                    child_i=np.zeros((0, 6), dtype=np.int64), child_f=np.zeros((0, 3)),
+                    child_i=np.zeros((0, C_RESTORE + 1), dtype=np.int64),
+                    child_f=np.zeros((0, C_AFTER + 1)),
                     seen=i64_2.copy(), start=i64.copy(), ist=np.zeros(N_SLOTS, dtype=np.int64),
-                    fst=np.zeros(5), cells=i64.copy(), prev=i64_2.copy(), rewards=np.zeros(1),
+                    fst=np.zeros(N_FSLOTS), cells=i64.copy(), prev=i64_2.copy(),
+                    rewards=np.zeros(1),
                     visits=i64_2.copy(), draws=DrawBlock(np.random.default_rng(0), STEP_DRAWS),
                     knows=np.zeros(1, dtype=np.uint8), sav_i=np.zeros(N_SLOTS, dtype=np.int64),
-                    sav_f=np.zeros(5), events=np.zeros((EVENTS, 5), dtype=np.int64),
+                    sav_f=np.zeros(N_FSLOTS), events=np.zeros((EVENTS, 5), dtype=np.int64),
                     contingencies=[])
 
 

@@ -486,6 +486,16 @@ class HybridPolicy:
         else:
             frame.phase, frame.route = 1, route
 
+    def _handed_back(self) -> None:
+        """The compiled executor's restore and hand-back (``executor._hand_back``), taken
+        back: ``_restored`` where the acting pi_g's percept came back at its button's cell
+        (R' paid) and its parent knows its way: its way there replayed, and ``_returned``."""
+        frame = self._ep.stack[-1]
+        c = frame.contingency
+        self._replay(c, c.q, frame.transitions)
+        frame.transitions = []
+        self._returned()
+
     def _rejoins(self, c: Contingency, cell: int) -> bool:
         """Does pi_g's step into ``cell`` end its activation without its percept restored
         (``_rejoin``)? Not while another contingency is armed: a door the robot has still to

@@ -123,7 +123,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             self._streak += 1
             self.root.snapshot.append(trace)
             self.root.baseline.append(trace.steps)
-            self.root.passed(trace)
+            self._passed(self.root, trace)
         else:
             self._streak = 0
 
@@ -234,9 +234,14 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         a child went round its door: those are returns from its button)."""
         if frame.after is None or frame.after_rejoin:
             return self._policy(frame).budget()
-        if not frame.after.returns:
+        return self._return_budget(frame.after)
+
+    def _return_budget(self, c: Contingency) -> float:
+        """Own steps a segment may take after ``c`` restored its percept: what the returns
+        from ``c`` cost."""
+        if not c.returns:
             return math.inf
-        returns = frame.after.returns  # whole numbers of steps (see ``Policy.budget``)
+        returns = c.returns  # whole numbers of steps (see ``Policy.budget``)
         return self.rc.budget_for(sum(returns) / len(returns))
 
     @property
@@ -286,7 +291,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
         if trace.greedy:
             policy.checks.append(trace.failed)
         if trace.success:
-            policy.passed(trace)
+            self._passed(policy, trace)
         if not trace.failed:
             policy.recent.append(trace)
             if baseline and policy.frozen_budget is None:
@@ -306,6 +311,12 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
             # Again after every further failure until g is found; at the episode's end, so that
             # a repair never starts in the middle of one.
             self._pending = (policy, key)
+
+    def _passed(self, policy: Policy, trace: EpisodeTrace) -> None:
+        """``policy`` succeeded in ``trace``: where it knows its way (``Policy.passed``), also
+        as the compiled executor reads it."""
+        policy.passed(trace)
+        self._plain.passed(policy, trace.own_cells)
 
     def _end_episode(self, p: Percept) -> None:
         self._close_episode(p)

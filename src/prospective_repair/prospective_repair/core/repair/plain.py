@@ -7,9 +7,10 @@ step (``learner.ProspectiveLearner.step``) is the reference they equal.
 
 from __future__ import annotations
 
-import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from itertools import islice
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -86,21 +87,22 @@ class PlainRun:
  # where the contingency that took over was armed
  I_WANTS,  # a step was declined because contingency j of row 0 may take over, and whether
  # it may do so in the run is not yet known (``plain_take_over``), or -1
- I_RETURN_OK,  # 1: a pi_g that took over in the run may hand back in it (not learning)
- I_RECORD,  # 1: first visits are noted (learning: nothing reads them otherwise)
+ I_RECORD,  # 1: learning (first visits are noted: nothing reads them otherwise)
  I_NE,  # events logged (``events``)
  I_ENDED,  # 1: the run's last step ended the episode (``executor.plain_step``'s ``ends``)
- ) = range(29)
-N_SLOTS = 29
-# PlainRun.events rows: (kind, logged step, j, then for EV_PUSH the watch and episode step)
+ ) = range(28)
+N_SLOTS = 28
+# PlainRun.events rows: (kind, logged step, j, watch, episode step); an EV_RETURN's watch -1
 EV_PUSH, EV_RETURN = 1, 2
 EVENTS = 512
-# PlainRun.fst slots
-F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT = range(5)
-# PlainRun.child_i columns, per contingency that may take over (row 0 of ``fires``)
-C_ASKED, C_PUSHABLE, C_LEARN, C_CHECK_BUDGET, C_LIMITED, C_Q = range(6)
-# PlainRun.child_f columns
-C_EPSILON, C_LIMIT, C_BUDGET = range(3)
+# PlainRun.fst slots (F_SUBGOAL: R', paid where a pi_g restores its percept)
+F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT, F_SUBGOAL = range(6)
+N_FSLOTS = 6
+# PlainRun.child_i columns, per contingency that may take over (row 0 of ``fires``):
+# C_RESTORE is its button's cell, where its restores are its own (-1: not yet known)
+C_ASKED, C_PUSHABLE, C_LEARN, C_CHECK_BUDGET, C_LIMITED, C_Q, C_RESTORE = range(7)
+# PlainRun.child_f columns (C_AFTER: its parent's budget once it handed back)
+C_EPSILON, C_LIMIT, C_BUDGET, C_AFTER = range(4)
 PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
 
 
@@ -157,11 +159,10 @@ class PlainCache:
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
-        self.fst = np.zeros(5)
+        self.fst = np.zeros(N_FSLOTS)
         self.sav_i, self.sav_f = self.ist.copy(), self.fst.copy()
         self.events = np.zeros((EVENTS, 5), dtype=np.int64)
         self._knows: dict[int, tuple[Policy, np.ndarray]] = {}
-        self._no_cells = np.zeros(n_cells, dtype=np.uint8)
         # The moves chosen at each cell in the acting policy's current segment, which is
         # ``epoch`` (``rules.looped``): a new segment starts a new epoch, so the record is never
         # cleared.
@@ -236,17 +237,24 @@ class PlainCache:
         self._zones[key] = (list(zones), out)
         return out
 
-    def knows(self, policy: Policy, frozen: bool) -> np.ndarray:
-        """uint8[cell], 1 where ``policy`` knows its way (``Policy.knows``); for a learner that
-        does not learn (its policies do not change): all 0 otherwise (unread)."""
-        if not frozen:
-            return self._no_cells
+    def knows(self, policy: Policy) -> np.ndarray:
+        """uint8[cell], 1 where ``policy`` knows its way (``Policy.knows``), kept up to date by
+        ``passed``."""
         hit = self._knows.get(id(policy))
         if hit is None or hit[0] is not policy:
             mask = np.array([policy.knows(cell) for cell in range(self.n_cells)],
                             dtype=np.uint8)
             hit = self._knows[id(policy)] = (policy, mask)
         return hit[1]
+
+    def passed(self, policy: Policy, cells: Iterable[int]) -> None:
+        """``policy`` passed ``cells`` once more (``Policy.passed``): where it knows its way
+        may have grown there."""
+        hit = self._knows.get(id(policy))
+        if hit is not None and hit[0] is policy:
+            mask = hit[1]
+            for cell in cells:
+                mask[cell] = policy.knows(cell)
 
     def fresh(self, c: Contingency) -> _Frame:
         """An activation of ``c`` that has just taken over (read, never run: what its
@@ -321,20 +329,17 @@ class PlainRuns:
         if rs is not None:
             v[I_REPAIR] = rows.row[id(rs.contingency)]
         ist, fst = cache.ist, cache.fst
-        fv = [0.0] * 5
+        fv = [0.0] * N_FSLOTS
         fv[F_ALPHA], fv[F_GAMMA] = self.qc.alpha, self.qc.gamma
         fv[F_EPSILON], fv[F_BUDGET], fv[F_LIMIT] = epsilon, budget, limit
+        fv[F_SUBGOAL] = self.rc.subgoal_reward
         fst[:] = fv
         v[I_ROW] = 0
         v[I_Q] = 0 if c is None else 1 + rows.row[id(c)]
         v[I_DEPTH] = len(ep.stack)
         v[I_PUSH_OK] = 1
         v[I_PUSH_J] = v[I_WANTS] = -1
-        v[I_RETURN_OK] = v[I_RECORD] = 0
-        if self.learning:
-            v[I_RECORD] = 1
-        else:
-            v[I_RETURN_OK] = 1  # (nothing is judged: a hand-back is the stack's alone)
+        v[I_RECORD] = 1 if self.learning else 0
         v[I_NE] = v[I_ENDED] = 0
         ist[:] = v
         w = self.width
@@ -351,11 +356,12 @@ class PlainRuns:
             features=cache.features(conts), reject=rows.reject,
             armed=np.array(armed_at, dtype=np.int64), fires=fires,
             zones=cache.zones([self._zone(k) for k in conts]),
-            child_i=np.zeros((len(fire), 6), dtype=np.int64), child_f=np.zeros((len(fire), 3)),
+            child_i=np.zeros((len(fire), C_RESTORE + 1), dtype=np.int64),
+            child_f=np.zeros((len(fire), C_AFTER + 1)),
             seen=self._mirror(ep), start=np.array([f.start for f in ep.stack] + [0],
                                                   dtype=np.int64),
             ist=ist, fst=fst, cells=logs[0], prev=logs[1], rewards=logs[2], visits=logs[3],
-            draws=self._draws, knows=cache.knows(policy, not self.learning), sav_i=cache.sav_i,
+            draws=self._draws, knows=cache.knows(policy), sav_i=cache.sav_i,
             sav_f=cache.sav_f, events=cache.events, contingencies=conts, fire=fire)
 
     def plain_take_over(self, run: PlainRun, j: int) -> bool:
@@ -374,9 +380,12 @@ class PlainRuns:
         # (as for the acting policy in ``plain_run``; a fresh activation has not failed)
         check = self.judging or (self.learning and ep.held_back is not None)
         eps, lim = self._exploration(fresh)
+        at = k.restore_cell
         run.child_i[j] = (1, 1, 1 if self._learns(k) else 0, 1 if check else 0,
-                          1 if lim < math.inf else 0, 1 + cache.rows(run.contingencies).row[id(k)])
-        run.child_f[j] = (eps, lim, self._budget(fresh) if check else math.inf)
+                          1 if lim < math.inf else 0, 1 + cache.rows(run.contingencies).row[id(k)],
+                          -1 if at is None else at[1] * self.width + at[0])
+        run.child_f[j] = (eps, lim, self._budget(fresh) if check else math.inf,
+                          self._return_budget(k))
         run.paths[1 + j] = cache.path(k.policy.path, self._rejoin(k, top.key))
         return True
 
@@ -439,21 +448,17 @@ class PlainRuns:
                 self._visits_made(ep, run.visits[:nv].tolist())
             return None
         # The run's takeovers and hand-backs, in order: the acting policy made the steps up to
-        # each (choosing at every cell but the last, where the policy acting next chose).
+        # each (choosing at every cell but the last, where the policy acting next chose), and
+        # the first visits noted before each (at a takeover's step, before it; at a
+        # hand-back's, after it: ``_record`` follows the step's restore).
         depth = len(ep.stack)
-        # (first visits are noted while learning, with one takeover at most: those of the
-        # frames below it up to and including its step, then after it)
-        if nv and ne > 1:
-            raise RuntimeError(f'a plain run noted first visits and made {ne} takeovers and '
-                               'hand-backs: it notes them with one takeover at most')
         visits = run.visits[:nv].tolist()
-        starts = [f.start for f in ep.stack]
-        pushed = int(run.events[0, 4])
-        before = [v for v in visits if v[0] < depth and v[2] + starts[v[0]] <= pushed]
-        self._visits_made(ep, before)
+        starts = [f.start for f in ep.stack] + [0]  # (the spare row: the last takeover's)
+        vi = 0
         w = self.width
         lo = 0
         for kind, at, j, watch, step in run.events[:ne].tolist():
+            vi = self._visits_until(ep, visits, vi, starts, step if kind == EV_PUSH else step - 1)
             acting = ep.stack[-1]
             acting.own += at + 1 - lo
             self._steps_made(ep, run, cells, lo, at + 1, at)
@@ -465,9 +470,9 @@ class PlainRuns:
                 frame = self._stack(c, watch_of(watch, w), step, here)
                 ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
                 frame.mirrored = 1
+                starts[depth] = step
             else:
-                acting.transitions = []  # (``_restored``: nothing learned, nothing replayed)
-                self._returned()
+                self._handed_back()
                 ep.owners.pop()
             if self.learning:
                 ep.stack[-1].own_cells.add(here)  # (it chose there)
@@ -476,10 +481,22 @@ class PlainRuns:
         top.own, top.segment = ist[I_OWN], ist[I_SEG]
         self._plain.epoch = ist[I_EPOCH]
         self._steps_made(ep, run, cells, lo, n, chose)
-        self._visits_made(ep, [v for v in visits
-                               if v[0] == depth or v[2] + starts[v[0]] > pushed])
+        self._visits_made(ep, visits[vi:])
         self._armed_back(run)  # (after the replay: ``_returned`` disarms in Python too)
         return top.watch if top.contingency is not None else top.monitor[1]
+
+    def _visits_until(self, ep: _EpisodeState, visits: list[list[int]], vi: int,
+                      starts: list[int], last: int) -> int:
+        """Note the logged first visits from ``visits[vi]`` on that were made up to episode
+        step ``last`` (a visit's step counts from its frame's start, ``starts``; one of a frame
+        not yet on the stack is later); returns the index of the first one left."""
+        hi = vi
+        depth = len(ep.stack)
+        while (hi < len(visits) and visits[hi][0] < depth
+               and visits[hi][2] + starts[visits[hi][0]] <= last):
+            hi += 1
+        self._visits_made(ep, visits[vi:hi])
+        return hi
 
     def _armed_back(self, run: PlainRun) -> None:
         """The run's arming and disarming, from what it handed over to what it left."""
