@@ -35,9 +35,8 @@ from .messages import ACTION_FIELDS, OK, observation_fields, observation_problem
 from .wire import direct_call, WireFormat
 from ..core.draws import DrawBlock, STEP_DRAWS
 from ..core.executor import DECLINED, plain_step
-from ..core.repair import (EVENTS, I_N, I_NE, I_WANTS, I_WATCH, N_SLOTS, PlainRun,
-                           ProspectiveLearner, watch_code)
-from ..core.repair.plain import C_AFTER, C_RESTORE, N_FSLOTS
+from ..core.repair import (C_AFTER, C_RESTORE, EVENTS, I_N, I_NE, I_WANTS, I_WATCH, N_FSLOTS,
+                           N_SLOTS, PlainRun, ProspectiveLearner, watch_code)
 from ..core.world import Watch
 
 # Slots of the lane's int64 state array

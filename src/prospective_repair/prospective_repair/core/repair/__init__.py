@@ -58,18 +58,19 @@ from .compensatory import percept_restored, subgoal_reward, TriggerSearch
 from .hybrid import _EpisodeState, _Frame, Decision, HybridPolicy  # noqa: F401 (old paths)
 from .learner import ProspectiveLearner
 from .merge import choose_trigger, merge_contingency
-from .plain import (EVENTS, F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, I_A, I_ACTING_G,
-                    I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_ENDED, I_EPOCH, I_HELD_REJECT,
-                    I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE, I_NV, I_OWN,
-                    I_REPAIR, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH, N_SLOTS, PLAIN_LOG,
-                    PlainRun, PlainRuns, watch_code)
+from .plain import (C_AFTER, C_RESTORE, EVENTS, F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT,
+                    I_A, I_ACTING_G, I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_ENDED, I_EPOCH,
+                    I_HELD_REJECT, I_HELD_REJECTING, I_LEARN, I_LIMITED, I_MON_REJECT, I_N, I_NE,
+                    I_NV, I_OWN, I_REPAIR, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH, N_FSLOTS,
+                    N_SLOTS, PLAIN_LOG, PlainRun, PlainRuns, watch_code)
 from .schema import (ACQUIRE, common_path, Contingency, EpisodeTrace, EXECUTE, PI, Policy, REPAIR,
                      RepairRecord)
 
 _RepairState = TriggerSearch  # its name before the split (old checkpoints, tests)
 
 __all__ = [
-    'ACQUIRE', 'association', 'Candidate', 'candidate_triggers', 'choose_trigger',
+    'ACQUIRE', 'association', 'C_AFTER', 'C_RESTORE', 'Candidate', 'candidate_triggers',
+    'choose_trigger',
     'common_path', 'Contingency', 'DataSet', 'Decision', 'earlier_triggers', 'EpisodeTrace',
     'EVENTS', 'EXECUTE',
     'F_ALPHA', 'F_BUDGET', 'F_EPSILON', 'F_GAMMA', 'F_LIMIT', 'find_percept', 'fit_classifier',
@@ -78,7 +79,7 @@ __all__ = [
     'I_HELD_REJECT',
     'I_HELD_REJECTING', 'I_LEARN', 'I_LIMITED', 'I_MON_REJECT', 'I_N', 'I_NE', 'I_NV', 'I_OWN',
     'I_REPAIR', 'I_S', 'I_SEG', 'I_TOP_REJECT', 'I_WANTS', 'I_WATCH',
-    'merge_contingency', 'N_SLOTS', 'percept_restored',
+    'merge_contingency', 'N_FSLOTS', 'N_SLOTS', 'percept_restored',
     'PI', 'PLAIN_LOG', 'PlainRun', 'PlainRuns', 'Policy', 'ProspectiveLearner',
     'REPAIR', 'RepairRecord', 'subgoal_reward', 'TreeResult', 'TriggerSearch', 'watch_code',
 ]
