@@ -7,16 +7,16 @@ the contingencies that read a feature there, and chooses its next action epsilon
 ``plain_step`` does exactly that, with the step rules of ``rules.py``, on the arrays of a
 ``repair.PlainRun``. A contingency armed in its zone fires there too (``hybrid._push``): once per
 run, when the firing is a push and nothing else (the learner says so when first asked,
-``plain_take_over``), the parent makes the step, the contingency goes on top of the stack and
-its pi_g chooses and acts from there, with its percept kept in view. A learner that does not
-learn judges nothing: there that pi_g also hands back where it restores its percept, if its
-parent knows its way there (``_hand_back``), and the parent goes on. pi's last step of an
-episode is plain too (``_ends``: the backup and the first visit; the learner's episode end
-follows in Python, ``ProspectiveLearner.episode_ended``). Whatever else a step would do (a
-restore while learning, any other firing, a monitor that sees its percept lost, a budget
-overrun, a pi_g's last step, a change of exploration) it declines before changing anything,
-and the learner's Python step (``ProspectiveLearner.step``) makes that step and every decision
-in it.
+``plain_take_over``), the parent makes the step, the contingency goes on top of the stack and its
+pi_g chooses and acts from there, with its percept kept in view. That pi_g also hands back where it
+restores its percept, if its parent knows its way there (``_hand_back``), and the parent goes on:
+not learning, always; learning, at its button's cell only, where it backs up R' and the learner
+judges the activation after the run (``hybrid._handed_back``). pi's last step of an episode is
+plain too (``_ends``: the backup and the first visit; the learner's episode end follows in Python,
+``ProspectiveLearner.episode_ended``). Whatever else a step would do (a restore while learning away
+from the button's cell, any other firing, a monitor that sees its percept lost, a budget overrun, a
+pi_g's last step, a change of exploration) it declines before changing anything, and the learner's
+Python step (``ProspectiveLearner.step``) makes that step and every decision in it.
 
 Two callers run it: the batch runner (``prospective.run_plain``, which fuses it with
 ``rules.world_move``: the world steps, the learner sees the percepts, cell, indicator bits,
@@ -58,9 +58,9 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
     its parent makes the step, the contingency goes on top of the stack and chooses, and row
     ``1 + j`` is then the acting one (``child_i``/``child_f`` row ``j``: its exploration and
     budget; the parent's slots are kept in ``sav_i``/``sav_f``); its frame's start and first
-    visit are written to the spare last rows of ``start`` and ``seen``. Not learning, its pi_g
-    hands back where it restores its percept, if its parent knows its way there (``knows``,
-    ``_hand_back``). Both are logged in ``events``."""
+    visit are written to the spare last rows of ``start`` and ``seen``. Its pi_g hands back
+    where it restores its percept, if its parent knows its way there (``knows``, ``_hand_back``;
+    learning, only at its button's cell). Both are logged in ``events``."""
     if ends:
         return _ends(cell, bits, reward, watched, step, at_goal, qs, paths, seen, start, ist,
                      fst, cells, prev, rewards, visits)
