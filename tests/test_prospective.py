@@ -12,7 +12,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from prospective_repair.core import measures, prospective
+from prospective_repair.core import measures, prospective, repair
 from prospective_repair.core.curriculum import door_lessons, load_curriculum
 from prospective_repair.core.gridmap import load_map, parse_map
 from prospective_repair.core.oracle import exploring_optimal_steps, optimal_steps
@@ -228,12 +228,16 @@ def test_core_does_not_import_rclpy():
     assert proc.stdout.strip() == 'clean'
 
 
-@pytest.mark.parametrize('name', ['d2_nested', 'd4_depth2_anywhere', 'd6_rooms'])
-def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name):
+@pytest.mark.parametrize('name, seed, trial', [
+    ('d2_nested', 7, 1), ('d4_depth2_anywhere', 7, 1), ('d6_rooms', 7, 1),
+    # two contingencies take over and hand back in one compiled run while learning (the
+    # second's first visits were once taken for the first's: its data set D differed)
+    ('d6_nested_anywhere', 0, 1)])
+def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name, seed, trial):
     """The compiled executor makes the plain steps of every policy of the tree (pi, nested
-    pi_g, held-back checks, repairs) and pi's last steps of episodes (at the goal and at the
-    step cap): a whole trial with it equals the trial made by the learner's Python step alone,
-    episode by episode, event by event, and in the evaluation."""
+    pi_g, held-back checks, repairs, takeovers and hand-backs) and pi's last steps of episodes
+    (at the goal and at the step cap): a whole trial with it equals the trial made by the
+    learner's Python step alone, episode by episode, event by event, and in the evaluation."""
     from prospective_repair.core import paths
     from prospective_repair.core.curriculum import load_curriculum
     from prospective_repair.core.gridmap import load_map
@@ -241,16 +245,28 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name):
     cur = load_curriculum(paths.default_curriculum(), gmap)
     ended = {True: [], False: []}  # episodes whose last step the executor made, by fast
     episode_ended = prospective.ProspectiveLearner.episode_ended
+    run_done = repair.PlainRuns.plain_run_done
+    hand_backs = []  # per compiled run of a learner that learns, its hand-backs
 
     def spy(self, p):
         ended[fast].append(p.reached_goal)
         episode_ended(self, p)
+
+    def spy_done(self, run):
+        if self.learning:
+            kinds = run.events[:run.ist[repair.plain.I_NE], 0].tolist()
+            hand_backs.append(kinds.count(repair.plain.EV_RETURN))
+        return run_done(self, run)
     monkeypatch.setattr(prospective.ProspectiveLearner, 'episode_ended', spy)
+    monkeypatch.setattr(repair.PlainRuns, 'plain_run_done', spy_done)
     runs = []
     for fast in (True, False):
-        runs.append(prospective.run_prospective_trial('prospective', gmap, cfg, 7, 1, 1500,
-                                                      curriculum=cur, fast=fast))
+        runs.append(prospective.run_prospective_trial('prospective', gmap, cfg, seed, trial,
+                                                      1500, curriculum=cur, fast=fast))
     assert set(ended[True]) == {True, False} and not ended[False]
+    assert sum(hand_backs) > 0, 'no hand-back while learning: the test shows little'
+    if name == 'd6_nested_anywhere':
+        assert max(hand_backs) >= 2
     fast, ref = runs
     for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
                 'epsilon_steps', 'epsilon_success'):

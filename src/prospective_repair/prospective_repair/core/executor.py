@@ -290,7 +290,7 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     rewards[n] = r
     ist[I_N] = n + 1
     events[ne, 0], events[ne, 1], events[ne, 2] = EV_RETURN, n, j
-    events[ne, 3], events[ne, 4] = -1, step
+    events[ne, 3], events[ne, 4] = ist[I_NV], step  # (the first visits made before it)
     ist[I_NE] = ne + 1
     if ist[I_RECORD]:
         child_i[j, C_PUSHABLE] = 0

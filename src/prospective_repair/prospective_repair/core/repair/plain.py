@@ -92,7 +92,8 @@ class PlainRun:
  I_ENDED,  # 1: the run's last step ended the episode (``executor.plain_step``'s ``ends``)
  ) = range(28)
 N_SLOTS = 28
-# PlainRun.events rows: (kind, logged step, j, watch, episode step); an EV_RETURN's watch -1
+# PlainRun.events rows: (kind, logged step, j, watch, episode step); an EV_RETURN's watch
+# column holds instead the number of first visits logged before it (``visits``)
 EV_PUSH, EV_RETURN = 1, 2
 EVENTS = 512
 # PlainRun.fst slots (F_SUBGOAL: R', paid where a pi_g restores its percept)
@@ -457,8 +458,14 @@ class PlainRuns:
         vi = 0
         w = self.width
         lo = 0
-        for kind, at, j, watch, step in run.events[:ne].tolist():
-            vi = self._visits_until(ep, visits, vi, starts, step if kind == EV_PUSH else step - 1)
+        for kind, at, j, watch_or_nv, step in run.events[:ne].tolist():
+            if kind == EV_PUSH:
+                vi = self._visits_until(ep, visits, vi, starts, step)
+            else:
+                # The visits logged before it, by count: by their steps those of the next
+                # activation in the same row (which starts later) would pass for its own.
+                self._visits_made(ep, visits[vi:watch_or_nv])
+                vi = watch_or_nv
             acting = ep.stack[-1]
             acting.own += at + 1 - lo
             self._steps_made(ep, run, cells, lo, at + 1, at)
@@ -467,7 +474,7 @@ class PlainRuns:
                 c = run.fire[j]
                 if self._notes_takeover(c):
                     self._note_takeover(c, step)
-                frame = self._stack(c, watch_of(watch, w), step, here)
+                frame = self._stack(c, watch_of(watch_or_nv, w), step, here)
                 ep.owners.append(frame)  # (the spare row of ``seen`` is its now)
                 frame.mirrored = 1
                 starts[depth] = step
