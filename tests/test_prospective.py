@@ -230,8 +230,8 @@ def test_core_does_not_import_rclpy():
 
 @pytest.mark.parametrize('name, seed, trial', [
     ('d2_nested', 7, 1), ('d4_depth2_anywhere', 7, 1), ('d6_rooms', 7, 1),
-    # two contingencies take over and hand back in one compiled run while learning (the
-    # second's first visits were once taken for the first's: its data set D differed)
+    # where two contingencies once took over and handed back in one compiled run while
+    # learning, and the second's first visits were taken for the first's (D differed)
     ('d6_nested_anywhere', 0, 1)])
 def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name, seed, trial):
     """The compiled executor makes the plain steps of every policy of the tree (pi, nested
@@ -265,8 +265,7 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name, s
                                                       1500, curriculum=cur, fast=fast))
     assert set(ended[True]) == {True, False} and not ended[False]
     assert sum(hand_backs) > 0, 'no hand-back while learning: the test shows little'
-    if name == 'd6_nested_anywhere':
-        assert max(hand_backs) >= 2
+    assert max(hand_backs) == 1  # learning, no takeover follows a hand-back in its run
     fast, ref = runs
     for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
                 'epsilon_steps', 'epsilon_success'):

@@ -5,12 +5,12 @@ or a compensatory pi_g on its way to restore its percept) backs up its last tran
 on its own path, P10), notes the cell's first visit for every running activation, arms or disarms
 the contingencies that read a feature there, and chooses its next action epsilon-greedily.
 ``plain_step`` does exactly that, with the step rules of ``rules.py``, on the arrays of a
-``repair.PlainRun``. A contingency armed in its zone fires there too (``hybrid._push``): once per
-run, when the firing is a push and nothing else (the learner says so when first asked,
-``plain_take_over``), the parent makes the step, the contingency goes on top of the stack and its
-pi_g chooses and acts from there, with its percept kept in view. That pi_g also hands back where it
-restores its percept, if its parent knows its way there (``_hand_back``), and the parent goes on:
-not learning, always; learning, at its button's cell only, where it backs up R' and the learner
+``repair.PlainRun``. A contingency armed in its zone fires there too (``hybrid._push``), when the
+firing is a push and nothing else (the learner says so when first asked, ``plain_take_over``), the
+parent makes the step, the contingency goes on top of the stack and its pi_g chooses and acts from
+there, with its percept kept in view. That pi_g also hands back where it restores its percept, if
+its parent knows its way there (``_hand_back``), and the parent goes on: not learning, always;
+learning, at its button's cell only (where that is known), where it backs up R' and the learner
 judges the activation after the run (``hybrid._handed_back``). pi's last step of an episode is
 plain too (``_ends``: the backup and the first visit; the learner's episode end follows in Python,
 ``ProspectiveLearner.episode_ended``). Whatever else a step would do (a restore while learning away
@@ -37,7 +37,8 @@ from .repair.plain import (C_AFTER, C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON
                            I_MON_REJECT, I_N, I_NE, I_NV, I_OWN, I_PUSH_J, I_PUSH_OK, I_Q,
                            I_RECORD, I_REPAIR, I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS,
                            I_WATCH)
-from .rules import backup, bumped, choose, greedy_lead, looped, note_choice, stale
+from .rules import (backup, bumped, choose, greedy_lead, looped, note_choice, stale,
+                    subgoal_reward)
 
 DECLINED = -1
 ENDED = -2  # the step ended the episode (pi's last step, ``_ends``)
@@ -258,11 +259,13 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     and hands back, the cell's first visit is noted for the activations left, and its parent
     (row 0) chooses here, unless a contingency fires on it here (then DECLINED). Its judging
     is the learner's, in Python, after the run (``hybrid._handed_back``), and it does not
-    take over again in the run (what it is judged by may change its budget)."""
+    take over again in the run, nor does any other while learning."""
     n, ne = ist[I_N], ist[I_NE]
     if (n >= cells.shape[0] or ne >= events.shape[0]
             or ist[I_NV] + ist[I_DEPTH] > visits.shape[0]):
         return DECLINED
+    if sav_i[I_HELD_REJECT] >= 0:
+        return DECLINED  # a check holds a percept back: pi keeps it in view (``_decide``)
     j = ist[I_PUSH_J]
     k = fires[0, 1 + j]
     was = armed[k]
@@ -281,7 +284,7 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
         armed[k] = was
         return DECLINED
     # The step: pi_g's last (R' paid, a terminal backup), then its parent's choice.
-    r = reward + fst[F_SUBGOAL]
+    r = subgoal_reward(reward, True, fst[F_SUBGOAL])
     if ist[I_LEARN]:
         backup(qs[ist[I_Q]], s, a, r, cell, True, fst[F_ALPHA], fst[F_GAMMA],
                (paths[ist[I_ROW]][s] & 1) != 0)
@@ -293,7 +296,10 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     events[ne, 3], events[ne, 4] = ist[I_NV], step  # (the first visits made before it)
     ist[I_NE] = ne + 1
     if ist[I_RECORD]:
-        child_i[j, C_PUSHABLE] = 0
+        # No takeover follows in the run: whether the next one counts as a hand-off between
+        # two contingencies that undo each other (``hybrid._counts_handoff``) depends on this
+        # hand-back, which the learner takes back only after the run.
+        ist[I_PUSH_OK] = 0
     watch = ist[I_WATCH]
     for slot in (I_Q, I_ACTING_G, I_TOP_REJECT, I_LEARN, I_CHECK_BUDGET, I_LIMITED,
                  I_MON_REJECT, I_HELD_REJECT, I_OWN, I_WATCH):

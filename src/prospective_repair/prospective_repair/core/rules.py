@@ -79,6 +79,13 @@ def move_reward(at_goal, step_reward, goal_reward):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
+def subgoal_reward(reward, restored, bonus):
+    """Step 5's R' for a pi_g: the world's reward, plus ``bonus`` on the step that restores
+    the watched indicator."""
+    return reward + bonus if restored else reward
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
 def indicator_bits(ind_doors, cell, mask):
     """The cell's indicator bits packed (bit i = its indicator i: 1 = that door is closed);
     ``ind_doors`` is the (cell, i) -> door table."""
@@ -266,6 +273,12 @@ def backup_py(q, s, a, r, s2, terminal, alpha, gamma, raise_only):  # pragma: no
 def move_reward_py(at_goal, step_reward, goal_reward):  # pragma: no cover - compiled
     """``move_reward`` for a Python caller."""
     return move_reward(at_goal, step_reward, goal_reward)
+
+
+@numba.njit(cache=True, nogil=True)
+def subgoal_reward_py(reward, restored, bonus):  # pragma: no cover - compiled
+    """``subgoal_reward`` for a Python caller."""
+    return subgoal_reward(reward, restored, bonus)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -14,6 +14,7 @@ import math
 from typing import TYPE_CHECKING
 
 from ..config import RepairConfig
+from ..rules import subgoal_reward_py
 from .schema import PI
 
 if TYPE_CHECKING:
@@ -31,7 +32,7 @@ def percept_restored(p: Percept, c: Contingency) -> bool:
 def subgoal_reward(p: Percept, restored: bool, rc: RepairConfig) -> float:
     """Step 5's R': the world's reward, plus ``subgoal_reward`` on the step that restores the
     watched indicator (then the sub-episode ends)."""
-    return p.reward + (rc.subgoal_reward if restored else 0.0)
+    return subgoal_reward_py(p.reward, restored, rc.subgoal_reward)
 
 
 class TriggerSearch:

@@ -488,8 +488,9 @@ class HybridPolicy:
 
     def _handed_back(self) -> None:
         """The compiled executor's restore and hand-back (``executor._hand_back``), taken
-        back: ``_restored`` where the acting pi_g's percept came back at its button's cell
-        (R' paid) and its parent knows its way: its way there replayed, and ``_returned``."""
+        back: ``_restored`` where the acting pi_g's percept came back (learning: at its
+        button's cell, R' paid) and its parent knows its way: its way there replayed, and
+        ``_returned``."""
         frame = self._ep.stack[-1]
         c = frame.contingency
         self._replay(c, c.q, frame.transitions)

@@ -31,10 +31,12 @@ class PlainRun:
     to make the hybrid policy's plain steps, as arrays it updates in place, and what it logs
     for ``plain_run_done``. A plain step is one in which the acting policy (pi, or a pi_g on
     its way to restore its percept) backs up, notes first visits, arms contingencies and
-    chooses, and nothing else happens: no restore, no budget overrun, no episode end, no
-    change of exploration. A firing is made too, once per run, when nothing else happens in
-    it (``ProspectiveLearner._takes_over_plainly``): the contingency goes on top and its pi_g
-    acts from there. The executor declines any other step, changing nothing."""
+    chooses, and nothing else happens: no budget overrun, no change of exploration. A firing
+    is made too when nothing else happens in it (``ProspectiveLearner._takes_over_plainly``):
+    the contingency goes on top and its pi_g acts from there, and hands back where it restores
+    its percept and its parent knows its way (learning: at its button's cell, and no takeover
+    follows in the run). pi's last step of an episode is made too (``executor._ends``). The
+    executor declines any other step, changing nothing."""
 
     q: np.ndarray  # the acting policy's Q table (``qs[ist[I_Q]]``)
     qs: object  # numba typed List: pi's Q table, then each live contingency's, by row
@@ -60,7 +62,7 @@ class PlainRun:
     rewards: np.ndarray  # log: the reward of each step
     visits: np.ndarray  # log: int64[visit, 4], (frame, cell, step, bits) of first visits
     draws: DrawBlock  # the learner's random numbers, drawn ahead
-    knows: np.ndarray  # uint8[cell]: where the acting policy knows its way (not learning)
+    knows: np.ndarray  # uint8[cell]: where the acting policy knows its way (for hand-backs)
     sav_i: np.ndarray  # the acting policy's slots while a contingency that took over acts
     sav_f: np.ndarray
     events: np.ndarray  # log: int64[event, 5], (EV_*, logged step, j, watch, episode step) of
@@ -104,7 +106,7 @@ N_FSLOTS = 6
 C_ASKED, C_PUSHABLE, C_LEARN, C_CHECK_BUDGET, C_LIMITED, C_Q, C_RESTORE = range(7)
 # PlainRun.child_f columns (C_AFTER: its parent's budget once it handed back)
 C_EPSILON, C_LIMIT, C_BUDGET, C_AFTER = range(4)
-PLAIN_LOG = 2048  # plain steps one run logs at most (the executor then hands back)
+PLAIN_LOG = 2048  # plain steps one run logs at most (then the executor declines)
 
 
 def watch_code(watch: Watch | None, width: int) -> int:
