@@ -258,8 +258,8 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     way (``hybrid._restored`` and ``_returned``): it backs up with R' (learning), is disarmed
     and hands back, the cell's first visit is noted for the activations left, and its parent
     (row 0) chooses here, unless a contingency fires on it here (then DECLINED). Its judging
-    is the learner's, in Python, after the run (``hybrid._handed_back``), and it does not
-    take over again in the run, nor does any other while learning."""
+    is the learner's, in Python, after the run (``hybrid._handed_back``); while learning, no
+    contingency takes over after it in the run."""
     n, ne = ist[I_N], ist[I_NE]
     if (n >= cells.shape[0] or ne >= events.shape[0]
             or ist[I_NV] + ist[I_DEPTH] > visits.shape[0]):
