@@ -126,13 +126,9 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
         q[s, a] = old  # the greedy choice would read a NaN: the Python step raises there
         return DECLINED
     # The step.
-    cells[n] = cell
-    prev[n, 0], prev[n, 1] = s, a
-    rewards[n] = reward
-    ist[I_N] = n + 1
+    _log_step(cell, s, a, reward, cells, prev, rewards, ist)
     ist[I_OWN], ist[I_SEG] = own, seg
-    if ist[I_HELD_REJECT] >= 0 and watched != ist[I_HELD_REJECT]:
-        ist[I_HELD_REJECTING] = 0  # the held-back percept was restored without it
+    _held(watched, ist)
     _note_visits(cell, bits, step, depth, seen, start, ist, visits)
     _arm(features, reject, armed, cell, bits, ist)
     if j >= 0:
@@ -155,17 +151,31 @@ def _ends(cell, bits, reward, watched, step, at_goal, qs, paths, seen, start, is
     if ist[I_LEARN]:
         backup(q, s, a, reward, cell, at_goal, fst[F_ALPHA], fst[F_GAMMA],
                (paths[ist[I_ROW]][s] & 1) != 0)
+    _log_step(cell, s, a, reward, cells, prev, rewards, ist)
+    ist[I_OWN] += 1
+    ist[I_SEG] += 1
+    _held(watched, ist)
+    _note_visits(cell, bits, step, depth, seen, start, ist, visits)
+    ist[I_ENDED] = 1
+    return ENDED
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _log_step(cell, s, a, reward, cells, prev, rewards, ist):
+    """A step made: its cell, the (state, action) backed up and its reward, for the learner
+    to take back (``plain_run_done``)."""
+    n = ist[I_N]
     cells[n] = cell
     prev[n, 0], prev[n, 1] = s, a
     rewards[n] = reward
     ist[I_N] = n + 1
-    ist[I_OWN] += 1
-    ist[I_SEG] += 1
+
+
+@numba.njit(cache=True, nogil=True, inline='always')
+def _held(watched, ist):
+    """A held-back percept seen restored without its contingency: no verdict on it."""
     if ist[I_HELD_REJECT] >= 0 and watched != ist[I_HELD_REJECT]:
-        ist[I_HELD_REJECTING] = 0  # the held-back percept was restored without it
-    _note_visits(cell, bits, step, depth, seen, start, ist, visits)
-    ist[I_ENDED] = 1
-    return ENDED
+        ist[I_HELD_REJECTING] = 0
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -288,10 +298,7 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     if ist[I_LEARN]:
         backup(qs[ist[I_Q]], s, a, r, cell, True, fst[F_ALPHA], fst[F_GAMMA],
                (paths[ist[I_ROW]][s] & 1) != 0)
-    cells[n] = cell
-    prev[n, 0], prev[n, 1] = s, a
-    rewards[n] = r
-    ist[I_N] = n + 1
+    _log_step(cell, s, a, r, cells, prev, rewards, ist)
     events[ne, 0], events[ne, 1], events[ne, 2] = EV_RETURN, n, j
     events[ne, 3], events[ne, 4] = ist[I_NV], step  # (the first visits made before it)
     ist[I_NE] = ne + 1
