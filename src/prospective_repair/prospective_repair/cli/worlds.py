@@ -1,9 +1,10 @@
-"""``prospective-worlds``: generate worlds (map, derived curriculum, oracle), check any map, and
-regenerate the committed suite.
+"""``prospective-worlds``: generate worlds (map, derived curriculum, oracle), check any map,
+regenerate the committed suite, and draw worlds nobody has seen.
 
     prospective-worlds generate --seed S [--width W ...] --out DIR [--name NAME]
     prospective-worlds check MAP [MAP ...] [--json]
     prospective-worlds suite --out config/maps/suite [--recipe config/maps/suite.yaml]
+    prospective-worlds sample --count N [--seed S] [--max-doors D] --out DIR
     prospective-worlds report RESULTS [--out FILE]
 
 Exit codes: 0 done (check: every door configuration solvable); 1 check found a configuration
@@ -17,6 +18,7 @@ import argparse
 from dataclasses import fields, replace
 import json
 from pathlib import Path
+import secrets
 import shlex
 import sys
 
@@ -27,6 +29,7 @@ from ..core.mapinfo import describe, format_report
 from ..core.results import write_json, write_text
 from ..core.worldgen import (BUTTON_MODES, generate_world, GenerationError, World, world_files,
                              WorldParams, WorldParamsError)
+from ..core.worldsample import recipe_text, sample_worlds
 from ..core.worldsuite import load_recipe, NAME, readme
 
 PROG = 'prospective-worlds'
@@ -55,6 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
     suite.add_argument('--out', type=Path, required=True, help='output folder')
     suite.add_argument('--recipe', type=Path, default=None,
                        help='the recipe (default: config/maps/suite.yaml)')
+    smp = sub.add_parser('sample', help='draw worlds at random (parameters and seeds), for a '
+                                         'held-out check of the learner')
+    smp.add_argument('--count', type=int, required=True, help='worlds to draw (>= 1)')
+    smp.add_argument('--seed', type=int, default=None,
+                     help='the sample seed (default: a fresh one, printed and kept in the recipe)')
+    smp.add_argument('--max-doors', type=int, default=9, help='most doors of a world (1..9)')
+    smp.add_argument('--out', type=Path, required=True, help='output folder')
     rep = sub.add_parser('report', help='the table of a launch_scripts/any_world.sh run: per '
                                         'map, prospective against flat-full')
     rep.add_argument('results', type=Path, help='folder with MAP/prospective/, MAP/flat-full/')
@@ -67,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return {'generate': cmd_generate, 'check': cmd_check, 'suite': cmd_suite,
-                'report': cmd_report}[args.command](args)
+                'sample': cmd_sample, 'report': cmd_report}[args.command](args)
     except (WorldParamsError, GenerationError, ConfigError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2
@@ -146,6 +156,28 @@ def cmd_suite(args: argparse.Namespace) -> int:
         print(f'{PROG}: note: {args.out} also holds files the recipe does not make: '
               f'{", ".join(stale)}', file=sys.stderr)
     print(f'wrote {len(entries)} worlds and README.md to {args.out}')
+    return 0
+
+
+def cmd_sample(args: argparse.Namespace) -> int:
+    seed = secrets.randbelow(2**31) if args.seed is None else args.seed
+    if args.out.exists() and not args.out.is_dir():
+        raise WorldParamsError(f'--out {args.out} exists and is not a folder')
+    entries, worlds, failed = sample_worlds(args.count, seed, args.max_doors)
+    command = (f'{PROG} sample --count {args.count} --seed {seed} --max-doors {args.max_doors} '
+               f'--out {shlex.quote(str(args.out))}')
+    for e, world in zip(entries, worlds):
+        write_world(world, e.name, args.out)
+        rep = world.report
+        print(f'{e.name}: {rep.width}x{rep.height}, {len(rep.doors)} doors, '
+              f'{rep.doors_on_path} on the path, depth {rep.depth}, loops {e.params.loops}, '
+              f'buttons {e.params.buttons}', flush=True)
+    recipe = args.out / 'recipe.yaml'
+    write_text(recipe, recipe_text(entries, command))
+    write_text(args.out / 'README.md',
+               readme(entries, worlds, str(recipe), command, title='Worlds drawn at random'))
+    print(f'wrote {len(entries)} worlds, recipe.yaml and README.md to {args.out} (seed {seed}; '
+          f'{failed} draws the generator could not make were drawn again)')
     return 0
 
 

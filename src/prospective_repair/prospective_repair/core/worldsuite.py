@@ -66,7 +66,8 @@ def table_row(name: str, world: World) -> list[str]:
             str(rep.all_open_optimum), f'{rep.mean_optimum:.2f}', str(rep.max_optimum)]
 
 
-def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command: str) -> str:
+def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command: str,
+           title: str = 'The suite of generated worlds') -> str:
     """The suite's README.md: how it was made, what it covers and a table of its worlds."""
     doors = Counter(len(w.report.doors) for w in worlds)
     depths = Counter(w.report.depth for w in worlds)
@@ -74,7 +75,7 @@ def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command:
     loops = sum(w.params.loops > 0 for w in worlds)
     rows = [table_row(e.name, w) for e, w in zip(entries, worlds)]
     lines = [
-        '# The suite of generated worlds',
+        f'# {title}',
         '',
         f'{len(worlds)} maps made by the world generator from the recipe `{recipe}`:',
         '',
