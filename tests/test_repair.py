@@ -1361,6 +1361,27 @@ def test_the_search_widens_backwards_then_stops_when_no_candidate_can_be_cheaper
     assert rs.schedule == [2, 1, 0]
 
 
+def test_a_search_for_an_earlier_trigger_waits_for_a_firing_before_it_stops(cfg):
+    """A search for an earlier trigger knows its restore cell from the start, and its current
+    trigger arrives measured. An episode in which the contingency was armed but could not take
+    over (another contingency was acting) shows no greedy way, so no candidate has a bound yet:
+    the search goes on (once, on ``d4_nested_loops``, it stopped there after no run of pi_g,
+    and a trigger at the start was never measured); after a firing it bounds and measures."""
+    rs = repair_state(cfg, [1.0, 2.0, 3.0])
+    now = rs.candidates[-1]
+    now.is_g, now.restore_steps, now.fire_steps = True, [30, 30], [20, 20]
+    rs._current = len(rs.candidates) - 1
+    rs.restore_known((5, 1))
+    for _ in range(2 * cfg.repair.rounds - 1):
+        rs.episode_done(fired=False, armed=True)
+        assert not rs.done()
+    assert all(c.bound is None for c in rs.candidates)
+    rs.greedy_path({1 * 8 + 0: 1, 1 * 8 + 1: 2, 1 * 8 + 2: 3})  # the firing's greedy way
+    assert [c.bound for c in rs.candidates] == [6.0, 6.0, 6.0]
+    rs.episode_done(fired=True, armed=True)
+    assert not rs.done() and rs.next_designated() == 1  # the cheapest bound, latest first
+
+
 @pytest.mark.parametrize('parent', [PI, 0])
 def test_only_pis_repair_is_held_to_the_failing_policys_budget(cfg, parent):
     """A repair of pi stops only at a trigger that restores within pi's budget, and a greedy

@@ -181,6 +181,11 @@ class TriggerSearch:
         if (cand.measured(last) is None and not cand.foreign
                 and cand.attempts < self.rc.rounds + last):
             return  # not measured yet: more runs from here
+        if not self.greedy_steps:
+            # No firing has shown the greedy way yet (a search for an earlier trigger knows
+            # its restore from the start, and its contingency may be armed where it cannot
+            # take over): nothing bounds the other candidates, so none is ruled out yet.
+            return
         measured = [None if c.foreign else c.measured(last) for c in self.candidates]
         best = min((m for m in measured if m is not None), default=math.inf)
         open_ = [i for i, c in enumerate(self.candidates)
