@@ -77,34 +77,24 @@ def test_choose_leaves_out_the_avoided_moves_greedily_and_bumped_keeps_them_unti
 def test_looped_leaves_out_the_moves_chosen_at_a_cell_in_the_same_segment_only():
     """``rules.note_choice`` records the moves chosen at a cell in an epoch (a segment of the
     acting policy); ``rules.looped`` adds them to ``avoid`` at that cell in that epoch only,
-    where the policy chooses greedily, and leaves NO_AVOID off. Once every move was tried, a
-    policy that learns gets every move again (``choose`` then takes the plain argmax); a frozen
-    one starts a new round there: the bumps are left out, and the next choice is the only move
-    noted."""
+    where the policy chooses greedily (every move once all were tried: ``choose`` then takes the
+    plain argmax), and leaves NO_AVOID off."""
     from prospective_repair.core.rules import looped_py, NO_AVOID, note_choice_py
-    for frozen in (False, True):
-        tried = np.zeros(3, dtype=np.int64)
-        assert looped_py(0, tried, 1, 1, True, frozen) == 0
-        note_choice_py(tried, 1, 1, 2, frozen)
-        note_choice_py(tried, 1, 1, 0, frozen)
-        assert looped_py(0, tried, 1, 1, True, frozen) == 0b0101
-        assert looped_py(0b1000, tried, 1, 1, True, frozen) == 0b1101  # with the bumps there
-        assert looped_py(0, tried, 0, 1, True, frozen) == 0  # another cell
-        assert looped_py(0, tried, 1, 2, True, frozen) == 0  # a new segment
-        note_choice_py(tried, 1, 2, 3, frozen)
-        assert looped_py(0, tried, 1, 2, True, frozen) == 0b1000  # the old epoch's moves: gone
-        assert looped_py(0, tried, 1, 2, False, frozen) == 0  # exploring: no loop proved
-        for a in (0, 1, 2):
-            note_choice_py(tried, 1, 2, a, frozen)
-        assert looped_py(NO_AVOID, tried, 1, 2, True, frozen) == NO_AVOID
-        if not frozen:  # all tried: choose's plain argmax
-            assert looped_py(0b0010, tried, 1, 2, True, frozen) == 0b1111
-            note_choice_py(tried, 1, 2, 1, frozen)
-            assert looped_py(0, tried, 1, 2, True, frozen) == 0b1111
-        else:  # all tried: a new round, the bumps left out
-            assert looped_py(0b0010, tried, 1, 2, True, frozen) == 0b0010
-            note_choice_py(tried, 1, 2, 3, frozen)
-            assert looped_py(0, tried, 1, 2, True, frozen) == 0b1000
+    tried = np.zeros(3, dtype=np.int64)
+    assert looped_py(0, tried, 1, 1, True) == 0
+    note_choice_py(tried, 1, 1, 2)
+    note_choice_py(tried, 1, 1, 0)
+    assert looped_py(0, tried, 1, 1, True) == 0b0101
+    assert looped_py(0b1000, tried, 1, 1, True) == 0b1101  # with the bumps at the cell
+    assert looped_py(0, tried, 0, 1, True) == 0  # another cell
+    assert looped_py(0, tried, 1, 2, True) == 0  # a new segment
+    note_choice_py(tried, 1, 2, 3)
+    assert looped_py(0, tried, 1, 2, True) == 0b1000  # the old epoch's moves are gone
+    assert looped_py(0, tried, 1, 2, False) == 0  # exploring: coming back proves no loop
+    for a in (0, 1, 2):
+        note_choice_py(tried, 1, 2, a)
+    assert looped_py(0b0010, tried, 1, 2, True) == 0b1111  # all tried: choose's plain argmax
+    assert looped_py(NO_AVOID, tried, 1, 2, True) == NO_AVOID
 
 
 def test_epsilon_greedy_draw_order():

@@ -544,9 +544,7 @@ def test_a_segment_ends_where_a_child_hands_back_and_an_exploring_pi_prime_keeps
     """The loop rule remembers one segment only: pi_g's moves at (3, 2) before it restored its
     percept do not stop pi, which took over again, from choosing the same move there. A pi'
     that explores (however little) keeps every move: coming back proves no loop there. Once
-    every move of a cell was tried, the frozen pi' starts a new round there, in the order of its
-    values, a bump's move left out (a frozen policy's values never change, so the argmax would
-    repeat the loop for ever)."""
+    every move of a cell was tried, the plain argmax is back, a bump's move included."""
     policy = hand_built(cfg, [{'features': {cell8(2, 1): 0}, 'zone': [cell8(3, 1), cell8(3, 2)],
                                'action': D}])
     policy.pi[cell8(3, 2)] = [0.0, 1.0, 0.0, 0.5]  # pi's best at (3, 2) is down, as pi_g's
@@ -577,10 +575,8 @@ def test_a_segment_ends_where_a_child_hands_back_and_an_exploring_pi_prime_keeps
     assert walled.step(percept(3, 2, [0], 5)) == Decision(U, None)
     assert walled.step(percept(3, 1, [0], 6)) == Decision(L, None)  # the one left
     assert walled.step(percept(2, 1, [0], 7)) == Decision(R, None)
-    # All tried: frozen, it starts a new round in the order of its values (a policy that
-    # learns takes the plain argmax, a bump's move included: test_qlearning.py)
-    assert walled.step(percept(3, 1, [0], 8)) == Decision(U, None)
-    assert walled.step(percept(3, 1, [0], 9)) == Decision(R, None)  # up bumped: the next
+    assert walled.step(percept(3, 1, [0], 8)) == Decision(U, None)  # all tried: the argmax
+    assert walled.step(percept(3, 1, [0], 9)) == Decision(U, None)  # up bumped: up again
 
 
 def test_pi_prime_leaves_out_a_bump_only_where_its_value_cannot_fall(cfg):

@@ -162,7 +162,7 @@ def bumped(avoid, s, a, cell):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def looped(avoid, tried, cell, epoch, greedy, frozen):
+def looped(avoid, tried, cell, epoch, greedy):
     """``avoid`` and, where the acting policy chooses ``greedy``-ly (epsilon 0), the moves it
     chose at ``cell`` earlier in its current segment (``epoch``: since it took control, or since
     a child handed control back). The world is deterministic and changes only where the robot
@@ -170,34 +170,24 @@ def looped(avoid, tried, cell, epoch, greedy, frozen):
     lower its values (``stale``) would mostly choose the same move again and go round the same
     loop for ever (values learned under door states it cannot see). Where it explores, coming
     back proves no loop (an exploring move led it back), and its values may be right. Once every
-    move of the cell was tried, a policy that learns takes the plain argmax again
-    (``allowed_moves``), a bump's move included: a loop over a larger region then ends at a
-    bump, as before the rule (kept so because it measured better than keeping the bumps out
-    there, README *Fidelity*); its values change as it learns. A ``frozen`` policy (one whose
-    values cannot change at all: the final evaluation, pi in a greedy probe) would go round
-    that loop for ever: it starts a new round there instead (``note_choice``), trying the
-    moves again in the order of its values, the bumps left out, so that in a world that does not
-    change it leaves every loop in the end. The record ``tried[cell]`` is ``epoch * 16 +
-    moves`` (``note_choice``); NO_AVOID stays off."""
+    move of the cell was tried, ``choose`` takes the plain argmax again (``allowed_moves``), a
+    bump's move included: a loop over a larger region then ends at a bump, as before the rule
+    (kept so because it measured better than keeping the bumps out there, README *Fidelity*).
+    The record ``tried[cell]`` is ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays
+    off."""
     if avoid < 0 or not greedy:
         return avoid
     t = tried[cell]
     if t >> N_ACTIONS == epoch:
-        moves = t & ALL_ACTIONS
-        if moves == ALL_ACTIONS and frozen:
-            return avoid  # a new round
-        return avoid | moves
+        return avoid | (t & ALL_ACTIONS)
     return avoid
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def note_choice(tried, cell, epoch, a, frozen):
-    """Record in ``tried`` (``looped``) that move ``a`` was chosen at ``cell`` in ``epoch``; a
-    ``frozen`` policy that had tried every move there starts a new round with it."""
+def note_choice(tried, cell, epoch, a):
+    """Record in ``tried`` (``looped``) that move ``a`` was chosen at ``cell`` in ``epoch``."""
     t = tried[cell]
     moves = t & ALL_ACTIONS if t >> N_ACTIONS == epoch else 0
-    if moves == ALL_ACTIONS and frozen:
-        moves = 0
     tried[cell] = (epoch << N_ACTIONS) | moves | (1 << a)
 
 
@@ -256,15 +246,15 @@ def bumped_py(avoid, s, a, cell):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def looped_py(avoid, tried, cell, epoch, greedy, frozen):  # pragma: no cover - compiled
+def looped_py(avoid, tried, cell, epoch, greedy):  # pragma: no cover - compiled
     """``looped`` for a Python caller."""
-    return looped(avoid, tried, cell, epoch, greedy, frozen)
+    return looped(avoid, tried, cell, epoch, greedy)
 
 
 @numba.njit(cache=True, nogil=True)
-def note_choice_py(tried, cell, epoch, a, frozen):  # pragma: no cover - compiled
+def note_choice_py(tried, cell, epoch, a):  # pragma: no cover - compiled
     """``note_choice`` for a Python caller."""
-    note_choice(tried, cell, epoch, a, frozen)
+    note_choice(tried, cell, epoch, a)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -146,16 +146,14 @@ class HybridPolicy:
             q = self.pi if c is None else c.q
             cache = self._plain
             epsilon = self._epsilon(top)
-            learns = self._learns(c)
-            avoid = looped_py(ep.avoid, cache.tried, cell, cache.epoch, epsilon == 0.0,
-                              not learns)
-            left_out = stale_py(avoid, learns, self._policy(top).raise_only(cell))
+            avoid = looped_py(ep.avoid, cache.tried, cell, cache.epoch, epsilon == 0.0)
+            left_out = stale_py(avoid, self._learns(c), self._policy(top).raise_only(cell))
             draws = self._draws
             draws.ready()
             a = choose_py(q, cell, epsilon, left_out, *draws.source)
             if a == NAN_ROW:
                 raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
-            note_choice_py(cache.tried, cell, cache.epoch, a, not learns)
+            note_choice_py(cache.tried, cell, cache.epoch, a)
         ep.s, ep.a = cell, a
         if c is not None:
             ep.held_rejecting = False  # the held-back percept is out of view: no verdict
