@@ -10,24 +10,28 @@
 # 5 trials (seed 0), results/unseen; --flat also runs flat-full on each world.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$ROOT/launch_scripts/setup.sh"
 COUNT=12; SEED=""; MAXD=9; TRIALS=5; OUT="$ROOT/results/unseen"; FLAT=--no-flat
+need() { [ $# -ge 2 ] || { echo "unseen_worlds.sh: $1 needs a value" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
   case "$1" in
-    --count) COUNT="$2"; shift 2 ;;
-    --seed) SEED="$2"; shift 2 ;;
-    --max-doors) MAXD="$2"; shift 2 ;;
-    --trials) TRIALS="$2"; shift 2 ;;
-    --out) OUT="$2"; shift 2 ;;
+    --count) need "$@"; COUNT="$2"; shift 2 ;;
+    --seed) need "$@"; SEED="$2"; shift 2 ;;
+    --max-doors) need "$@"; MAXD="$2"; shift 2 ;;
+    --trials) need "$@"; TRIALS="$2"; shift 2 ;;
+    --out) need "$@"; OUT="$2"; shift 2 ;;
     --flat) FLAT=""; shift ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "unseen_worlds.sh: unknown argument $1" >&2; exit 2 ;;
   esac
 done
-if [ -e "$OUT/worlds" ]; then
-  echo "unseen_worlds.sh: $OUT/worlds exists; give another --out" >&2
+case "$OUT" in
+  *[[:space:]]*) echo "unseen_worlds.sh: --out $OUT: a folder without spaces, please" >&2; exit 2 ;;
+esac
+if [ -e "$OUT" ] && [ -n "$(ls -A "$OUT")" ]; then
+  echo "unseen_worlds.sh: $OUT exists and is not empty; give another --out" >&2
   exit 2
 fi
+"$ROOT/launch_scripts/setup.sh"
 "$ROOT/.venv/bin/prospective-worlds" sample --count "$COUNT" ${SEED:+--seed "$SEED"} \
   --max-doors "$MAXD" --out "$OUT/worlds"
 "$ROOT/launch_scripts/any_world.sh" --trials "$TRIALS" --out "$OUT" --no-long $FLAT \

@@ -1365,8 +1365,9 @@ def test_a_search_for_an_earlier_trigger_waits_for_a_firing_before_it_stops(cfg)
     """A search for an earlier trigger knows its restore cell from the start, and its current
     trigger arrives measured. An episode in which the contingency was armed but could not take
     over (another contingency was acting) shows no greedy way, so no candidate has a bound yet:
-    the search goes on (once, on ``d4_nested_loops``, it stopped there after no run of pi_g,
-    and a trigger at the start was never measured); after a firing it bounds and measures."""
+    the search goes on (it used to stop there with nothing measured: traced on
+    ``d4_nested_loops``, 26 such searches in the suite); after a firing it bounds and
+    measures."""
     rs = repair_state(cfg, [1.0, 2.0, 3.0])
     now = rs.candidates[-1]
     now.is_g, now.restore_steps, now.fire_steps = True, [30, 30], [20, 20]

@@ -11,10 +11,12 @@ import re
 import subprocess
 
 import numpy as np
+import pytest
 
 from conftest import REPO_ROOT
 from prospective_repair.cli import worlds as cli
-from prospective_repair.core.worldgen import BUTTON_MODES
+from prospective_repair.core import worldsample
+from prospective_repair.core.worldgen import BUTTON_MODES, GenerationError
 from prospective_repair.core.worldsample import draw_params, sample_worlds
 
 
@@ -51,23 +53,52 @@ def test_sampled_worlds_are_solvable_and_within_the_door_limit():
 
 def test_cli_sample_writes_a_recipe_that_makes_the_same_files(tmp_path, capsys):
     out, again = tmp_path / 'drawn', tmp_path / 'again'
-    assert cli.main(['sample', '--count', '3', '--max-doors', '4', '--out', str(out)]) == 0
-    printed = capsys.readouterr().out
-    seed = int(re.search(r'\(seed (\d+);', printed).group(1))  # a fresh seed, printed
-    recipe = (out / 'recipe.yaml').read_text()
-    assert f'--seed {seed} ' in recipe
-    assert (out / 'README.md').read_text().startswith('# Worlds drawn at random')
+    argv = ['sample', '--count', '3', '--max-doors', '4', '--seed', '17']
+    assert cli.main([*argv, '--out', str(out)]) == 0
+    assert 'drawing: prospective-worlds sample --count 3 --seed 17 ' in capsys.readouterr().out
+    assert '--seed 17 ' in (out / 'recipe.yaml').read_text()
+    readme = (out / 'README.md').read_text()
+    assert readme.startswith('# Worlds drawn at random')
+    assert 'prospective-worlds suite --recipe recipe.yaml --out OTHER_DIR' in readme
     assert len(list(out.glob('*.txt'))) == 3
     assert cli.main(['suite', '--recipe', str(out / 'recipe.yaml'), '--out', str(again)]) == 0
     made = {p.name for p in out.iterdir()} - {'README.md', 'recipe.yaml'}
     assert made == {p.name for p in again.iterdir()} - {'README.md'}
     for name in made:
         assert (out / name).read_bytes() == (again / name).read_bytes(), name
-    # the printed seed draws the same sample again
-    third = tmp_path / 'third'
-    assert cli.main(['sample', '--count', '3', '--max-doors', '4', '--seed', str(seed),
+
+
+def test_without_a_seed_a_fresh_one_is_drawn_printed_and_kept(tmp_path, capsys):
+    out, third = tmp_path / 'fresh', tmp_path / 'third'
+    assert cli.main(['sample', '--count', '1', '--max-doors', '2', '--out', str(out)]) == 0
+    printed = capsys.readouterr().out
+    seed = int(re.search(r'--seed (\d+) ', printed).group(1))
+    assert f'--seed {seed} ' in (out / 'recipe.yaml').read_text(), printed
+    assert cli.main(['sample', '--count', '1', '--max-doors', '2', '--seed', str(seed),
                      '--out', str(third)]) == 0
-    assert all((third / n).read_bytes() == (out / n).read_bytes() for n in made)
+    names = {p.name for p in out.glob('u01_*')}
+    assert names and all((third / n).read_bytes() == (out / n).read_bytes() for n in names), seed
+
+
+def test_a_draw_the_generator_cannot_make_is_drawn_again_up_to_a_cap(monkeypatch):
+    real, calls = worldsample.generate_world, []
+
+    def every_other_fails(params, seed):
+        calls.append(seed)
+        if len(calls) % 2:
+            raise GenerationError('no candidate passed')
+        return real(params, seed)
+    monkeypatch.setattr(worldsample, 'generate_world', every_other_fails)
+    entries, worlds, failed = sample_worlds(2, 9, max_doors=2)
+    # (every other draw refused here; the real generator may refuse some of the others too)
+    assert len(worlds) == 2 and failed == len(calls) - 2 >= 2
+    assert {e.seed for e in entries} <= set(calls[1::2])
+
+    def never(params, seed):
+        raise GenerationError('no candidate passed')
+    monkeypatch.setattr(worldsample, 'generate_world', never)
+    with pytest.raises(GenerationError, match=r'41 draws of seed 9 made no world'):
+        sample_worlds(2, 9, max_doors=2)
 
 
 def test_bad_arguments_are_refused_and_nothing_is_written(tmp_path, capsys):
@@ -95,6 +126,10 @@ def test_the_unseen_worlds_script_draws_runs_and_reports(tmp_path):
     assert '--seed 3 ' in (out / 'worlds' / 'recipe.yaml').read_text()
     table = (out / 'results.md').read_text()
     assert re.search(r'^\| u01_d1_k0 \| \d+x\d+ \| 1 \| 0 \| 1 \| ', table, re.M), table
-    again = subprocess.run([script, '--count', '1', '--out', str(out)],
-                           capture_output=True, text=True, timeout=600)
-    assert again.returncode == 2 and 'exists; give another --out' in again.stderr
+    for argv, phrase in ((['--count', '1', '--out', str(out)], 'exists and is not empty'),
+                         (['--out', str(tmp_path / 'a b')], 'a folder without spaces'),
+                         (['--count'], '--count needs a value'),
+                         (['--bogus'], 'unknown argument --bogus')):
+        refused = subprocess.run([script, *argv], capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 2 and phrase in refused.stderr, refused.stderr
+    assert not (tmp_path / 'a b').exists()

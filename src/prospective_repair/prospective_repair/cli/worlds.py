@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     smp.add_argument('--count', type=int, required=True, help='worlds to draw (>= 1)')
     smp.add_argument('--seed', type=int, default=None,
                      help='the sample seed (default: a fresh one, printed and kept in the recipe)')
-    smp.add_argument('--max-doors', type=int, default=9, help='most doors of a world (1..9)')
+    smp.add_argument('--max-doors', type=int, default=9,
+                     help='most doors of a world (1..9; default 9)')
     smp.add_argument('--out', type=Path, required=True, help='output folder')
     rep = sub.add_parser('report', help='the table of a launch_scripts/any_world.sh run: per '
                                         'map, prospective against flat-full')
@@ -163,9 +164,10 @@ def cmd_sample(args: argparse.Namespace) -> int:
     seed = secrets.randbelow(2**31) if args.seed is None else args.seed
     if args.out.exists() and not args.out.is_dir():
         raise WorldParamsError(f'--out {args.out} exists and is not a folder')
-    entries, worlds, failed = sample_worlds(args.count, seed, args.max_doors)
     command = (f'{PROG} sample --count {args.count} --seed {seed} --max-doors {args.max_doors} '
                f'--out {shlex.quote(str(args.out))}')
+    print(f'drawing: {command}', flush=True)  # (the seed first: a run stopped early keeps it)
+    entries, worlds, failed = sample_worlds(args.count, seed, args.max_doors)
     for e, world in zip(entries, worlds):
         write_world(world, e.name, args.out)
         rep = world.report
@@ -175,7 +177,7 @@ def cmd_sample(args: argparse.Namespace) -> int:
     recipe = args.out / 'recipe.yaml'
     write_text(recipe, recipe_text(entries, command))
     write_text(args.out / 'README.md',
-               readme(entries, worlds, str(recipe), command, title='Worlds drawn at random'))
+               readme(entries, worlds, str(recipe), command, sample=True))
     print(f'wrote {len(entries)} worlds, recipe.yaml and README.md to {args.out} (seed {seed}; '
           f'{failed} draws the generator could not make were drawn again)')
     return 0

@@ -23,7 +23,8 @@ from .worldsuite import SuiteEntry
 
 MAX_DRAWS_PER_WORLD = 20  # draws tried per world wanted before the sample gives up
 CORRIDOR_SHARE = 0.15  # draws that are a corridor of rooms in a row, three cells high
-LARGEST = 40  # the longest side of a sampled room layout (the learner is tabular)
+LARGEST = 40  # the longest side drawn (the learner is tabular); a layout too small for its
+# rooms grows past it
 
 
 def draw_params(rng: np.random.Generator, max_doors: int) -> WorldParams:
@@ -65,7 +66,7 @@ def sample_worlds(count: int, seed: int, max_doors: int = 9
         world_seed = int(rng.integers(0, 2**31))
         try:
             world = generate_world(params, world_seed)
-        except GenerationError:
+        except GenerationError:  # (no candidate passed the checks: the next draw)
             failed += 1
             if failed > MAX_DRAWS_PER_WORLD * count:
                 raise GenerationError(f'{failed} draws of seed {seed} made no world') from None

@@ -67,25 +67,35 @@ def table_row(name: str, world: World) -> list[str]:
 
 
 def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command: str,
-           title: str = 'The suite of generated worlds') -> str:
-    """The suite's README.md: how it was made, what it covers and a table of its worlds."""
+           sample: bool = False) -> str:
+    """The suite's README.md: how it was made, what it covers and a table of its worlds;
+    ``sample``: the worlds were drawn at random (``prospective-worlds sample``)."""
     doors = Counter(len(w.report.doors) for w in worlds)
     depths = Counter(w.report.depth for w in worlds)
     modes = Counter(w.params.buttons for w in worlds)
     loops = sum(w.params.loops > 0 for w in worlds)
     rows = [table_row(e.name, w) for e, w in zip(entries, worlds)]
     lines = [
-        f'# {title}',
+        '# Worlds drawn at random' if sample else '# The suite of generated worlds',
         '',
-        f'{len(worlds)} maps made by the world generator from the recipe `{recipe}`:',
+        (f'{len(worlds)} maps drawn at random, their parameters and seeds kept in `{recipe}`:'
+         if sample else
+         f'{len(worlds)} maps made by the world generator from the recipe `{recipe}`:'),
         '',
         '```',
         command,
         '```',
         '',
-        'Do not edit these files by hand: change the recipe and run the command again. The same',
-        'recipe gives the same bytes (each world is its seed and parameters; the generator tries',
-        'sub-seeds of the seed in order, and `NAME.json` records which one made the world).',
+        *(['The recipe makes the same files again (into another folder: this one holds the',
+           'recipe): `prospective-worlds suite --recipe recipe.yaml --out OTHER_DIR`. Each world',
+           'is its seed and parameters; the generator tries sub-seeds of the seed in order, and',
+           '`NAME.json` records which one made the world.'] if sample else
+          ['Do not edit these files by hand: change the recipe and run the command again. '
+           'The same',
+           'recipe gives the same bytes (each world is its seed and parameters; the generator '
+           'tries',
+           'sub-seeds of the seed in order, and `NAME.json` records which one made the world).'
+           ]),
         '',
         'Each world has four files:',
         '',
