@@ -66,6 +66,18 @@ def table_row(name: str, world: World) -> list[str]:
             str(rep.all_open_optimum), f'{rep.mean_optimum:.2f}', str(rep.max_optimum)]
 
 
+# How the README says its worlds are made again: the suite's, and a sample's.
+REMAKE_SUITE = (
+    'Do not edit these files by hand: change the recipe and run the command again. The same',
+    'recipe gives the same bytes (each world is its seed and parameters; the generator tries',
+    'sub-seeds of the seed in order, and `NAME.json` records which one made the world).')
+REMAKE_SAMPLE = (
+    'The recipe makes the same files again (into another folder: this one holds the recipe):',
+    '`prospective-worlds suite --recipe recipe.yaml --out OTHER_DIR`. Each world is its seed and',
+    'parameters; the generator tries sub-seeds of the seed in order, and `NAME.json` records',
+    'which one made the world.')
+
+
 def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command: str,
            sample: bool = False) -> str:
     """The suite's README.md: how it was made, what it covers and a table of its worlds;
@@ -86,16 +98,7 @@ def readme(entries: list[SuiteEntry], worlds: list[World], recipe: str, command:
         command,
         '```',
         '',
-        *(['The recipe makes the same files again (into another folder: this one holds the',
-           'recipe): `prospective-worlds suite --recipe recipe.yaml --out OTHER_DIR`. Each world',
-           'is its seed and parameters; the generator tries sub-seeds of the seed in order, and',
-           '`NAME.json` records which one made the world.'] if sample else
-          ['Do not edit these files by hand: change the recipe and run the command again. '
-           'The same',
-           'recipe gives the same bytes (each world is its seed and parameters; the generator '
-           'tries',
-           'sub-seeds of the seed in order, and `NAME.json` records which one made the world).'
-           ]),
+        *(REMAKE_SAMPLE if sample else REMAKE_SUITE),
         '',
         'Each world has four files:',
         '',
