@@ -12,6 +12,7 @@ the next draw. The sample is written as a recipe of the suite's format, so
 
 from __future__ import annotations
 
+from dataclasses import asdict
 import math
 
 import numpy as np
@@ -80,8 +81,7 @@ def sample_worlds(count: int, seed: int, max_doors: int = 9
 def recipe_text(entries: list[SuiteEntry], command: str) -> str:
     """The sample as a recipe of the suite's format, with the command that drew it."""
     maps = [{'name': e.name, 'seed': e.seed,
-             **{k: getattr(e.params, k) for k in ('width', 'height', 'rooms', 'doors', 'depth',
-                                                  'doors_on_path', 'loops', 'buttons')}}
+             **{k: v for k, v in asdict(e.params).items() if k != 'tries'}}
             for e in entries]
     head = (f'# Worlds drawn at random by\n#   {command}\n# Make the same files again with\n'
             f'#   prospective-worlds suite --recipe THIS_FILE --out DIR\n')
