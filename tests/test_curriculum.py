@@ -104,7 +104,7 @@ def test_teacher_advances_at_max_episodes():
     assert advanced == [False] * 11 + [True]
     assert t.stage_index == 1 and t.stage.name == 'b'
     assert t.stage_starts == [0, 12]
-    assert t.finished
+    assert t.finished and t.advanced_by == 'its cap'
 
 
 def test_teacher_advances_when_settled_but_not_before_min_episodes():
@@ -113,11 +113,72 @@ def test_teacher_advances_when_settled_but_not_before_min_episodes():
                      rule=AdvanceRule(window=3))
     # Settled as soon as two windows of 3 are flat and successful.
     assert [t.record(10, True) for _ in range(6)] == [False] * 5 + [True]
-    assert t.stage_starts == [0, 6]
+    assert t.stage_starts == [0, 6] and t.advanced_by == 'settled'
     # In stage b the rule is met after 6 episodes but min_episodes is 30.
     assert [t.record(10, True) for _ in range(30)] == [False] * 29 + [True]
     assert t.stage_starts == [0, 6, 36]
     assert t.episodes == 36
+
+
+def test_budget_share_cuts_a_stage_that_never_settles():
+    """With ``budget_share`` a stage runs at most that many times its share of the episodes
+    left (left at its start, over the stages left): here 2 x (100 - 10) / 3 = 60 episodes."""
+    never = AdvanceRule(window=5, success_rate=1.0, budget_share=2.0)
+    cur = Curriculum(name='t', stages=(Stage('a', min_episodes=1, max_episodes=10),
+                                       Stage('b', min_episodes=1, max_episodes=1000),
+                                       Stage('c', min_episodes=1, max_episodes=1000),
+                                       Stage('d')), rule=never, episodes=100)
+    t = Teacher(cur, 1, np.random.default_rng(0))
+    for _ in range(10):
+        t.record(500, False)
+    assert t.stage_starts == [0, 10]
+    advanced = [t.record(500, False) for _ in range(60)]
+    assert advanced == [False] * 59 + [True] and t.advanced_by == 'its share of the budget'
+    # Stage c: 2 x (100 - 70) / 2 = 30 episodes.
+    assert [t.record(500, False) for _ in range(30)] == [False] * 29 + [True]
+    assert t.stage_starts == [0, 10, 70, 100] and t.finished
+
+
+def test_budget_share_spares_a_stage_that_waits_for_an_event():
+    """The first context waits for the learner's general policy: the share does not cut it,
+    its own cap does."""
+    never = AdvanceRule(window=5, success_rate=1.0, budget_share=1.0)
+    cur = Curriculum(name='t', stages=(Stage('a', min_episodes=1, max_episodes=80,
+                                             require_event='general_policy_acquired'),
+                                       Stage('b')), rule=never, episodes=100)
+    t = Teacher(cur, 1, np.random.default_rng(0))
+    assert [t.record(500, False) for _ in range(80)] == [False] * 79 + [True]
+    assert t.advanced_by == 'its cap'
+
+
+def test_budget_share_off_by_default():
+    assert AdvanceRule().share_cap(100, 0, 2) == float('inf')
+    t = make_teacher([Stage('a', min_episodes=1, max_episodes=40), Stage('b')],
+                     rule=AdvanceRule(window=5, success_rate=1.0))
+    assert [t.record(500, False) for _ in range(40)] == [False] * 39 + [True]
+
+
+def test_budget_share_follows_the_runs_budget_and_min_episodes():
+    """The share is of the run's budget when it differs from the curriculum's (``--episodes``,
+    the teacher node's ``episodes``), and never ends a stage before its ``min_episodes``."""
+    never = AdvanceRule(window=5, success_rate=1.0, budget_share=1.0)
+    stages = (Stage('a', min_episodes=1, max_episodes=1000), Stage('b', min_episodes=20),
+              Stage('c'))
+    cur = Curriculum(name='t', stages=stages, rule=never, episodes=100)
+    t = Teacher(cur, 1, np.random.default_rng(0), budget=300)
+    assert [t.record(500, False) for _ in range(100)] == [False] * 99 + [True]  # 300 / 3
+    # Stage b: 1 x (300 - 100) / 2 = 100 episodes.
+    assert [t.record(500, False) for _ in range(100)] == [False] * 99 + [True]
+    t = Teacher(cur, 1, np.random.default_rng(0), budget=30)
+    assert [t.record(500, False) for _ in range(10)] == [False] * 9 + [True]
+    # Stage b's share, 1 x 20 / 2 = 10 episodes, is below its min_episodes (20).
+    assert [t.record(500, False) for _ in range(20)] == [False] * 19 + [True]
+
+
+def test_shipped_curricula_take_a_share_of_two(paper_map):
+    for name in ('paper.yaml', 'derived.yaml'):
+        cur = load_curriculum(REPO_ROOT / 'config' / 'curriculum' / name, paper_map)
+        assert cur.rule.budget_share == 2.0
 
 
 def test_teacher_stays_in_the_last_stage():
@@ -221,6 +282,8 @@ def test_name_defaults_to_the_file_stem(three_doors):
     (doc(stages=[{'name': 'x', 'p_closed': 1.5}]), 'cur.yaml.stages[0].p_closed: 1.5 is outside'),
     (doc(stages=[{'name': 'x', 'closed': 2}]), 'cur.yaml.stages[0].closed: expected a list'),
     (doc(advance={'success_rate': 2}), 'cur.yaml.advance.success_rate: 2.0 is outside'),
+    (doc(advance={'budget_share': 0.5}), 'cur.yaml.advance.budget_share: 0.5 is outside'),
+    (doc(advance={'budget_share': 'x'}), 'cur.yaml.advance.budget_share: expected a number'),
     (doc(defaults={'min_episodes': 0}), 'cur.yaml.stages[0].min_episodes: 0 is outside'),
     ([1, 2], 'cur.yaml: expected a mapping'),
 ])

@@ -15,6 +15,8 @@ advance:                  # as paper.yaml: a stage has settled when, over its la
   success_rate: 0.95      #   the last window's success rate is at least this,
   max_improvement: 0.05   #   its mean steps dropped by at most this fraction from the window
   max_spread: 0.5         #   before, and the std of its steps is at most this times their mean
+  budget_share: 2.0       # a stage that waits for no event ends anyway after this many times its
+                          #   share of the budget left (episodes left / stages left, itself included)
 defaults:
   min_episodes: 60        # never advance before this many episodes in a stage
   max_episodes: 1500      # advance anyway after this many (the per-stage cap)

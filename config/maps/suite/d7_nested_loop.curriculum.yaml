@@ -9,6 +9,7 @@ advance:
   success_rate: 0.95
   max_improvement: 0.05
   max_spread: 0.5
+  budget_share: 2.0
 defaults:
   min_episodes: 60
   max_episodes: 1500

@@ -12,6 +12,7 @@ the experiment's episode budget is spent.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +46,9 @@ class AdvanceRule:
     success_rate: float = 0.95  # required success rate in the last window
     max_improvement: float = 0.05  # relative drop of mean steps, previous -> last window
     max_spread: float = 0.5  # std / mean of the last window's steps
+    # A stage that waits for no learner event advances anyway once it has run this many times
+    # its share of the episodes left (``share_cap``); None: only the stage's own cap.
+    budget_share: float | None = None
 
     def settled(self, steps: np.ndarray, success: np.ndarray) -> bool:
         w = self.window
@@ -54,6 +58,15 @@ class AdvanceRule:
         if success[-w:].mean() < self.success_rate or last.std() > self.max_spread * last.mean():
             return False
         return (prev.mean() - last.mean()) <= self.max_improvement * prev.mean()
+
+    def share_cap(self, budget: int, start: int, stages_left: int) -> float:
+        """The most episodes a stage that began at episode ``start`` may run under
+        ``budget_share``: that many times the episodes left then over the stages left (itself
+        and the last included), so that one stage that never settles cannot spend the budget of
+        the doors after it."""
+        if self.budget_share is None:
+            return float('inf')
+        return self.budget_share * max(0, budget - start) / stages_left
 
 
 @dataclass(frozen=True)
@@ -82,6 +95,8 @@ class Teacher:
     _success: list[bool] = field(default_factory=list)
     _required_seen: bool = False
     episodes: int = 0
+    advanced_by: str = ''  # why the last stage ended: 'settled', 'its cap' or its share
+    budget: int | None = None  # the run's episodes (``budget_share``); None: the curriculum's
 
     @property
     def stage(self) -> Stage:
@@ -115,14 +130,23 @@ class Teacher:
         if self.finished or n < st.min_episodes:
             return False
         ready = st.require_event is None or self._required_seen
-        if n >= st.max_episodes or ready and self.curriculum.rule.settled(
-                np.asarray(self._steps), np.asarray(self._success)):
-            self.stage_index += 1
-            self.stage_starts.append(self.episodes)
-            self._steps, self._success = [], []
-            self._required_seen = False
-            return True
-        return False
+        rule = self.curriculum.rule
+        budget = self.curriculum.episodes if self.budget is None else self.budget
+        share = math.inf if st.require_event is not None else rule.share_cap(
+            budget, self.stage_starts[-1], len(self.curriculum.stages) - self.stage_index)
+        if ready and rule.settled(np.asarray(self._steps), np.asarray(self._success)):
+            self.advanced_by = 'settled'
+        elif n >= st.max_episodes:
+            self.advanced_by = 'its cap'
+        elif n >= share:
+            self.advanced_by = 'its share of the budget'
+        else:
+            return False
+        self.stage_index += 1
+        self.stage_starts.append(self.episodes)
+        self._steps, self._success = [], []
+        self._required_seen = False
+        return True
 
 
 @dataclass(frozen=True)
@@ -235,7 +259,8 @@ def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
     adv = data.get('advance') or {}
     if not isinstance(adv, dict):
         raise ConfigError(f'{where}.advance: expected a mapping')
-    bad = sorted(set(adv) - {'window', 'success_rate', 'max_improvement', 'max_spread'})
+    bad = sorted(set(adv) - {'window', 'success_rate', 'max_improvement', 'max_spread',
+                             'budget_share'})
     if bad:
         raise ConfigError(f'{where}.advance: unknown key {bad[0]!r}')
     rule = AdvanceRule(
@@ -245,7 +270,9 @@ def parse_curriculum(data: object, gmap: GridMap, where: str) -> Curriculum:
         max_improvement=check_value(f'{where}.advance.max_improvement',
                                     adv.get('max_improvement', 0.05), float, {'lo': 0.0}),
         max_spread=check_value(f'{where}.advance.max_spread', adv.get('max_spread', 0.5), float,
-                               {'lo': 0.0}))
+                               {'lo': 0.0}),
+        budget_share=None if adv.get('budget_share') is None else check_value(
+            f'{where}.advance.budget_share', adv['budget_share'], float, {'lo': 1.0}))
     episodes = data.get('episodes')
     if episodes == 'auto':
         episodes = auto_episodes(gmap)

@@ -243,7 +243,7 @@ def run_prospective_trial(method: str, gmap: GridMap, cfg: LearningConfig, seed:
     indicators = draw_indicators(gmap, streams.layout, cfg.world.indicators_per_cell)
     world = GridWorld(gmap, indicators, cfg.world)
     learner = ProspectiveLearner(gmap.width, gmap.height, world.n_indicators, cfg, streams.agent)
-    teacher = Teacher(curriculum, gmap.n_doors, streams.doors)
+    teacher = Teacher(curriculum, gmap.n_doors, streams.doors, budget=episodes)
     fast_path = FastAcquire(gmap, indicators, cfg) if fast else None
     executor = Executor(world) if fast else None
     reward = np.empty(episodes)

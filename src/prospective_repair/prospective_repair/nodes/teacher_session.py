@@ -63,8 +63,8 @@ class TeacherSession:
         self.curriculum, self.gmap, self.log, self.bad = curriculum, gmap, log, bad
         self.seed, self.trial = seed, trial
         self.stage_names = [s.name for s in curriculum.stages]
-        self.teacher = Teacher(curriculum, gmap.n_doors, doors_rng)
         self.budget = episodes or curriculum.total_episode_cap()
+        self.teacher = Teacher(curriculum, gmap.n_doors, doors_rng, budget=self.budget)
         self.reward = np.zeros(self.budget)
         self.steps = np.zeros(self.budget, dtype=np.int64)
         self.success = np.zeros(self.budget, dtype=bool)
@@ -187,8 +187,9 @@ class TeacherSession:
         out = []
         if advanced:
             self.log.info(
-                f'episode {e}: stage {self.stage_names[before]} settled after '
-                f'{e + 1 - self.teacher.stage_starts[-2]} episodes; next: '
+                f'episode {e}: stage {self.stage_names[before]} ended after '
+                f'{e + 1 - self.teacher.stage_starts[-2]} episodes '
+                f'({self.teacher.advanced_by}); next: '
                 f'{self.stage_names[self.teacher.stage_index]}')
             out.append(self.status())
         return out + self._next()
