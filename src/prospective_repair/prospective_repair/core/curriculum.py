@@ -6,8 +6,10 @@ work. A curriculum file may list its stages or say ``stages: from_map``: then th
 them from the map (``derive_stages``): the first context, one stage per door in teaching order,
 then the random stage. The teacher advances when the learner's performance in the stage has
 settled (the last window's success rate is high, its mean steps no longer improve on the window
-before, and their spread is small) or the stage's episode cap is hit. The last stage runs until
-the experiment's episode budget is spent.
+before, and their spread is small), when the stage's episode cap is hit, or, with
+``advance.budget_share``, when a stage that waits for no learner event has run that many times
+its share of the run's budget left. The last stage runs until the experiment's episode budget is
+spent.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ class AdvanceRule:
         and the last included), so that one stage that never settles cannot spend the budget of
         the doors after it."""
         if self.budget_share is None:
-            return float('inf')
+            return math.inf
         return self.budget_share * max(0, budget - start) / stages_left
 
 
