@@ -22,7 +22,8 @@ from prospective_repair.core.gridmap import load_map, MapError
 from prospective_repair.core.kernel import KernelWorld, run_episodes
 from prospective_repair.core.qlearning import init_q, QLearner
 from prospective_repair.core.seeding import TrialStreams
-from prospective_repair.core.world import draw_indicators, pack_bits, Watch
+from prospective_repair.core.rules import pack_bits
+from prospective_repair.core.world import draw_indicators, Watch
 import prospective_repair.gym as pgym
 
 from conftest import NINE_DOOR_MAP, PAPER_MAP, PYTHON, REPO_ROOT, TINY_MAP, TWO_DOOR_MAP

@@ -19,6 +19,7 @@ from prospective_repair.core.config import load_learning_config
 from prospective_repair.core.draws import DrawBlock
 from prospective_repair.core.repair import EXECUTE, I_NE, ProspectiveLearner
 from prospective_repair.core.repair.plain import EV_RETURN
+from prospective_repair.core.rules import TRIED_EPOCH
 from prospective_repair.core.world import Percept
 from prospective_repair.nodes import learner_lane
 from prospective_repair.nodes.gridworld_sim import GridworldSim
@@ -128,7 +129,7 @@ def test_lane_steps_equal_python_steps(seed, epsilon, learning, block, probe, ex
     assert np.array_equal(fast._plain.tried, python._plain.tried)
     assert fast._plain.epoch == python._plain.epoch
     if execute:  # the loop rule was at work
-        assert python._plain.tried.max() >> 4 == python._plain.epoch
+        assert python._plain.tried.max() >> TRIED_EPOCH == python._plain.epoch
         assert any(bin(t & 15).count('1') > 1 for t in python._plain.tried.tolist())
 
 

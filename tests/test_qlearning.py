@@ -76,25 +76,55 @@ def test_choose_leaves_out_the_avoided_moves_greedily_and_bumped_keeps_them_unti
 
 def test_looped_leaves_out_the_moves_chosen_at_a_cell_in_the_same_segment_only():
     """``rules.note_choice`` records the moves chosen at a cell in an epoch (a segment of the
-    acting policy); ``rules.looped`` adds them to ``avoid`` at that cell in that epoch only,
-    where the policy chooses greedily (every move once all were tried: ``choose`` then takes the
-    plain argmax), and leaves NO_AVOID off."""
-    from prospective_repair.core.rules import looped_py, NO_AVOID, note_choice_py
+    acting policy) under the cell's indicator bits; ``rules.looped`` adds them to ``avoid`` at
+    that cell in that epoch, while the cell reads the same bits, only where the policy chooses
+    greedily (every move once all were tried: ``choose`` then takes the plain argmax), and
+    leaves NO_AVOID off."""
+    from prospective_repair.core.rules import CELL_BITS, looped_py, NO_AVOID, note_choice_py
     tried = np.zeros(3, dtype=np.int64)
-    assert looped_py(0, tried, 1, 1, True) == 0
-    note_choice_py(tried, 1, 1, 2)
-    note_choice_py(tried, 1, 1, 0)
-    assert looped_py(0, tried, 1, 1, True) == 0b0101
-    assert looped_py(0b1000, tried, 1, 1, True) == 0b1101  # with the bumps at the cell
-    assert looped_py(0, tried, 0, 1, True) == 0  # another cell
-    assert looped_py(0, tried, 1, 2, True) == 0  # a new segment
-    note_choice_py(tried, 1, 2, 3)
-    assert looped_py(0, tried, 1, 2, True) == 0b1000  # the old epoch's moves are gone
-    assert looped_py(0, tried, 1, 2, False) == 0  # exploring: coming back proves no loop
+    bits = 0b101
+    assert looped_py(0, tried, 1, 1, bits, True) == 0
+    note_choice_py(tried, 1, 1, bits, 2)
+    note_choice_py(tried, 1, 1, bits, 0)
+    assert looped_py(0, tried, 1, 1, bits, True) == 0b0101
+    assert looped_py(0b1000, tried, 1, 1, bits, True) == 0b1101  # with the bumps at the cell
+    assert looped_py(0, tried, 0, 1, bits, True) == 0  # another cell
+    assert looped_py(0, tried, 1, 2, bits, True) == 0  # a new segment
+    # The cell reads otherwise (a door changed since: the robot walked over its button): the
+    # moves chosen under the old reading are not left out here.
+    assert looped_py(0, tried, 1, 1, 0b100, True) == 0
+    note_choice_py(tried, 1, 1, 0b100, 3)
+    assert looped_py(0, tried, 1, 1, 0b100, True) == 0b1000
+    # Both readings are kept: a loop that toggles a door on its way comes back under each in
+    # turn, and is still left; a third reading drops the oldest.
+    assert looped_py(0, tried, 1, 1, bits, True) == 0b0101
+    note_choice_py(tried, 1, 1, bits, 1)
+    assert looped_py(0, tried, 1, 1, bits, True) == 0b0111
+    assert looped_py(0, tried, 1, 1, 0b100, True) == 0b1000
+    note_choice_py(tried, 1, 1, 0b111, 2)
+    assert looped_py(0, tried, 1, 1, 0b111, True) == 0b0100
+    assert looped_py(0, tried, 1, 1, 0b100, True) == 0b1000
+    assert looped_py(0, tried, 1, 1, bits, True) == 0  # the oldest reading, dropped
+    top = (1 << CELL_BITS) - 1  # the most bits a cell shows, all set: still its own slot
+    note_choice_py(tried, 2, 1, top, 1)
+    note_choice_py(tried, 2, 1, 0, 2)
+    assert looped_py(0, tried, 2, 1, top, True) == 0b0010
+    assert looped_py(0, tried, 2, 1, 0, True) == 0b0100
+    assert looped_py(0, tried, 2, 2, 0, True) == 0  # (not the next epoch's)
+    big = 10**9  # epochs of a long node run fit
+    note_choice_py(tried, 0, big, top, 3)
+    assert looped_py(0, tried, 0, big, top, True) == 0b1000
+    assert looped_py(0, tried, 0, big + 1, top, True) == 0
+    note_choice_py(tried, 1, 2, bits, 3)
+    assert looped_py(0, tried, 1, 2, bits, True) == 0b1000  # the old epoch's moves are gone
+    assert looped_py(0, tried, 1, 2, bits, False) == 0  # exploring: coming back proves no loop
     for a in (0, 1, 2):
-        note_choice_py(tried, 1, 2, a)
-    assert looped_py(0b0010, tried, 1, 2, True) == 0b1111  # all tried: choose's plain argmax
-    assert looped_py(NO_AVOID, tried, 1, 2, True) == NO_AVOID
+        note_choice_py(tried, 1, 2, bits, a)
+    assert looped_py(0b0010, tried, 1, 2, bits, True) == 0b1111  # all tried: plain argmax
+    assert looped_py(NO_AVOID, tried, 1, 2, bits, True) == NO_AVOID
+    before = tried.copy()
+    note_choice_py(tried, 1, 2, bits, -2)  # no move (``choose`` found a NaN): nothing noted
+    assert (tried == before).all()
 
 
 def test_epsilon_greedy_draw_order():

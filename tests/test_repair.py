@@ -540,6 +540,29 @@ def test_a_greedy_pi_prime_that_cannot_lower_its_values_leaves_a_loop(cfg):
     assert learning.step(percept(3, 1, [0], 2)) == Decision(R, None)  # off its path: the loop
 
 
+def test_a_greedy_pi_prime_back_at_a_cell_that_reads_otherwise_may_take_its_old_move(cfg):
+    """A button on the only cell in front of its door (the held-out worlds ``u14_d3_k1`` and
+    ``u01_d2_k1``): at (3, 1) pi's way is right, through the door, but walking onto the cell
+    shut it (the cell reads shut), so right bumps and pi' steps left. Back at (3, 1) the robot
+    walked over the button again and the cell reads open: the moves chosen there under the
+    other reading are not left out (``rules.looped``), and pi goes right again (before, it had
+    left out right and looped until the episode's cap). The moves of both readings are kept: a
+    loop that toggles the door on its way and comes back under each reading in turn is still
+    left."""
+    policy = hand_built(cfg, [])
+    policy.pi[cell8(3, 1)] = [0.1, 0.2, 0.5, 1.0]  # U, D, L, R
+    policy.pi[cell8(2, 1)] = [0.0, 0.0, 0.0, 1.0]
+    assert policy.start_episode(percept(3, 1, [1], 0)) == Decision(R, None)
+    assert policy.step(percept(3, 1, [1], 1)) == Decision(L, None)  # right bumped: left
+    assert policy.step(percept(2, 1, [1], 2)) == Decision(R, None)  # (2, 1) shows it shut
+    assert policy.step(percept(3, 1, [0], 3)) == Decision(R, None)  # reads open: right again
+    # Say right bumps under this reading too, and the way back toggles the door once more:
+    # back under the first reading, its moves are still left out.
+    assert policy.step(percept(3, 1, [0], 4)) == Decision(L, None)
+    assert policy.step(percept(2, 1, [0], 5)) == Decision(R, None)
+    assert policy.step(percept(3, 1, [1], 6)) == Decision(D, None)
+
+
 def test_a_segment_ends_where_a_child_hands_back_and_an_exploring_pi_prime_keeps_its_moves(cfg):
     """The loop rule remembers one segment only: pi_g's moves at (3, 2) before it restored its
     percept do not stop pi, which took over again, from choosing the same move there. A pi'
@@ -1694,9 +1717,11 @@ def test_takeovers_in_the_compiled_executor_equal_the_python_step(cfg):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(repair.PlainRuns, 'plain_run_done', noting_done)
         mp.setattr(repair.PlainRuns, 'plain_take_over', noting_ask)
-        fast = prospective.run_prospective_trial('prospective', gmap, c, 1, 0, cur.episodes,
+        # (trial 1: since the loop rule reads the cell's bits, trial 0 learns no child that
+        # fires inside the executor)
+        fast = prospective.run_prospective_trial('prospective', gmap, c, 1, 1, cur.episodes,
                                                  curriculum=cur)
-    ref = prospective.run_prospective_trial('prospective', gmap, c, 1, 0, cur.episodes,
+    ref = prospective.run_prospective_trial('prospective', gmap, c, 1, 1, cur.episodes,
                                             curriculum=cur, fast=False)
     assert 2 in depths and 3 in depths, 'no takeover on top of pi and of a pi_g'
     assert sum(n for learning, n in hand_backs if not learning) > 0
@@ -1715,7 +1740,8 @@ def test_a_trigger_learned_late_moves_earlier_where_that_pays(cfg):
     the robot pressing it on its way (the door shut behind it) and its contingency was learned
     from percepts near the door only. Later takeovers show percepts earlier along pi that
     predict them; the search from there moves the trigger, each move cheaper than the trigger
-    it replaced and with a larger zone."""
+    it replaced as measured in that search (its runs from the trigger it had go on counting
+    there) and with a larger zone."""
     from prospective_repair.core.gridmap import load_map
     gmap = load_map(REPO_ROOT / 'config' / 'maps' / 'suite' / 'd4_corridor.txt')
     cur = load_curriculum(REPO_ROOT / 'config' / 'curriculum' / 'derived.yaml', gmap)
@@ -1727,10 +1753,13 @@ def test_a_trigger_learned_late_moves_earlier_where_that_pays(cfg):
         before = [b for b in events if b['episode'] <= e['episode']
                   and b['event'] in ('contingency_added', 'trigger_moved')
                   and b['contingency'] == e['contingency'] and b is not e][-1]
-        assert e['measured_steps'] < before['measured_steps']
-        assert e['zone_cells'] > before['zone_cells']
         record = learner.repairs[e['repair']]
         assert record.refines == e['contingency'] and record.chosen is not None
+        last = cfg.repair.measure_last
+        had = record.candidates[-1]  # the trigger it had, measured again in the search
+        assert e['measured_steps'] == record.candidates[record.chosen].measured(last)
+        assert e['measured_steps'] < had.measured(last)
+        assert e['zone_cells'] > before['zone_cells']
     c = learner.contingencies[moved[-1]['contingency']]
     assert list(c.trigger) == moved[-1]['trigger']
     assert c.features[c.trigger[1] * gmap.width + c.trigger[0]] == c.trigger[2]

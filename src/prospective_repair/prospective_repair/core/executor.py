@@ -118,7 +118,7 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
     if j >= 0:
         epoch, epsilon, learn = epoch + 1, child_f[j, C_EPSILON], child_i[j, C_LEARN]
         qc, pc = qs[child_i[j, C_Q]], paths[1 + j]
-    left_out = stale(looped(avoid, tried, cell, epoch, epsilon == 0.0), learn != 0,
+    left_out = stale(looped(avoid, tried, cell, epoch, bits, epsilon == 0.0), learn != 0,
                      (pc[cell] & 1) != 0)
     draws, pos = src
     lead = greedy_lead(left_out)
@@ -134,7 +134,7 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
     if j >= 0:
         _take_over(j, cell, step, n, depth, fires, reject, armed, seen, start, ist, fst,
                    child_i, child_f, sav_i, sav_f, events)
-    return _chooses(qc, cell, epsilon, src, left_out, tried, epoch, avoid, ist)
+    return _chooses(qc, cell, bits, epsilon, src, left_out, tried, epoch, avoid, ist)
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -193,12 +193,12 @@ def _note_visits(cell, bits, step, depth, seen, start, ist, visits):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def _chooses(q, cell, epsilon, src, left_out, tried, epoch, avoid, ist):
+def _chooses(q, cell, bits, epsilon, src, left_out, tried, epoch, avoid, ist):
     """The acting policy chooses its next action at ``cell`` (``hybrid._decide``)."""
     if ist[I_ACTING_G]:
         ist[I_HELD_REJECTING] = 0  # the held-back percept is out of view
     action = choose(q, cell, epsilon, src, left_out)
-    note_choice(tried, cell, epoch, action)
+    note_choice(tried, cell, epoch, bits, action)
     ist[I_S] = cell
     ist[I_A] = action
     ist[I_AVOID] = avoid
@@ -286,7 +286,7 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     s, a = ist[I_S], ist[I_A]
     avoid = bumped(ist[I_AVOID], s, a, cell)
     epoch, epsilon, q, path = ist[I_EPOCH] + 1, sav_f[F_EPSILON], qs[sav_i[I_Q]], paths[0]
-    left_out = stale(looped(avoid, tried, cell, epoch, epsilon == 0.0), sav_i[I_LEARN] != 0,
+    left_out = stale(looped(avoid, tried, cell, epoch, bits, epsilon == 0.0), sav_i[I_LEARN] != 0,
                      (path[cell] & 1) != 0)
     draws, pos = src
     lead = greedy_lead(left_out)
@@ -322,4 +322,4 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
     ist[I_DEPTH] = depth
     _note_visits(cell, bits, step, depth, seen, start, ist, visits)
     _arm(features, reject, armed, cell, bits, ist)
-    return _chooses(q, cell, epsilon, src, left_out, tried, epoch, avoid, ist)
+    return _chooses(q, cell, bits, epsilon, src, left_out, tried, epoch, avoid, ist)

@@ -17,8 +17,9 @@ from .config import LearningConfig
 from .gridmap import GridMap
 from .kernel import KernelWorld, run_episodes
 from .qlearning import QLearner, init_q
+from .rules import pack_bits
 from .seeding import TrialStreams, random_door_masks
-from .world import GridWorld, Percept, draw_indicators, pack_bits
+from .world import GridWorld, Percept, draw_indicators
 
 FLAT_ENCODING = {'flat-paper': 'indicators', 'flat-full': 'doors'}
 CHUNK_EPISODES = 500

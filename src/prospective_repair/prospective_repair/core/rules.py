@@ -15,10 +15,10 @@ would have left it). The order of draws is fixed:
 1. ``u = uniform()``; if ``u < epsilon`` the action is ``int(uniform() * 4)``;
 2. otherwise the greedy action (where their values cannot fall, ``stale``, the hybrid policy
    leaves out the moves that just left the robot in place, ``bumped``, and, where it chooses
-   with epsilon 0, those it already chose at this cell in the acting policy's current segment,
-   ``looped``; flat learners and pi's first context leave out none); when several actions tie
-   for the maximum, the tie is broken by the ``int(uniform() * n_ties)``-th of them, in action
-   order.
+   with epsilon 0, those it already chose at this cell in the acting policy's current segment
+   while the cell read as now, ``looped``; flat learners and pi's first context leave out
+   none); when several actions tie for the maximum, the tie is broken by the
+   ``int(uniform() * n_ties)``-th of them, in action order.
 
 The readable reference of these rules, used by the tests only, is ``qlearning.py`` (the learner)
 and ``world.reference_step`` (the world).
@@ -35,6 +35,11 @@ from .gridmap import N_ACTIONS
 
 NAN_ROW = -2  # choose(): the greedy choice read a NaN
 ALL_ACTIONS = (1 << N_ACTIONS) - 1  # a bit mask of every action
+CELL_BITS = 9  # the most indicator bits a cell shows (``WorldConfig.indicators_per_cell``)
+# ``looped``'s record of a cell: an epoch above two slots of (bits, moves)
+TRIED_SLOT = CELL_BITS + N_ACTIONS
+TRIED_SLOT_MASK = (1 << TRIED_SLOT) - 1
+TRIED_EPOCH = 2 * TRIED_SLOT
 NO_AVOID = -1  # ``avoid`` off: the plain argmax (flat learners, pi's first context)
 
 
@@ -162,33 +167,57 @@ def bumped(avoid, s, a, cell):
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def looped(avoid, tried, cell, epoch, greedy):
+def looped(avoid, tried, cell, epoch, bits, greedy):
     """``avoid`` and, where the acting policy chooses ``greedy``-ly (epsilon 0), the moves it
     chose at ``cell`` earlier in its current segment (``epoch``: since it took control, or since
-    a child handed control back). The world is deterministic and changes only where the robot
-    walks over a button, so a greedy policy that comes back to a cell in one segment and cannot
-    lower its values (``stale``) would mostly choose the same move again and go round the same
-    loop for ever (values learned under door states it cannot see). Where it explores, coming
-    back proves no loop (an exploring move led it back), and its values may be right. Once every
-    move of the cell was tried, ``choose`` takes the plain argmax again (``allowed_moves``), a
-    bump's move included: a loop over a larger region then ends at a bump, as before the rule
-    (kept so because it measured better than keeping the bumps out there, README *Fidelity*).
-    The record ``tried[cell]`` is ``epoch * 16 + moves`` (``note_choice``); NO_AVOID stays
-    off."""
+    a child handed control back) while the cell's indicator bits read ``bits`` as now. The world
+    is deterministic and changes only where the robot walks over a button, so a greedy policy
+    that comes back to a cell in one segment and cannot lower its values (``stale``) would
+    mostly choose the same move again and go round the same loop for ever (values learned under
+    door states it cannot see). A cell that reads otherwise than when those moves were chosen
+    shows that a door changed since (the robot walked over its button, say one in front of that
+    door): the moves chosen under the other reading say nothing of this one, and are not left
+    out. The moves of two readings of the cell are kept (``note_choice``; a third replaces the
+    one that came first), so a loop that toggles a door on its way, and comes back to a cell
+    under each of its two readings in turn, is still left. Where it explores, coming back proves
+    no loop (an exploring move led it back), and its values may be right. Once every move of
+    the cell was tried, ``choose`` takes the plain argmax again (``allowed_moves``), a bump's
+    move included: a loop over a larger region then ends at a bump, as before the rule (kept so
+    because it measured better than keeping the bumps out there, README *Fidelity*). NO_AVOID
+    stays off."""
     if avoid < 0 or not greedy:
         return avoid
     t = tried[cell]
-    if t >> N_ACTIONS == epoch:
-        return avoid | (t & ALL_ACTIONS)
+    if t >> TRIED_EPOCH != epoch:
+        return avoid
+    for k in range(2):
+        slot = (t >> (k * TRIED_SLOT)) & TRIED_SLOT_MASK
+        if slot & ALL_ACTIONS and slot >> N_ACTIONS == bits:
+            return avoid | (slot & ALL_ACTIONS)
     return avoid
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
-def note_choice(tried, cell, epoch, a):
-    """Record in ``tried`` (``looped``) that move ``a`` was chosen at ``cell`` in ``epoch``."""
+def note_choice(tried, cell, epoch, bits, a):
+    """Record in ``tried`` (``looped``) that move ``a`` was chosen at ``cell`` in ``epoch``
+    while the cell read ``bits``. ``tried[cell]`` is ``epoch`` above two slots of
+    ``bits * 16 + moves``: the reading that came last, and the one before it (an empty slot has
+    no moves); a third reading replaces the one that came first, a new epoch both. No move
+    (``a`` < 0: ``choose`` found a NaN) records nothing."""
+    if a < 0:
+        return
     t = tried[cell]
-    moves = t & ALL_ACTIONS if t >> N_ACTIONS == epoch else 0
-    tried[cell] = (epoch << N_ACTIONS) | moves | (1 << a)
+    if t >> TRIED_EPOCH != epoch:
+        t = 0
+    newest = t & TRIED_SLOT_MASK
+    older = (t >> TRIED_SLOT) & TRIED_SLOT_MASK
+    if newest & ALL_ACTIONS and newest >> N_ACTIONS == bits:
+        newest |= 1 << a
+    elif older & ALL_ACTIONS and older >> N_ACTIONS == bits:
+        older |= 1 << a
+    else:
+        older, newest = newest, (bits << N_ACTIONS) | (1 << a)
+    tried[cell] = (epoch << TRIED_EPOCH) | (older << TRIED_SLOT) | newest
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -239,6 +268,14 @@ def choose_py(q, s, epsilon, avoid, draws, pos):  # pragma: no cover - compiled
     return choose(q, s, epsilon, (draws, pos), avoid)
 
 
+def pack_bits(bits: tuple[int, ...]) -> int:
+    """Indicator bits as one integer, bit i = indicator i (the packing the compiled rules read)."""
+    out = 0
+    for i, b in enumerate(bits):
+        out |= b << i
+    return out
+
+
 @numba.njit(cache=True, nogil=True)
 def bumped_py(avoid, s, a, cell):  # pragma: no cover - compiled
     """``bumped`` for a Python caller."""
@@ -246,15 +283,15 @@ def bumped_py(avoid, s, a, cell):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def looped_py(avoid, tried, cell, epoch, greedy):  # pragma: no cover - compiled
+def looped_py(avoid, tried, cell, epoch, bits, greedy):  # pragma: no cover - compiled
     """``looped`` for a Python caller."""
-    return looped(avoid, tried, cell, epoch, greedy)
+    return looped(avoid, tried, cell, epoch, bits, greedy)
 
 
 @numba.njit(cache=True, nogil=True)
-def note_choice_py(tried, cell, epoch, a):  # pragma: no cover - compiled
+def note_choice_py(tried, cell, epoch, bits, a):  # pragma: no cover - compiled
     """``note_choice`` for a Python caller."""
-    note_choice(tried, cell, epoch, a)
+    note_choice(tried, cell, epoch, bits, a)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -74,14 +74,6 @@ def indicator_bits(indicator_doors: np.ndarray, cell: int, closed_mask: int) -> 
     return tuple((closed_mask >> int(d)) & 1 for d in indicator_doors[cell])
 
 
-def pack_bits(bits: tuple[int, ...]) -> int:
-    """Indicator bits as one integer, bit i = indicator i (the kernels use the same packing)."""
-    out = 0
-    for i, b in enumerate(bits):
-        out |= b << i
-    return out
-
-
 _BITS_CACHE_MAX = 100_000  # (cell, door mask) -> indicator bits entries kept by a GridWorld
 
 

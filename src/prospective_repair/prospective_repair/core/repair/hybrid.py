@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..rules import (bumped_py, choose_py, looped_py, NAN_ROW, note_choice_py, replay_py,
-                     stale_py)
+from ..rules import (bumped_py, choose_py, looped_py, NAN_ROW, note_choice_py, pack_bits,
+                     replay_py, stale_py)
 from ..world import Percept, Watch
 from .schema import EpisodeTrace, EXECUTE, PI
 
@@ -146,14 +146,15 @@ class HybridPolicy:
             q = self.pi if c is None else c.q
             cache = self._plain
             epsilon = self._epsilon(top)
-            avoid = looped_py(ep.avoid, cache.tried, cell, cache.epoch, epsilon == 0.0)
+            bits = pack_bits(p.indicators)
+            avoid = looped_py(ep.avoid, cache.tried, cell, cache.epoch, bits, epsilon == 0.0)
             left_out = stale_py(avoid, self._learns(c), self._policy(top).raise_only(cell))
             draws = self._draws
             draws.ready()
             a = choose_py(q, cell, epsilon, left_out, *draws.source)
             if a == NAN_ROW:
                 raise FloatingPointError(f'Q row {q[cell].tolist()} holds NaN')
-            note_choice_py(cache.tried, cell, cache.epoch, a)
+            note_choice_py(cache.tried, cell, cache.epoch, bits, a)
         ep.s, ep.a = cell, a
         if c is not None:
             ep.held_rejecting = False  # the held-back percept is out of view: no verdict
@@ -587,9 +588,7 @@ class HybridPolicy:
         for frame in self._ep.stack:
             if cell not in frame.first_step:
                 if bits < 0:
-                    bits = 0
-                    for i, b in enumerate(p.indicators):
-                        bits |= b << i
+                    bits = pack_bits(p.indicators)
                 frame.first_step[cell] = p.step - frame.start
                 frame.first_bits[cell] = bits
 

@@ -43,7 +43,7 @@ class PlainRun:
     paths: np.ndarray  # uint8[row, cell]: row 0 the acting policy's path, row 1 + j that of
     # contingency j of row 0 of ``fires``: 1 on its path, where it learns raise-only (P10); 2
     # added where its step ends the activation (a pi_g's ``rejoin`` cells)
-    tried: np.ndarray  # int64[cell]: the moves chosen there in a segment (``rules.looped``)
+    tried: np.ndarray  # int64[cell]: the moves chosen there in a segment, by reading (``looped``)
     features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
     reject: np.ndarray  # int64[contingency]: the reading it rejects
     armed: np.ndarray  # int64[contingency]: cell * 16 + bit of its arming watch, or -1
@@ -167,8 +167,8 @@ class PlainCache:
         self.events = np.zeros((EVENTS, 5), dtype=np.int64)
         self._knows: dict[int, tuple[Policy, np.ndarray]] = {}
         # The moves chosen at each cell in the acting policy's current segment, which is
-        # ``epoch`` (``rules.looped``): a new segment starts a new epoch, so the record is never
-        # cleared.
+        # ``epoch``, under the cell's last two readings (``rules.looped``): a new segment
+        # starts a new epoch, so the record is never cleared.
         self.tried = np.zeros(n_cells, dtype=np.int64)
         self.epoch = 0
 
