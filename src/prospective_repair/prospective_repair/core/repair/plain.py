@@ -167,7 +167,7 @@ class PlainCache:
         self.events = np.zeros((EVENTS, 5), dtype=np.int64)
         self._knows: dict[int, tuple[Policy, np.ndarray]] = {}
         # The moves chosen at each cell in the acting policy's current segment, which is
-        # ``epoch``, under the cell's last two readings (``rules.looped``): a new segment
+        # ``epoch``, under two readings of the cell (``rules.looped``): a new segment
         # starts a new epoch, so the record is never cleared.
         self.tried = np.zeros(n_cells, dtype=np.int64)
         self.epoch = 0
