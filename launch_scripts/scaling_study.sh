@@ -3,9 +3,11 @@
 # worlds with 1 to 9 doors, as one sweep on Ray (prospective-sweep), then its tables, growth fits
 # and figures, drawn from the saved table only (prospective-sweep-report).
 #   launch_scripts/scaling_study.sh [--sweep FILE] [--out DIR] [--workers N] [--address ADDR]
+#                                   [--reuse-any-code]
 # Defaults: config/scaling_study.yaml, results/scaling, Ray on this machine with every core.
-# A rerun skips the cells already in DIR (Ctrl-C and rerun to resume). In DIR: results.parquet,
-# cells/, scaling.md, scaling.json and the three figures (*_vs_doors.png).
+# A rerun skips the cells already in DIR that the same code ran (Ctrl-C and rerun to resume;
+# --reuse-any-code keeps those of other code too). In DIR: results.parquet, cells/, scaling.md,
+# scaling.json and the three figures (*_vs_doors.png).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$ROOT/launch_scripts/setup.sh"
@@ -17,7 +19,8 @@ while [ $# -gt 0 ]; do
     --out) need "$@"; OUT="$2"; shift 2 ;;
     --workers) need "$@"; EXTRA+=(--workers "$2"); shift 2 ;;
     --address) need "$@"; EXTRA+=(--address "$2"); shift 2 ;;
-    -h|--help) sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --reuse-any-code) EXTRA+=(--reuse-any-code); shift ;;
+    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "scaling_study.sh: unknown argument $1" >&2; exit 2 ;;
   esac
 done

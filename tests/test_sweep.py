@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 import yaml
@@ -13,7 +14,8 @@ from conftest import DOOR_MAP
 from prospective_repair.core.config import ConfigError
 from prospective_repair.core.experiment import Experiment, run_experiment, summarize
 from prospective_repair.core.gridmap import MapError, parse_map
-from prospective_repair.core.sweep import load_sweep, run_cell, trial_digest
+from prospective_repair.cli.sweep import other_code_warning
+from prospective_repair.core.sweep import code_digest, failed, load_sweep, run_cell, trial_digest
 from prospective_repair.core.sweep_store import read_table, row, ROW_COLUMNS, SweepStore
 from sweep_support import without_wall, write_sweep
 
@@ -244,3 +246,64 @@ def test_out_must_be_a_folder(tmp_path):
     (tmp_path / 'file').write_text('x', encoding='utf-8')
     with pytest.raises(ValueError, match='not a folder'):
         SweepStore(tmp_path / 'file', load_sweep(path))
+
+
+def test_a_finished_cell_of_other_code_runs_again_unless_any_code_is_reused(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    cells = store.open()
+    for cell in cells:
+        store.record(cell, run_cell(cell))
+    store.write_table()
+    assert {r['code'] for r in read_table(tmp_path / 'out')} == {code_digest()}
+    doc = json.loads(store.path(cells[1]).read_text(encoding='utf-8'))
+    doc['code'] = doc['row']['code'] = '0123456789abcdef'  # what an edit of the learner ran
+    store.path(cells[1]).write_text(json.dumps(doc), encoding='utf-8')
+    old = json.loads(store.path(cells[2]).read_text(encoding='utf-8'))
+    del old['code'], old['row']['code']  # a file written before the code digest
+    store.path(cells[2]).write_text(json.dumps(old), encoding='utf-8')
+
+    again = SweepStore(tmp_path / 'out', load_sweep(path))
+    assert [c.key for c in again.open()] == [cells[1].key, cells[2].key]
+    assert again.other_code == 2
+    again.write_table()
+    assert [r['map'] for r in read_table(tmp_path / 'out')] == [cells[0].map.name]
+
+    kept = SweepStore(tmp_path / 'out', load_sweep(path), reuse_any_code=True)
+    assert kept.open() == [] and kept.other_code == 0
+    kept.write_table()
+    assert [r['code'] for r in read_table(tmp_path / 'out')] == [code_digest(),
+                                                                 '0123456789abcdef', None]
+
+
+def test_the_code_digest_changes_with_the_source_of_the_core(tmp_path, monkeypatch):
+    import prospective_repair.core.sweep as sweep_module
+    first = code_digest()
+    copy = tmp_path / 'core'
+    for src in Path(sweep_module.__file__).parent.rglob('*.py'):
+        dest = copy / src.relative_to(Path(sweep_module.__file__).parent)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_bytes(src.read_bytes())
+    monkeypatch.setattr(sweep_module, '__file__', str(copy / 'sweep.py'))
+    code_digest.cache_clear()
+    try:
+        assert code_digest() == first  # the same source elsewhere: the same code
+        code_digest.cache_clear()
+        rules = copy / 'rules.py'
+        rules.write_text(rules.read_text(encoding='utf-8') + '\n# an edit\n', encoding='utf-8')
+        assert code_digest() != first
+    finally:
+        code_digest.cache_clear()
+
+
+def test_a_worker_with_other_code_is_named_once_per_host_and_code(tmp_path):
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    cells = load_sweep(path).cells()
+    named: set = set()
+    mine = {'status': 'ok', 'host': 'a', 'code': code_digest()}
+    theirs = {'status': 'ok', 'host': 'b', 'code': 'ffff'}
+    assert other_code_warning(cells[0], mine, code_digest(), named) is None
+    warning = other_code_warning(cells[0], theirs, code_digest(), named)
+    assert 'door/flat-full/trial 0 ran on b with other code (ffff' in warning
+    assert other_code_warning(cells[1], theirs, code_digest(), named) is None
+    assert other_code_warning(cells[1], failed('lost'), code_digest(), named) is None

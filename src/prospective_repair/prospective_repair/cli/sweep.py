@@ -51,6 +51,7 @@ class SweepReport:
 
     cells: int
     skipped: int  # finished by an earlier run
+    other_code: int  # finished by an earlier run of other code, so run again
     done: int
     failed: int
     interrupted: bool
@@ -72,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
                         'its cores)')
     p.add_argument('--retries', type=int, default=RETRIES,
                    help=f'times Ray reruns a cell whose worker died (default {RETRIES})')
+    p.add_argument('--reuse-any-code', action='store_true',
+                   help='keep finished cells that other code ran (another version of this '
+                        'package or of its libraries; each row names its code); by default '
+                        'they run again')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     return p
 
@@ -84,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f'--workers must be at least 1, got {args.workers}')
         if args.retries < 0:
             raise ValueError(f'--retries must be at least 0, got {args.retries}')
-        store = SweepStore(args.out, load_sweep(args.sweep))
+        store = SweepStore(args.out, load_sweep(args.sweep), reuse_any_code=args.reuse_any_code)
     except (ConfigError, MapError, ValueError) as exc:
         print(f'prospective-sweep: error: {exc}', file=sys.stderr)
         return 2
@@ -99,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'prospective-sweep: error: {where}: {type(exc).__name__}: {exc}',
               file=sys.stderr)
         return 2
-    print(f'prospective-sweep: {report.cells} cells: {report.skipped} finished before, '
+    again = f' ({report.other_code} more by other code: run again)' if report.other_code else ''
+    print(f'prospective-sweep: {report.cells} cells: {report.skipped} finished before{again}, '
           f'{report.done} run now, {report.failed} failed'
           f'{", interrupted" if report.interrupted else ""}; {report.wall_s:.1f} s; '
           f'table: {store.out / TABLE}')
@@ -119,7 +125,8 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     t0 = time.perf_counter()
     todo = store.open()
     store.write_table()
-    report = SweepReport(len(store.cells), len(store.cells) - len(todo), 0, 0, False, 0.0)
+    report = SweepReport(len(store.cells), len(store.cells) - len(todo), store.other_code, 0, 0,
+                         False, 0.0)
     if not todo:
         return report
     started_here = not ray.is_initialized()
@@ -127,6 +134,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     bar = tqdm(total=len(store.cells), initial=report.skipped, unit='cell', desc='cells',
                disable=not show_progress, dynamic_ncols=True, mininterval=0.5 if tty else 30.0)
     inflight: dict = {}
+    foreign: set = set()  # (host, code) of workers whose code is not the driver's, named once
     sigint = signal.getsignal(signal.SIGINT)
     before = _children()
     try:
@@ -145,6 +153,9 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
             for ref in ready:
                 cell = inflight.pop(ref)
                 doc = _result(ray, ref)
+                warning = other_code_warning(cell, doc, store.code, foreign)
+                if warning:
+                    bar.write(warning, file=sys.stderr)
                 store.record(cell, doc)
                 report.done += doc['status'] == 'ok'
                 report.failed += doc['status'] != 'ok'
@@ -233,6 +244,19 @@ def _heaviest_first(cell: Cell) -> tuple:
     more doors; the heaviest start first so that the last cells to finish are short ones."""
     return (not cell.follows_curriculum, -cell.map.doors, -cell.episodes,
             cell.map.name, cell.method, cell.trial)
+
+
+def other_code_warning(cell: Cell, doc: dict, code: str, named: set) -> str | None:
+    """The warning for a cell that a worker with other code ran (another version of the
+    package or its libraries on a node of the cluster), once per host and code (``named``
+    keeps those already named); None for the driver's code or a cell that never ran."""
+    where = (doc.get('host'), doc.get('code'))
+    if where[1] in (None, code) or where in named:
+        return None
+    named.add(where)
+    return (f'prospective-sweep: warning: {cell.label} ran on {where[0]} with other code '
+            f'({where[1]}, not {code}): install the same package and libraries on every node; '
+            'its row names the code that ran it, and the next run runs it again')
 
 
 def _result(ray: ModuleType, ref: object) -> dict:

@@ -31,10 +31,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import asdict, dataclass
+import functools
 import glob
 import hashlib
+from importlib import metadata
 import json
 import os
+import platform
 import socket
 import time
 import traceback
@@ -58,6 +61,9 @@ from .worldsuite import NAME
 # Bumped when a cell's result would change for the same inputs (a new row column, a new
 # measure): finished cells of an older format are run again.
 CELL_FORMAT = 1
+# The libraries whose numbers a trial's result depends on (with the package's own source, the
+# code digest: ``code_digest``).
+CODE_LIBRARIES = ('numpy', 'numba', 'scikit-learn')
 SWEEP_KEYS = ('name', 'seed', 'trials', 'methods', 'episodes', 'learning', 'overrides',
               'curriculum', 'maps')
 
@@ -358,6 +364,24 @@ def _loaded(gmap: GridMap, name: str, text: str, source: str, key: str, curricul
 
 # --- running a cell (in a worker) -----------------------------------------------------------
 
+@functools.cache
+def code_digest() -> str:
+    """A digest of the code that runs a cell: the source of this package's ``core`` (every rule
+    a trial follows lives there), the Python version and the versions of ``CODE_LIBRARIES``.
+    A cell's file keeps the digest of the code that ran it (the worker's), and a rerun runs a
+    finished cell again when its code differs from the driver's, as it runs a cell whose inputs
+    changed: an edit of the learner cannot leave results of the code before it in the table."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob('*.py')):
+        h.update(path.relative_to(root).as_posix().encode() + b'\0')
+        h.update(path.read_bytes() + b'\0')
+    versions = [f'python {".".join(platform.python_version_tuple()[:2])}']
+    versions += [f'{lib} {metadata.version(lib)}' for lib in CODE_LIBRARIES]
+    h.update('\n'.join(versions).encode())
+    return h.hexdigest()[:16]
+
+
 def trial_digest(trial: dict) -> str:
     """A digest of a trial's per-episode curves and final evaluation: equal digests, equal
     results (the determinism the sweep promises, checked by the tests)."""
@@ -385,7 +409,8 @@ def run_cell(cell: Cell) -> dict:
     asked to retry it); a killed worker is Ray's to retry.
     """
     t0 = time.perf_counter()
-    where = {'host': socket.gethostname(), 'pid': os.getpid(), 'node': _node_id()}
+    where = {'host': socket.gethostname(), 'pid': os.getpid(), 'node': _node_id(),
+             'code': code_digest()}
     try:
         summary, digest = _run(cell)
     except Exception as exc:  # noqa: BLE001 - any failure of the learner is the cell's result

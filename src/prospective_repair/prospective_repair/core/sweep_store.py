@@ -10,8 +10,11 @@ A cell's file is written (atomically) as soon as the driver receives its result,
 rewritten (atomically) after it, so a crash or a kill loses at most the cells still running, and
 a reader never finds half a file. The cell files are the record: the table is rebuilt from them,
 so a rerun of the same sweep skips every cell whose file holds a result for the same inputs (the
-cell's fingerprint) and adds no row twice; a changed sweep runs only the cells whose inputs
-changed or are new. A failed cell is recorded with its error, and run again by the next run.
+cell's fingerprint) and the same code (``sweep.code_digest``: the package's source and library
+versions) and adds no row twice; a changed sweep runs only the cells whose inputs changed or are
+new, and a changed learner runs every cell again (``reuse_any_code`` keeps the results of other
+code instead, each row naming its code). A failed cell is recorded with its error, and run again
+by the next run.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .results import atomic_write, write_json
-from .sweep import Cell, failed, Sweep
+from .sweep import Cell, code_digest, failed, Sweep
 
 TABLE = 'results.parquet'
 # The table's columns, one row per cell (README, "Sweeps and the scaling study").
@@ -36,7 +39,7 @@ SCHEMA = pa.schema([
     ('greedy_steps_over_optimum', pa.float64()), ('epsilon_success_rate', pa.float64()),
     ('final_mean_reward', pa.float64()), ('curriculum_finished', pa.bool_()),
     ('contingencies', pa.int32()), ('error', pa.string()), ('digest', pa.string()),
-    ('cell', pa.string()), ('wall_s', pa.float64()),
+    ('cell', pa.string()), ('code', pa.string()), ('wall_s', pa.float64()),
 ])
 ROW_COLUMNS = tuple(SCHEMA.names)
 
@@ -49,7 +52,8 @@ def row(cell: Cell, doc: dict) -> dict:
     out = dict.fromkeys(ROW_COLUMNS)
     out.update(map=cell.map.name, method=cell.method, trial=cell.trial, seed=cell.seed,
                doors=cell.map.doors, depth=cell.map.depth, episodes=cell.episodes,
-               status=doc['status'], cell=cell.fingerprint, wall_s=float(doc['wall_s']))
+               status=doc['status'], cell=cell.fingerprint, code=doc.get('code'),
+               wall_s=float(doc['wall_s']))
     if doc['status'] != 'ok':
         out['error'] = doc['error']
         return out
@@ -75,22 +79,31 @@ def row(cell: Cell, doc: dict) -> dict:
 class SweepStore:
     """The folder of one sweep; the driver is its only writer."""
 
-    def __init__(self, out: Path, sweep: Sweep) -> None:
+    def __init__(self, out: Path, sweep: Sweep, reuse_any_code: bool = False) -> None:
         self.out = Path(out)
         self.sweep = sweep
         self.cells = sweep.cells()
         self.rows: dict[tuple, dict] = {}  # key -> row, for the cells of this sweep
+        self.code = code_digest()  # the driver's: what a finished cell's code is compared with
+        self.reuse_any_code = reuse_any_code
+        self.other_code = 0  # finished cells that ``open`` found run by other code
         if self.out.exists() and not self.out.is_dir():
             raise ValueError(f'--out {self.out} exists and is not a folder')
 
     def open(self) -> list[Cell]:
         """Write the sweep's record, load every earlier result of its cells, and return the
-        cells still to run (those without a result for the same inputs)."""
+        cells still to run (those without a result for the same inputs and code; the results of
+        other code are counted in ``other_code`` and left out of the table until run again)."""
         self.out.mkdir(parents=True, exist_ok=True)
         write_json(self.out / 'sweep.json', self.sweep.to_json())
         todo = []
+        self.other_code = 0
         for cell in self.cells:
             doc = self._read(cell)
+            if (doc is not None and doc['row']['status'] == 'ok' and not self.reuse_any_code
+                    and doc['row']['code'] != self.code):
+                self.other_code += 1
+                doc = None
             if doc is not None:
                 self.rows[cell.key] = doc['row']
             if doc is None or doc['row']['status'] != 'ok':
@@ -108,8 +121,11 @@ class SweepStore:
             return None
         if (doc.get('map'), doc.get('method'), doc.get('trial')) != cell.key:
             return None  # another cell's file (names that differ only in case, say)
-        if not isinstance(doc.get('row'), dict) or set(doc['row']) != set(ROW_COLUMNS):
+        if not isinstance(doc.get('row'), dict):
             return None
+        if set(doc['row']) | {'code'} != set(ROW_COLUMNS):
+            return None
+        doc['row'].setdefault('code', None)  # a file from before the code digest: code unknown
         return doc
 
     def path(self, cell: Cell) -> Path:
