@@ -44,11 +44,16 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def start(args: list[str], log_path) -> subprocess.Popen:
+def _background_sigint() -> None:
+    # What a shell's `nohup sweep &` gives: SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def start(args: list[str], log_path, background: bool = False) -> subprocess.Popen:
     with open(log_path, 'w', encoding='utf-8') as log:
         return subprocess.Popen([sys.executable, '-m', 'prospective_repair.cli.sweep', *args],
                                 stdout=log, stderr=subprocess.STDOUT, env=sweep_env(),
-                                preexec_fn=_default_sigint)
+                                preexec_fn=_background_sigint if background else _default_sigint)
 
 
 def wait_and_watch(p: subprocess.Popen, seen: set[int], timeout: float) -> int:
@@ -155,26 +160,30 @@ def test_a_worker_killed_mid_sweep_is_retried_and_its_row_is_there_once(tmp_path
     assert without_wall(rows) == expected  # each cell once, the retried one with its result
 
 
-def test_ctrl_c_keeps_every_finished_cell_and_ends_ray(tmp_path, reference):
+@pytest.mark.parametrize('sig, code', [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_ctrl_c_or_kill_keeps_every_finished_cell_and_ends_ray(tmp_path, reference, sig, code):
+    """Ctrl-C, or ``kill PID`` of a sweep started in the background (SIGINT ignored, as
+    ``nohup ... &`` leaves it), stops the sweep cleanly."""
     path, expected = reference
     by_key = {(r['map'], r['method'], r['trial']): r for r in expected}
     out = tmp_path / 'out'
-    p = start([str(path), '--out', str(out), '--workers', '1'], tmp_path / 'log')
+    p = start([str(path), '--out', str(out), '--workers', '1'], tmp_path / 'log',
+              background=sig == signal.SIGTERM)
     seen: set[int] = set()
     try:
         wait_for(lambda: (out / 'results.parquet').exists() and len(read_table(out)) >= 1,
                  120, 'a finished cell', p, seen)
         seen.update(descendants(p.pid))
         ray_pids = set(seen)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
         rc = p.wait(60)
         left = [q for q in ray_pids if alive(q)]  # the sweep waits for them before it ends
     finally:
         stop(p, seen)
     text = (tmp_path / 'log').read_text()
-    assert rc == 130, text
+    assert rc == code, text
     assert not left, [cmdline(q) for q in left]
-    assert 'interrupted' in text
+    assert f'interrupted ({sig.name})' in text
     rows = read_table(out)
     assert 1 <= len(rows) < len(expected)
     for r in without_wall(rows):

@@ -10,7 +10,11 @@ A killed worker is Ray's to retry (``--retries``, default 3); a cell whose learn
 recorded as failed with its error and the sweep goes on; Ctrl-C stops the running cells, keeps
 every finished one and exits with 130. A rerun skips the finished cells.
 
-Exit status: 0 every cell finished, 1 some cell failed, 2 a bad sweep file, 130 interrupted.
+``kill PID`` (SIGTERM) stops it as Ctrl-C does (a sweep started in the background ignores
+SIGINT, as every program started so does), and it exits with 143.
+
+Exit status: 0 every cell finished, 1 some cell failed, 2 a bad sweep file, 130 interrupted
+(Ctrl-C), 143 stopped (SIGTERM).
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ class SweepReport:
     failed: int
     interrupted: bool
     wall_s: float
+    stopped_by: str = ''  # the signal that interrupted it: SIGINT (Ctrl-C) or SIGTERM
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -110,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
           f'{", interrupted" if report.interrupted else ""}; {report.wall_s:.1f} s; '
           f'table: {store.out / TABLE}')
     if report.interrupted:
-        return 130
+        return 143 if report.stopped_by == 'SIGTERM' else 130
     return 1 if report.failed else 0
 
 
@@ -135,11 +140,14 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
                disable=not show_progress, dynamic_ncols=True, mininterval=0.5 if tty else 30.0)
     inflight: dict = {}
     foreign: set = set()  # (host, code) of workers whose code is not the driver's, named once
-    sigint = signal.getsignal(signal.SIGINT)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     before = _children()
     try:
         if started_here:
             _start_ray(ray, address, workers)
+        # After Ray's start (its driver installs a SIGTERM handler that ends the process at
+        # once): SIGTERM stops the sweep as Ctrl-C does.
+        signal.signal(signal.SIGTERM, _terminated)
         slots = workers or max(1, int(ray.cluster_resources().get('CPU', 1)))
         task = ray.remote(num_cpus=1, max_retries=retries)(runner)
         queue = sorted(todo, key=_heaviest_first)
@@ -169,9 +177,11 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
                 bar.update(len(ready))
             elif tty:
                 bar.refresh()  # the elapsed time and the estimate move between finishes
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         report.interrupted = True
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the rest
+        report.stopped_by = 'SIGTERM' if isinstance(exc, _Terminated) else 'SIGINT'
+        for s in handlers:  # a second Ctrl-C or kill must not cut the rest
+            signal.signal(s, signal.SIG_IGN)
         if not started_here:  # Ray is the caller's and stays up: end the running cells
             for ref in inflight:
                 ray.cancel(ref, force=True)
@@ -179,17 +189,25 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
         # Ray started here is not asked to cancel: ray.shutdown() below ends the running cells
         # with the job. A forced ray.cancel() of a cell whose result is just coming in races
         # in Ray's task manager (a failed check that ends this process with status 1).
-        bar.write(f'prospective-sweep: interrupted; {len(inflight)} running cells stopped, '
-                  'every finished cell kept', file=sys.stderr)
+        bar.write(f'prospective-sweep: interrupted ({report.stopped_by}); {len(inflight)} '
+                  'running cells stopped, every finished cell kept', file=sys.stderr)
     finally:
         store.write_table()
         bar.close()
         if started_here:
             _stop_ray(ray, before)
-        if report.interrupted:
-            signal.signal(signal.SIGINT, sigint)
+        for s, handler in handlers.items():
+            signal.signal(s, handler)
     report.wall_s = time.perf_counter() - t0
     return report
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the sweep's driver is, to stop as Ctrl-C stops it."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise _Terminated()
 
 
 def _start_ray(ray: ModuleType, address: str | None, workers: int | None) -> None:
