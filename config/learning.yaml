@@ -39,6 +39,7 @@ repair:                   # prospective repair (Algorithm 1); see RepairConfig f
   measure_last: 2         # greedy runs that measure a candidate's cost (P2)
   trigger_slack: 0.05     # keep a later trigger if it costs at most 5% more than the cheapest
   subgoal_reward: 1.0     # R' on restoring the watched percept (step 5, P1)
+  button_cost: 0.03       # R' charged for a step onto another contingency's button (a deviation)
   known_visits: 10        # pi_g then retraces its steps to a cell 10 of its parent's successes passed
   replay_sweeps: 3        # replay each successful pi_g sub-episode backwards 3 times
   replay_alpha: 1.0       #   at this learning rate (a deviation from the paper; see README)

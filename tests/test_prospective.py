@@ -247,12 +247,15 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name, s
     episode_ended = prospective.ProspectiveLearner.episode_ended
     run_done = repair.PlainRuns.plain_run_done
     hand_backs = []  # per compiled run of a learner that learns, its hand-backs
+    charged = []  # per compiled run, its steps into another contingency's button (R' charged)
+    cheapest = cfg.world.step_reward - cfg.repair.button_cost / 2
 
     def spy(self, p):
         ended[fast].append(p.reached_goal)
         episode_ended(self, p)
 
     def spy_done(self, run):
+        charged.append(int(np.sum(run.rewards[:run.ist[repair.plain.I_N]] < cheapest)))
         if self.learning:
             kinds = run.events[:run.ist[repair.plain.I_NE], 0].tolist()
             hand_backs.append(kinds.count(repair.plain.EV_RETURN))
@@ -266,6 +269,8 @@ def test_executor_equals_the_python_step_on_suite_maps(cfg, monkeypatch, name, s
     assert set(ended[True]) == {True, False} and not ended[False]
     assert sum(hand_backs) > 0, 'no hand-back while learning: the test shows little'
     assert max(hand_backs) == 1  # learning, no takeover follows a hand-back in its run
+    if name in ('d4_depth2_anywhere', 'd6_nested_anywhere'):  # (buttons anywhere)
+        assert sum(charged) > 0, 'no compiled step into another button: the test shows little'
     fast, ref = runs
     for key in ('reward', 'steps', 'success', 'stage', 'greedy_steps', 'greedy_success',
                 'epsilon_steps', 'epsilon_success'):

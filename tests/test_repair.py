@@ -23,6 +23,7 @@ from prospective_repair.core.oracle import optimal_steps
 from prospective_repair.core.repair import (Contingency, Decision, EpisodeTrace, EXECUTE,
                                             fit_classifier, PI, Policy, ProspectiveLearner)
 from prospective_repair.core.repair.hybrid import _Frame
+from prospective_repair.core.rules import BUTTON_CELL
 from prospective_repair.core.world import GridWorld, HiddenState, Percept, Watch
 
 from conftest import DOOR_MAP, REPO_ROOT, SERIES_MAP
@@ -433,6 +434,75 @@ def test_r_prime_is_paid_when_the_watched_indicator_reads_what_g_accepts(cfg):
         p = percept(1, 1, [0], 3, watched=watched)
         assert repair.percept_restored(p, c) is restored
         assert repair.subgoal_reward(p, restored, rc) == p.reward + (2.5 if restored else 0.0)
+
+
+def test_r_prime_charges_a_step_into_another_contingencys_button(cfg):
+    """A pi_g that steps onto another contingency's button (its restore cell) toggles that
+    door, which the other may have opened: R' charges ``button_cost`` for the step, restored
+    or not; nothing elsewhere, and nothing at all at cost 0."""
+    c = Contingency(index=0, parent=PI, reject_value=1, features={}, zone=frozenset(),
+                    trigger=(0, 0, 0), policy=Policy(np.zeros((40, 4)), cfg.repair))
+    rc = dataclasses.replace(cfg.repair, subgoal_reward=2.5, button_cost=0.25)
+    p = percept(1, 1, [0], 3, watched=1)
+    assert repair.subgoal_reward(p, False, rc, button=True) == pytest.approx(p.reward - 0.25)
+    assert repair.subgoal_reward(p, True, rc, button=True) == pytest.approx(p.reward + 2.25)
+    assert repair.subgoal_reward(p, False, rc) == p.reward
+    free = dataclasses.replace(rc, button_cost=0.0)
+    assert repair.subgoal_reward(p, False, free, button=True) == p.reward
+    assert repair.percept_restored(p, c) is False
+
+
+def test_the_buttons_a_pi_g_is_charged_for_are_the_other_live_contingencies(cfg):
+    """``_buttons``: the restore cells of every other live contingency (a retired one's not,
+    nor one at the pi_g's own button, nor one not yet known); none for pi; the same object
+    for the same cells, so the plain run's path rows are kept."""
+    learner = ProspectiveLearner(8, 5, 1, cfg, np.random.default_rng(0))
+    cells = [(2, 1), (3, 1), (4, 1), (2, 1), None]
+    for i, at in enumerate(cells):
+        learner.contingencies.append(Contingency(
+            index=i, parent=PI if i < 2 else 0, reject_value=1, features={},
+            zone=frozenset(), trigger=(0, 0, 0), restore_cell=at,
+            policy=Policy(np.zeros((40, 4)), cfg.repair)))
+    learner.contingencies[2].retired = True
+    first, second, _, same_button, unknown = learner.contingencies
+    assert learner._buttons(None) == frozenset()
+    assert learner._buttons(first) == {cell8(3, 1)}  # (2, 1) is its own, (4, 1) retired
+    assert learner._buttons(second) == {cell8(2, 1)}
+    assert learner._buttons(same_button) == {cell8(3, 1)}
+    assert learner._buttons(unknown) == {cell8(2, 1), cell8(3, 1)}
+    assert learner._buttons(second) is learner._buttons(same_button.__class__(
+        **{**vars(second), 'index': 9}))  # equal cells, one object
+    row = learner._plain.path(frozenset({cell8(1, 1)}), frozenset({cell8(5, 1)}),
+                              learner._buttons(first))
+    assert row[cell8(1, 1)] == 1 and row[cell8(5, 1)] == 2
+    assert row[cell8(3, 1)] == BUTTON_CELL and row.sum() == 3 + BUTTON_CELL
+    learner.rc = dataclasses.replace(cfg.repair, button_cost=0.0)
+    assert learner._buttons(first) == frozenset()
+
+
+def test_a_pi_g_stepping_onto_another_button_backs_up_the_charge(cfg):
+    """The Python step backs up R' with the charge: a pi_g whose move right enters the other
+    contingency's button learns that move down by the charge more than the world's step."""
+    learner = executing_rightwards(cfg)
+    q = np.zeros((40, 4))
+    q[:, R] = 0.5
+    c = Contingency(index=0, parent=PI, reject_value=1, features={cell8(2, 1): 0},
+                    zone=frozenset([cell8(2, 1)]), trigger=(2, 1, 0), restore_cell=(6, 3),
+                    policy=Policy(q, cfg.repair))
+    other = Contingency(index=1, parent=PI, reject_value=1, features={}, zone=frozenset(),
+                        trigger=(0, 0, 0), restore_cell=(4, 1),
+                        policy=Policy(np.zeros((40, 4)), cfg.repair))
+    learner.contingencies += [c, other]
+    learner.start_episode(percept(1, 1, [0], 0))
+    assert learner.step(percept(2, 1, [1], 1)) == Decision(R, Watch(2, 1, 0))  # c fires
+    learner.step(percept(3, 1, [1], 2, watched=1))
+    learner.step(percept(4, 1, [1], 3, watched=1))  # onto the other's button
+    qc, cost = cfg.q_learning, cfg.repair.button_cost
+    assert cost > 0
+    # the step from (2, 1): the world's reward; from (3, 1), onto the button: less the charge
+    assert q[cell8(2, 1), R] == pytest.approx(0.5 + qc.alpha * (-0.01 + qc.gamma * 0.5 - 0.5))
+    assert q[cell8(3, 1), R] == pytest.approx(
+        0.5 + qc.alpha * (-0.01 - cost + qc.gamma * 0.5 - 0.5))
 
 
 def hand_built(cfg, contingencies: list[dict], n_indicators=1, width=8, height=5):

@@ -89,6 +89,10 @@ class RepairConfig:
     rounds: int = _spec(5, 1, None, 'most episodes pi_g is tried from one candidate trigger')
     measure_last: int = _spec(2, 1, None, 'last sub-episodes averaged to measure a candidate')
     subgoal_reward: float = _spec(1.0, None, None, "R': reward for restoring the percept")
+    button_cost: float = _spec(
+        0.03, 0.0, None, "R' charged for a step into another contingency's button (its restore "
+        'cell): the step toggles that door, which the other may have opened; three steps of the '
+        'default step reward, so a pi_g goes round such a cell where that costs two steps')
     known_visits: int = _spec(
         10, 1, None, 'a policy knows its way from a cell that this many of its successful '
         'activations passed; pi_g retraces its steps after restoring until its parent does '

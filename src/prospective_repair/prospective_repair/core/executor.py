@@ -29,14 +29,13 @@ from __future__ import annotations
 
 import numba
 
-from .repair.plain import (C_AFTER, C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN,
-                           C_LIMIT, C_LIMITED, C_PUSHABLE, C_Q, C_RESTORE, EV_PUSH, EV_RETURN,
-                           F_ALPHA, F_BUDGET, F_EPSILON, F_GAMMA, F_LIMIT, F_SUBGOAL, I_A,
+from .repair.plain import (C_AFTER, C_ASKED, C_BUDGET, C_CHECK_BUDGET, C_EPSILON, C_LEARN, C_LIMIT,
+                           C_LIMITED, C_PUSHABLE, C_Q, C_RESTORE, EV_PUSH, EV_RETURN, F_ALPHA,
+                           F_BUDGET, F_BUTTON, F_EPSILON, F_GAMMA, F_LIMIT, F_SUBGOAL, I_A,
                            I_ACTING_G, I_ARMED_REPAIR, I_AVOID, I_CHECK_BUDGET, I_DEPTH, I_ENDED,
                            I_EPOCH, I_HELD_REJECT, I_HELD_REJECTING, I_LEARN, I_LIMITED,
                            I_MON_REJECT, I_N, I_NE, I_NV, I_OWN, I_PUSH_J, I_PUSH_OK, I_Q,
-                           I_RECORD, I_REPAIR, I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS,
-                           I_WATCH)
+                           I_RECORD, I_REPAIR, I_ROW, I_S, I_SEG, I_TOP_REJECT, I_WANTS, I_WATCH)
 from .rules import (backup, bumped, choose, greedy_lead, looped, note_choice, stale,
                     subgoal_reward)
 
@@ -80,7 +79,7 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
                           fires, zones, seen, start, ist, fst, cells, prev, rewards, visits, src,
                           child_i, child_f, sav_i, sav_f, events)
     path = paths[r]
-    if path[cell] >= 2:
+    if path[cell] & 2:
         return DECLINED  # pi_g went round its door to its parent's path (a rejoin cell)
     own = ist[I_OWN] + 1
     seg = ist[I_SEG] + 1
@@ -109,6 +108,8 @@ def plain_step(cell, bits, reward, watched, step, ends, at_goal, qs, paths, trie
     q = qs[ist[I_Q]]
     s, a = ist[I_S], ist[I_A]
     old = q[s, a]
+    if ist[I_ACTING_G]:  # R' (a step that restores nothing)
+        reward = subgoal_reward(reward, False, fst[F_SUBGOAL], path[cell], fst[F_BUTTON])
     if ist[I_LEARN]:
         backup(q, s, a, reward, cell, False, fst[F_ALPHA], fst[F_GAMMA], (path[s] & 1) != 0)
     avoid = bumped(ist[I_AVOID], s, a, cell)
@@ -294,7 +295,7 @@ def _hand_back(cell, bits, reward, step, qs, paths, tried, features, reject, arm
         armed[k] = was
         return DECLINED
     # The step: pi_g's last (R' paid, a terminal backup), then its parent's choice.
-    r = subgoal_reward(reward, True, fst[F_SUBGOAL])
+    r = subgoal_reward(reward, True, fst[F_SUBGOAL], paths[ist[I_ROW]][cell], fst[F_BUTTON])
     if ist[I_LEARN]:
         backup(qs[ist[I_Q]], s, a, r, cell, True, fst[F_ALPHA], fst[F_GAMMA],
                (paths[ist[I_ROW]][s] & 1) != 0)

@@ -83,11 +83,18 @@ def move_reward(at_goal, step_reward, goal_reward):
     return step_reward + goal_reward if at_goal else step_reward
 
 
+# A bit of a pi_g's row of ``PlainRun.paths``: the cell is another contingency's button.
+BUTTON_CELL = 4
+
+
 @numba.njit(cache=True, nogil=True, inline='always')
-def subgoal_reward(reward, restored, bonus):
+def subgoal_reward(reward, restored, bonus, flags, cost):
     """Step 5's R' for a pi_g: the world's reward, plus ``bonus`` on the step that restores
-    the watched indicator."""
-    return reward + bonus if restored else reward
+    the watched indicator, less ``cost`` on a step into another contingency's button (``flags``,
+    the cell's entry of the pi_g's path row, has ``BUTTON_CELL``): a step there toggles that
+    contingency's door, which it may have opened."""
+    r = reward + bonus if restored else reward
+    return r - cost if flags & BUTTON_CELL else r
 
 
 @numba.njit(cache=True, nogil=True, inline='always')
@@ -313,9 +320,9 @@ def move_reward_py(at_goal, step_reward, goal_reward):  # pragma: no cover - com
 
 
 @numba.njit(cache=True, nogil=True)
-def subgoal_reward_py(reward, restored, bonus):  # pragma: no cover - compiled
+def subgoal_reward_py(reward, restored, bonus, flags, cost):  # pragma: no cover - compiled
     """``subgoal_reward`` for a Python caller."""
-    return subgoal_reward(reward, restored, bonus)
+    return subgoal_reward(reward, restored, bonus, flags, cost)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -14,7 +14,7 @@ import math
 from typing import TYPE_CHECKING
 
 from ..config import RepairConfig
-from ..rules import subgoal_reward_py
+from ..rules import BUTTON_CELL, subgoal_reward_py
 from .schema import PI
 
 if TYPE_CHECKING:
@@ -29,10 +29,12 @@ def percept_restored(p: Percept, c: Contingency) -> bool:
     return p.watched >= 0 and p.watched != c.reject_value
 
 
-def subgoal_reward(p: Percept, restored: bool, rc: RepairConfig) -> float:
+def subgoal_reward(p: Percept, restored: bool, rc: RepairConfig, button: bool = False) -> float:
     """Step 5's R': the world's reward, plus ``subgoal_reward`` on the step that restores the
-    watched indicator (then the sub-episode ends)."""
-    return subgoal_reward_py(p.reward, restored, rc.subgoal_reward)
+    watched indicator (then the sub-episode ends), less ``button_cost`` on a step into another
+    contingency's ``button`` cell."""
+    return subgoal_reward_py(p.reward, restored, rc.subgoal_reward,
+                             BUTTON_CELL if button else 0, rc.button_cost)
 
 
 class TriggerSearch:

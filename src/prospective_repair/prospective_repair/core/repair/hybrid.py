@@ -527,6 +527,21 @@ class HybridPolicy:
             return frozenset()
         return c.rejoin
 
+    def _buttons(self, c: Contingency | None) -> frozenset[int]:
+        """The cells where R' charges ``c``'s pi_g for a step (``button_cost``): the buttons
+        (restore cells) of the other live contingencies, but for its own button's cell. A step
+        there toggles that door, which the other may have opened on the way. None for pi."""
+        if c is None or not self.rc.button_cost:
+            return frozenset()
+        own = c.restore_cell
+        rs = self._repair
+        if rs is not None and c is rs.contingency:
+            own = rs.record.restore_cell
+        w = self.width
+        return self._plain.interned(frozenset(
+            k.restore_cell[1] * w + k.restore_cell[0] for k in self._all_contingencies()
+            if k is not c and k.restore_cell is not None and k.restore_cell != own))
+
     def _rejoined(self, p: Percept) -> None:
         """pi_g went round the door to its parent's path (R' was paid): replay its way as for
         a restore, and hand control back here. Its percept still rejects: nothing keeps it in

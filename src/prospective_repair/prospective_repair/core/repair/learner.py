@@ -182,7 +182,7 @@ class ProspectiveLearner(HybridPolicy, PlainRuns):
                 rejoined = not restored and self._rejoins(c, cell)
                 own = rejoined or (restored and (c.restore_cell is None
                                                  or c.restore_cell == (p.x, p.y)))
-                r = subgoal_reward(p, own, self.rc)  # R' (step 5)
+                r = subgoal_reward(p, own, self.rc, cell in self._buttons(c))  # R' (step 5)
                 if self._learns(c):
                     self._backup(c.policy, c.q, ep.s, ep.a, r, cell, own or p.reached_goal)
                     acting.transitions.append((ep.s, ep.a, r, cell))

@@ -17,6 +17,7 @@ import numpy as np
 from numba.typed import List
 
 from ..draws import DrawBlock
+from ..rules import BUTTON_CELL
 from ..world import Watch
 from .hybrid import _Frame
 
@@ -42,7 +43,8 @@ class PlainRun:
     qs: object  # numba typed List: pi's Q table, then each live contingency's, by row
     paths: np.ndarray  # uint8[row, cell]: row 0 the acting policy's path, row 1 + j that of
     # contingency j of row 0 of ``fires``: 1 on its path, where it learns raise-only (P10); 2
-    # added where its step ends the activation (a pi_g's ``rejoin`` cells)
+    # added where its step ends the activation (a pi_g's ``rejoin`` cells); BUTTON_CELL (4)
+    # added at the other contingencies' buttons, where R' charges a pi_g's step (``_buttons``)
     tried: np.ndarray  # int64[cell]: the moves chosen there in a segment, by reading (``looped``)
     features: np.ndarray  # int64[contingency, cell]: the indicator bit that arms it there, or -1
     reject: np.ndarray  # int64[contingency]: the reading it rejects
@@ -98,15 +100,17 @@ N_SLOTS = 28
 # column holds instead the number of first visits logged before it (``visits``)
 EV_PUSH, EV_RETURN = 1, 2
 EVENTS = 512
-# PlainRun.fst slots (F_SUBGOAL: R', paid where a pi_g restores its percept)
-F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT, F_SUBGOAL = range(6)
-N_FSLOTS = 6
+# PlainRun.fst slots (F_SUBGOAL: R', paid where a pi_g restores its percept; F_BUTTON: what
+# R' charges for a step into another contingency's button)
+F_ALPHA, F_GAMMA, F_EPSILON, F_BUDGET, F_LIMIT, F_SUBGOAL, F_BUTTON = range(7)
+N_FSLOTS = 7
 # PlainRun.child_i columns, per contingency that may take over (row 0 of ``fires``):
 # C_RESTORE is its button's cell, where its restores are its own (-1: not yet known)
 C_ASKED, C_PUSHABLE, C_LEARN, C_CHECK_BUDGET, C_LIMITED, C_Q, C_RESTORE = range(7)
 # PlainRun.child_f columns (C_AFTER: its parent's budget once it handed back)
 C_EPSILON, C_LIMIT, C_BUDGET, C_AFTER = range(4)
-PLAIN_LOG = 2048  # plain steps one run logs at most (then the executor declines)
+PLAIN_LOG = 2048
+_NONE: frozenset = frozenset()  # plain steps one run logs at most (then the executor declines)
 
 
 def watch_code(watch: Watch | None, width: int) -> int:
@@ -157,8 +161,10 @@ class PlainCache:
         self._rows: Rows | None = None
         self._xy: list[tuple[int, int]] | None = None
         self._zones: dict[tuple[int, ...], tuple[list, np.ndarray]] = {}
-        self._paths: dict[tuple[int, int], tuple[frozenset, frozenset, np.ndarray]] = {}
+        self._paths: dict[tuple[int, int, int], tuple[frozenset, frozenset, frozenset,
+                                                       np.ndarray]] = {}
         self._fresh: dict[int, tuple[Contingency, _Frame]] = {}
+        self._interned: dict[frozenset, frozenset] = {}
         self.logs = (np.empty(PLAIN_LOG, dtype=np.int64), np.empty((PLAIN_LOG, 2), np.int64),
                      np.empty(PLAIN_LOG), np.empty((PLAIN_LOG, 4), np.int64))
         self.ist = np.full(N_SLOTS, -1, dtype=np.int64)  # PlainRun.ist and .fst (made once)
@@ -203,18 +209,28 @@ class PlainCache:
         self._sets[id(cells)] = (cells, mask)
         return mask
 
-    def path(self, path: frozenset, rejoin: frozenset) -> np.ndarray:
-        """``PlainRun.path``: 1 in ``path``, 2 added in ``rejoin``."""
-        if not rejoin:
+    def interned(self, cells: frozenset) -> frozenset:
+        """One object for equal sets of cells (``mask`` and ``path`` are kept per object)."""
+        if not cells:
+            return _NONE
+        hit = self._interned.setdefault(cells, cells)
+        if len(self._interned) > 256:
+            self._interned.clear()
+        return hit
+
+    def path(self, path: frozenset, rejoin: frozenset, buttons: frozenset) -> np.ndarray:
+        """A row of ``PlainRun.paths``: 1 in ``path``, 2 added in ``rejoin``, ``BUTTON_CELL``
+        in ``buttons``."""
+        if not rejoin and not buttons:
             return self.mask(path)
-        key = (id(path), id(rejoin))
+        key = (id(path), id(rejoin), id(buttons))
         hit = self._paths.get(key)
         if hit is not None:
-            return hit[2]
-        out = self.mask(path) + 2 * self.mask(rejoin)
+            return hit[3]
+        out = self.mask(path) + 2 * self.mask(rejoin) + BUTTON_CELL * self.mask(buttons)
         if len(self._paths) > 64:
             self._paths.clear()
-        self._paths[key] = (path, rejoin, out)
+        self._paths[key] = (path, rejoin, buttons, out)
         return out
 
     def qs(self, rows: Rows, pi: np.ndarray) -> object:
@@ -335,7 +351,7 @@ class PlainRuns:
         fv = [0.0] * N_FSLOTS
         fv[F_ALPHA], fv[F_GAMMA] = self.qc.alpha, self.qc.gamma
         fv[F_EPSILON], fv[F_BUDGET], fv[F_LIMIT] = epsilon, budget, limit
-        fv[F_SUBGOAL] = self.rc.subgoal_reward
+        fv[F_SUBGOAL], fv[F_BUTTON] = self.rc.subgoal_reward, self.rc.button_cost
         fst[:] = fv
         v[I_ROW] = 0
         v[I_Q] = 0 if c is None else 1 + rows.row[id(c)]
@@ -352,7 +368,7 @@ class PlainRuns:
         keys = tuple([frame.key for frame in ep.stack])
         fire, fires = self._fires(ep, top, rows, keys)
         paths = np.empty((1 + len(fire), self.n_cells), dtype=np.uint8)
-        paths[0] = cache.path(policy.path, self._rejoin(c))
+        paths[0] = cache.path(policy.path, self._rejoin(c), self._buttons(c))
         logs = cache.logs
         return PlainRun(
             q=policy.q, qs=cache.qs(rows, self.pi), paths=paths, tried=cache.tried,
@@ -389,7 +405,7 @@ class PlainRuns:
                           -1 if at is None else at[1] * self.width + at[0])
         run.child_f[j] = (eps, lim, self._budget(fresh) if check else math.inf,
                           self._return_budget(k))
-        run.paths[1 + j] = cache.path(k.policy.path, self._rejoin(k, top.key))
+        run.paths[1 + j] = cache.path(k.policy.path, self._rejoin(k, top.key), self._buttons(k))
         return True
 
     def _fires(self, ep: _EpisodeState, top: _Frame, rows: Rows, keys: tuple[int, ...]
