@@ -43,6 +43,16 @@ def test_a_sweep_lists_every_cell_in_map_method_trial_order(tmp_path):
     assert 'prospective-worlds generate --seed 5' in sweep.maps[2].source
 
 
+def test_trials_may_be_given_per_method(tmp_path):
+    sweep = load_sweep(edit(write_sweep(tmp_path), trials={'flat-full': 1, 'prospective': 3}))
+    assert sweep.trials == {'prospective': 3, 'flat-full': 1}
+    assert [c.key for c in sweep.cells()[:4]] == [
+        ('door', 'prospective', 0), ('door', 'prospective', 1), ('door', 'prospective', 2),
+        ('door', 'flat-full', 0)]
+    assert len(sweep.cells()) == 3 * 4
+    assert sweep.to_json()['trials'] == {'prospective': 3, 'flat-full': 1}
+
+
 def test_globs_seed_lists_and_default_budgets(tmp_path):
     path = write_sweep(tmp_path)
     edit(path, episodes=None, maps=['*.txt', {'name': 'g', 'seeds': [1, 2], 'generate': {
@@ -68,6 +78,9 @@ def test_overrides_change_the_learning_parameters_and_the_fingerprint(tmp_path):
 
 @pytest.mark.parametrize('change, words', [
     ({'trials': 0}, ['sweep.yaml.trials', 'outside']),
+    ({'trials': {'prospective': 2, 'flat-paper': 1}}, ['trials', "'flat-paper' is not one of"]),
+    ({'trials': {'prospective': 2}}, ['trials', "no count for 'flat-full'"]),
+    ({'trials': {'prospective': 2, 'flat-full': 'x'}}, ['sweep.yaml.trials.flat-full']),
     ({'methods': ['prospective', 'flat-fast']}, ['methods[1]', "'flat-fast'", 'flat-full']),
     ({'colour': 'red'}, ["unknown key 'colour'"]),
     ({'maps': None}, ["missing key 'maps'"]),

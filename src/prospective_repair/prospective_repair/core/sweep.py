@@ -5,6 +5,7 @@ A sweep file (YAML) names what to run::
     name: scaling              # optional, a label for the record
     seed: 0                    # the root seed, as prospective-experiment --seed
     trials: 20                 # trials 0..19 of every map and method
+                               # (or per method: {prospective: 20, flat-full: 5})
     methods: [prospective, flat-full]
     episodes: {flat-full: 100000}   # optional, per method (default: as prospective-experiment)
     learning: my_learning.yaml   # optional learning file (default: the shipped one)
@@ -125,7 +126,7 @@ class Sweep:
     path: str
     name: str
     seed: int
-    trials: int
+    trials: dict[str, int]  # method -> trials 0..n-1 of every map
     methods: tuple[str, ...]
     episodes: dict[str, int]  # as given; the others take the method's default
     cfg: LearningConfig
@@ -139,12 +140,13 @@ class Sweep:
     def cells(self) -> list[Cell]:
         """Every cell, in the table's order: map, method, trial."""
         return [Cell(m, method, t, self.seed, self.budget(m, method), self.cfg)
-                for m in self.maps for method in self.methods for t in range(self.trials)]
+                for m in self.maps for method in self.methods
+                for t in range(self.trials[method])]
 
     def to_json(self) -> dict:
         """The sweep as loaded, for ``DIR/sweep.json``."""
         return {'sweep': self.path, 'name': self.name, 'seed': self.seed,
-                'trials': self.trials, 'methods': list(self.methods),
+                'trials': dict(self.trials), 'methods': list(self.methods),
                 'learning': asdict(self.cfg),
                 'maps': [{'name': m.name, 'source': m.source, 'doors': m.doors,
                           'depth': m.depth, 'curriculum': m.curriculum_path,
@@ -176,7 +178,6 @@ def load_sweep(path: str | Path) -> Sweep:
         if key not in data:
             raise ConfigError(f'{where}: missing key {key!r}')
     base = path.parent
-    trials = check_value(f'{where}.trials', data['trials'], int, {'lo': 1})
     seed = check_value(f'{where}.seed', data.get('seed', 0), int, {'lo': 0})
     methods = data['methods']
     if isinstance(methods, str):
@@ -190,6 +191,7 @@ def load_sweep(path: str | Path) -> Sweep:
                               f'(known: {", ".join(METHODS)})')
     if len(set(methods)) != len(methods):
         raise ConfigError(f'{where}.methods: a method is named twice')
+    trials = _trials(data['trials'], methods, where)
     episodes = data.get('episodes') or {}
     if not isinstance(episodes, dict):
         raise ConfigError(f'{where}.episodes: expected a mapping of method to episodes')
@@ -204,6 +206,21 @@ def load_sweep(path: str | Path) -> Sweep:
     maps = _maps(data['maps'], base, where, default_curriculum)
     return Sweep(where, str(data.get('name') or path.stem), seed, trials, tuple(methods),
                  dict(episodes), cfg, tuple(maps), _budgets(maps, methods, episodes))
+
+
+def _trials(value: object, methods: list[str], where: str) -> dict[str, int]:
+    """``trials``: one count for every method, or a mapping that names each method once."""
+    if not isinstance(value, dict):
+        n = check_value(f'{where}.trials', value, int, {'lo': 1})
+        return dict.fromkeys(methods, n)
+    for m in value:
+        if m not in methods:
+            raise ConfigError(f"{where}.trials: {m!r} is not one of the sweep's methods")
+    missing = [m for m in methods if m not in value]
+    if missing:
+        raise ConfigError(f'{where}.trials: no count for {missing[0]!r} (a mapping names '
+                          'every method of the sweep)')
+    return {m: check_value(f'{where}.trials.{m}', value[m], int, {'lo': 1}) for m in methods}
 
 
 def _budgets(maps: list[SweepMap], methods: list[str], episodes: dict[str, int]
