@@ -101,9 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         report = run_sweep(store, address=args.address, workers=args.workers,
                            retries=args.retries, show_progress=not args.quiet)
-    except KeyboardInterrupt:  # before any cell ran (importing Ray, opening the folder)
+    except KeyboardInterrupt as exc:  # before any cell ran (importing Ray, opening the folder)
         print('prospective-sweep: interrupted; nothing new run', file=sys.stderr)
-        return 130
+        return 143 if isinstance(exc, _Terminated) else 130
     except (ConnectionError, RuntimeError, OSError) as exc:  # Ray, or the results folder
         where = f'--address {args.address}' if args.address else f'--out {args.out}'
         print(f'prospective-sweep: error: {where}: {type(exc).__name__}: {exc}',
@@ -145,8 +145,8 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     try:
         if started_here:
             _start_ray(ray, address, workers)
-        # After Ray's start (its driver installs a SIGTERM handler that ends the process at
-        # once): SIGTERM stops the sweep as Ctrl-C does.
+        # After Ray's start (its driver installs a SIGTERM handler that exits at once):
+        # SIGTERM stops the sweep as Ctrl-C does.
         signal.signal(signal.SIGTERM, _terminated)
         slots = workers or max(1, int(ray.cluster_resources().get('CPU', 1)))
         task = ray.remote(num_cpus=1, max_retries=retries)(runner)
@@ -180,8 +180,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
     except KeyboardInterrupt as exc:
         report.interrupted = True
         report.stopped_by = 'SIGTERM' if isinstance(exc, _Terminated) else 'SIGINT'
-        for s in handlers:  # a second Ctrl-C or kill must not cut the rest
-            signal.signal(s, signal.SIG_IGN)
+        _ignore_stops()  # a second Ctrl-C or kill must not cut the rest
         if not started_here:  # Ray is the caller's and stays up: end the running cells
             for ref in inflight:
                 ray.cancel(ref, force=True)
@@ -192,6 +191,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
         bar.write(f'prospective-sweep: interrupted ({report.stopped_by}); {len(inflight)} '
                   'running cells stopped, every finished cell kept', file=sys.stderr)
     finally:
+        _ignore_stops()  # the table and Ray's end are not cut short by a late signal
         store.write_table()
         bar.close()
         if started_here:
@@ -207,17 +207,30 @@ class _Terminated(KeyboardInterrupt):
 
 
 def _terminated(signum: int, frame: object) -> None:
+    _ignore_stops()
     raise _Terminated()
+
+
+def _ignore_stops() -> None:
+    """Ignore SIGINT and SIGTERM from here on (``run_sweep`` puts the handlers back)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
 
 
 def _start_ray(ray: ModuleType, address: str | None, workers: int | None) -> None:
     quiet = {'logging_level': logging.WARNING, 'log_to_driver': False}
-    if address:
-        _check_reachable(address)
-        ray.init(address=address, **quiet)
-    else:
-        ray.init(address='local', num_cpus=workers or os.cpu_count() or 1,
-                 include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **quiet)
+    try:
+        if address:
+            _check_reachable(address)
+            ray.init(address=address, **quiet)
+        else:
+            ray.init(address='local', num_cpus=workers or os.cpu_count() or 1,
+                     include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **quiet)
+    except SystemExit as exc:  # Ray's own SIGTERM handler, while Ray was starting
+        if exc.code == signal.SIGTERM:
+            _ignore_stops()
+            raise _Terminated() from None
+        raise
 
 
 def _children() -> dict[int, psutil.Process]:
@@ -274,7 +287,8 @@ def other_code_warning(cell: Cell, doc: dict, code: str, named: set) -> str | No
     named.add(where)
     return (f'prospective-sweep: warning: {cell.label} ran on {where[0]} with other code '
             f'({where[1]}, not {code}): install the same package and libraries on every node; '
-            'its row names the code that ran it, and the next run runs it again')
+            'its row names the code that ran it, and the next run runs it again (unless '
+            '--reuse-any-code)')
 
 
 def _result(ray: ModuleType, ref: object) -> dict:

@@ -64,7 +64,7 @@ from .worldsuite import NAME
 CELL_FORMAT = 1
 # The libraries whose numbers a trial's result depends on (with the package's own source, the
 # code digest: ``code_digest``).
-CODE_LIBRARIES = ('numpy', 'numba', 'scikit-learn')
+CODE_LIBRARIES = ('numpy', 'numba', 'llvmlite', 'scipy', 'scikit-learn')
 SWEEP_KEYS = ('name', 'seed', 'trials', 'methods', 'episodes', 'learning', 'overrides',
               'curriculum', 'maps')
 
@@ -384,7 +384,8 @@ def _loaded(gmap: GridMap, name: str, text: str, source: str, key: str, curricul
 @functools.cache
 def code_digest() -> str:
     """A digest of the code that runs a cell: the source of this package's ``core`` (every rule
-    a trial follows lives there), the Python version and the versions of ``CODE_LIBRARIES``.
+    a trial follows lives there), the Python version (major.minor) and the versions of
+    ``CODE_LIBRARIES`` ("missing" for one not installed).
     A cell's file keeps the digest of the code that ran it (the worker's), and a rerun runs a
     finished cell again when its code differs from the driver's, as it runs a cell whose inputs
     changed: an edit of the learner cannot leave results of the code before it in the table."""
@@ -394,9 +395,16 @@ def code_digest() -> str:
         h.update(path.relative_to(root).as_posix().encode() + b'\0')
         h.update(path.read_bytes() + b'\0')
     versions = [f'python {".".join(platform.python_version_tuple()[:2])}']
-    versions += [f'{lib} {metadata.version(lib)}' for lib in CODE_LIBRARIES]
+    versions += [f'{lib} {_version(lib)}' for lib in CODE_LIBRARIES]
     h.update('\n'.join(versions).encode())
     return h.hexdigest()[:16]
+
+
+def _version(lib: str) -> str:
+    try:
+        return metadata.version(lib)
+    except metadata.PackageNotFoundError:
+        return 'missing'
 
 
 def trial_digest(trial: dict) -> str:

@@ -109,8 +109,8 @@ N_FSLOTS = 7
 C_ASKED, C_PUSHABLE, C_LEARN, C_CHECK_BUDGET, C_LIMITED, C_Q, C_RESTORE = range(7)
 # PlainRun.child_f columns (C_AFTER: its parent's budget once it handed back)
 C_EPSILON, C_LIMIT, C_BUDGET, C_AFTER = range(4)
-PLAIN_LOG = 2048
-_NONE: frozenset = frozenset()  # plain steps one run logs at most (then the executor declines)
+PLAIN_LOG = 2048  # plain steps one run logs at most (then the executor declines)
+_NONE: frozenset = frozenset()
 
 
 def watch_code(watch: Watch | None, width: int) -> int:
