@@ -1,6 +1,7 @@
 """The method registry (``core/methods.py``): every registered method runs a short trial and
 writes its files, an unknown name is refused naming the known ones, and core's imports run one
-way (no circle between the batch runner and a learner, no import that may silently fail)."""
+way (no circle between the batch runner and a learner, no import that may silently fail), and a
+method reads no section of the learning file that its record does not name."""
 
 from __future__ import annotations
 
@@ -12,7 +13,10 @@ import numpy as np
 import pytest
 
 from prospective_repair.core import methods
-from prospective_repair.core.experiment import Experiment, run_experiment, write_results
+from prospective_repair.core.config import LEARNING_SECTIONS, LearningConfig
+from prospective_repair.core.experiment import (Experiment, run_experiment, run_one_trial,
+                                                write_results)
+from prospective_repair.core.gridmap import parse_map
 from prospective_repair.core.flat import FLAT_ENCODING
 
 from conftest import DOOR_MAP, REPO_ROOT
@@ -123,3 +127,26 @@ def test_cli_offers_the_registered_methods():
     from prospective_repair.cli import experiment as cli
     action = next(a for a in cli.build_parser()._actions if a.dest == 'method')
     assert sorted(action.choices) == sorted(methods.METHODS)
+
+
+class Unreadable:
+    """A section of the learning file that a method does not declare it reads."""
+
+    def __init__(self, name):
+        self.name = name
+
+    def __getattr__(self, attr):
+        raise AssertionError(f'the trial read {self.name}.{attr}, which its method does not '
+                             'declare in Method.reads')
+
+
+@pytest.mark.parametrize('method', [name for name, m in methods.METHODS.items()
+                                    if m.reads != LEARNING_SECTIONS])
+def test_a_method_reads_only_the_sections_of_the_learning_file_it_declares(method):
+    cfg = LearningConfig()
+    for section in set(LEARNING_SECTIONS) - set(methods.METHODS[method].reads):
+        object.__setattr__(cfg, section, Unreadable(section))  # (frozen: set as its __init__ does)
+    exp = Experiment(method=method, gmap=parse_map(DOOR_MAP), cfg=cfg, trials=1, episodes=60,
+                     seed=3, map_path='door.txt')
+    trial = run_one_trial(exp, 0)
+    assert len(trial['steps']) == 60

@@ -15,7 +15,8 @@ from prospective_repair.core.config import ConfigError
 from prospective_repair.core.experiment import Experiment, run_experiment, summarize
 from prospective_repair.core.gridmap import MapError, parse_map
 from prospective_repair.cli.sweep import other_code_warning
-from prospective_repair.core.sweep import code_digest, failed, load_sweep, run_cell, trial_digest
+from prospective_repair.core.sweep import (cell_modules, code_digest, failed, load_sweep,
+                                           run_cell, trial_digest)
 from prospective_repair.core.sweep_store import read_table, row, ROW_COLUMNS, SweepStore
 from sweep_support import without_wall, write_sweep
 
@@ -74,6 +75,18 @@ def test_overrides_change_the_learning_parameters_and_the_fingerprint(tmp_path):
     assert after[0].cfg.q_learning == before[0].cfg.q_learning
     assert all(a.fingerprint != b.fingerprint for a, b in zip(after, before))
     assert [c.fingerprint for c in load_sweep(path).cells()] == [c.fingerprint for c in after]
+
+
+def test_a_cell_is_fingerprinted_on_the_sections_of_the_learning_file_its_method_reads(tmp_path):
+    path = write_sweep(tmp_path)
+    before = {c.key: c.fingerprint for c in load_sweep(path).cells()}
+    edit(path, overrides={'repair': {'button_cost': 0.05}})
+    after = {c.key: c.fingerprint for c in load_sweep(path).cells()}
+    changed = {key[1] for key in before if before[key] != after[key]}
+    assert changed == {'prospective'}  # flat-full reads no repair parameter
+    edit(path, overrides={'q_learning': {'alpha': 0.2}})
+    again = {c.key: c.fingerprint for c in load_sweep(path).cells()}
+    assert all(again[key] != after[key] for key in after)
 
 
 @pytest.mark.parametrize('change, words', [
@@ -268,7 +281,7 @@ def test_a_finished_cell_of_other_code_runs_again_unless_any_code_is_reused(tmp_
     for cell in cells:
         store.record(cell, run_cell(cell))
     store.write_table()
-    assert {r['code'] for r in read_table(tmp_path / 'out')} == {code_digest()}
+    assert {r['code'] for r in read_table(tmp_path / 'out')} == {code_digest('flat-full')}
     doc = json.loads(store.path(cells[1]).read_text(encoding='utf-8'))
     doc['code'] = doc['row']['code'] = '0123456789abcdef'  # what an edit of the learner ran
     store.path(cells[1]).write_text(json.dumps(doc), encoding='utf-8')
@@ -285,38 +298,63 @@ def test_a_finished_cell_of_other_code_runs_again_unless_any_code_is_reused(tmp_
     kept = SweepStore(tmp_path / 'out', load_sweep(path), reuse_any_code=True)
     assert kept.open() == [] and kept.other_code == 0
     kept.write_table()
-    assert [r['code'] for r in read_table(tmp_path / 'out')] == [code_digest(),
+    assert [r['code'] for r in read_table(tmp_path / 'out')] == [code_digest('flat-full'),
                                                                  '0123456789abcdef', None]
 
 
-def test_the_code_digest_changes_with_the_source_of_the_core(tmp_path, monkeypatch):
+def test_the_code_digest_changes_with_the_source_its_method_can_run(tmp_path, monkeypatch):
     import prospective_repair.core.sweep as sweep_module
-    first = code_digest()
+    first = {m: code_digest(m) for m in ('prospective', 'flat-full')}
+    assert first['prospective'] != first['flat-full']
     copy = tmp_path / 'core'
     for src in Path(sweep_module.__file__).parent.rglob('*.py'):
         dest = copy / src.relative_to(Path(sweep_module.__file__).parent)
         dest.parent.mkdir(parents=True, exist_ok=True)
         dest.write_bytes(src.read_bytes())
     monkeypatch.setattr(sweep_module, '__file__', str(copy / 'sweep.py'))
-    code_digest.cache_clear()
-    try:
-        assert code_digest() == first  # the same source elsewhere: the same code
+
+    def digests_after(edit_of):
         code_digest.cache_clear()
-        rules = copy / 'rules.py'
-        rules.write_text(rules.read_text(encoding='utf-8') + '\n# an edit\n', encoding='utf-8')
-        assert code_digest() != first
+        if edit_of is not None:
+            path = copy / edit_of
+            path.write_text(path.read_text(encoding='utf-8') + '\n# an edit\n', encoding='utf-8')
+        return {m: code_digest(m) for m in first}
+
+    try:
+        assert digests_after(None) == first  # the same source elsewhere: the same code
+        learner = digests_after('repair/learner.py')  # the repair: prospective's cells only
+        assert learner['flat-full'] == first['flat-full']
+        assert learner['prospective'] != first['prospective']
+        assert digests_after('textbook.py') == learner  # no cell runs the speed baseline
+        rules = digests_after('rules.py')  # a rule every learner follows
+        assert all(rules[m] != learner[m] for m in first)
     finally:
         code_digest.cache_clear()
+
+
+def test_a_cell_can_run_each_module_that_its_method_imports():
+    import prospective_repair.core.sweep as sweep_module
+    root = Path(sweep_module.__file__).resolve().parent
+    flat = {p.relative_to(root).as_posix() for p in cell_modules('flat-full', root)}
+    prospective = {p.relative_to(root).as_posix() for p in cell_modules('prospective', root)}
+    assert {'flat.py', 'kernel.py', 'rules.py', 'experiment.py', 'methods.py'} <= flat
+    assert not any(p.startswith('repair/') or p in ('prospective.py', 'executor.py')
+                   for p in flat)
+    assert flat < prospective
+    assert {'prospective.py', 'executor.py', 'repair/__init__.py', 'repair/classifier.py',
+            'repair/learner.py', 'draws.py'} <= prospective
+    assert 'textbook.py' not in prospective and 'sweep_store.py' not in prospective
 
 
 def test_a_worker_with_other_code_is_named_once_per_host_and_code(tmp_path):
     path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
     cells = load_sweep(path).cells()
     named: set = set()
-    mine = {'status': 'ok', 'host': 'a', 'code': code_digest()}
+    code = code_digest('flat-full')
+    mine = {'status': 'ok', 'host': 'a', 'code': code}
     theirs = {'status': 'ok', 'host': 'b', 'code': 'ffff'}
-    assert other_code_warning(cells[0], mine, code_digest(), named) is None
-    warning = other_code_warning(cells[0], theirs, code_digest(), named)
+    assert other_code_warning(cells[0], mine, code, named) is None
+    warning = other_code_warning(cells[0], theirs, code, named)
     assert 'door/flat-full/trial 0 ran on b with other code (ffff' in warning
-    assert other_code_warning(cells[1], theirs, code_digest(), named) is None
-    assert other_code_warning(cells[1], failed('lost'), code_digest(), named) is None
+    assert other_code_warning(cells[1], theirs, code, named) is None
+    assert other_code_warning(cells[1], failed('lost'), code, named) is None

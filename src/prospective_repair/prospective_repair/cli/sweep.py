@@ -161,7 +161,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
             for ref in ready:
                 cell = inflight.pop(ref)
                 doc = _result(ray, ref)
-                warning = other_code_warning(cell, doc, store.code, foreign)
+                warning = other_code_warning(cell, doc, store.code[cell.method], foreign)
                 if warning:
                     bar.write(warning, file=sys.stderr)
                 store.record(cell, doc)

@@ -146,6 +146,9 @@ class LearningConfig:
     repair: RepairConfig = field(default_factory=RepairConfig)
 
 
+# The sections of the learning file, in its order.
+LEARNING_SECTIONS = tuple(f.name for f in dataclasses.fields(LearningConfig))
+
 T = TypeVar('T')
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 
+from .config import LEARNING_SECTIONS
 from .flat import FLAT_ENCODING, run_flat_trial
 from .prospective import run_prospective_trial, summarize_details, write_details
 from .prospective_figures import write_run_figures
@@ -40,10 +41,15 @@ class Method:
     curriculum: bool = False
     # Draws the method's own figures from a finished run folder (after summary.json is there).
     draw_figures: Callable[[Path], object] | None = None
+    # The sections of the learning file its trial reads (``LearningConfig``'s fields): a sweep
+    # cell's fingerprint holds these only, so that an edit of another section leaves its
+    # finished cells as they are. A test runs every method with the other sections unreadable.
+    reads: tuple[str, ...] = LEARNING_SECTIONS
 
 
 METHODS: Mapping[str, Method] = MappingProxyType({m.name: m for m in (
-    *(Method(name, run_flat_trial) for name in FLAT_ENCODING),  # flat-paper, flat-full
+    *(Method(name, run_flat_trial, reads=('world', 'q_learning', 'evaluation'))
+      for name in FLAT_ENCODING),  # flat-paper, flat-full
     Method('prospective', run_prospective_trial, summarize_extra=summarize_details,
            write_extra=write_details, curriculum=True, draw_figures=write_run_figures),
 )})

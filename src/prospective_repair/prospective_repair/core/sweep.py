@@ -30,6 +30,7 @@ on the seed and the trial index).
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 from dataclasses import asdict, dataclass
 import functools
@@ -111,9 +112,10 @@ class Cell:
     @property
     def fingerprint(self) -> str:
         """A digest of every input: a finished cell with the same fingerprint is not run again."""
+        reads = get_method(self.method).reads  # (the sections of the file its trial reads)
         doc = {'format': CELL_FORMAT, 'map': self.map.text, 'method': self.method,
                'trial': self.trial, 'seed': self.seed, 'episodes': self.episodes,
-               'learning': asdict(self.cfg),
+               'learning': {k: v for k, v in asdict(self.cfg).items() if k in reads},
                'curriculum': self.map.curriculum_text if self.follows_curriculum else None}
         blob = json.dumps(doc, sort_keys=True, separators=(',', ':')).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
@@ -382,22 +384,71 @@ def _loaded(gmap: GridMap, name: str, text: str, source: str, key: str, curricul
 # --- running a cell (in a worker) -----------------------------------------------------------
 
 @functools.cache
-def code_digest() -> str:
-    """A digest of the code that runs a cell: the source of this package's ``core`` (every rule
-    a trial follows lives there), the Python version (major.minor) and the versions of
-    ``CODE_LIBRARIES`` ("missing" for one not installed).
+def code_digest(method: str) -> str:
+    """A digest of the code that runs a cell of ``method``: the source of the modules of this
+    package's ``core`` that such a cell can run (``cell_modules``: every rule a trial follows
+    lives there), the Python version (major.minor) and the versions of ``CODE_LIBRARIES``
+    ("missing" for one not installed).
     A cell's file keeps the digest of the code that ran it (the worker's), and a rerun runs a
     finished cell again when its code differs from the driver's, as it runs a cell whose inputs
-    changed: an edit of the learner cannot leave results of the code before it in the table."""
+    changed: an edit of the learner cannot leave results of the code before it in the table,
+    and leaves those of a method that cannot run the edited module as they are."""
     h = hashlib.sha256()
     root = Path(__file__).resolve().parent
-    for path in sorted(root.rglob('*.py')):
+    for path in cell_modules(method, root):
         h.update(path.relative_to(root).as_posix().encode() + b'\0')
         h.update(path.read_bytes() + b'\0')
     versions = [f'python {".".join(platform.python_version_tuple()[:2])}']
     versions += [f'{lib} {_version(lib)}' for lib in CODE_LIBRARIES]
     h.update('\n'.join(versions).encode())
     return h.hexdigest()[:16]
+
+
+def cell_modules(method: str, root: Path) -> list[Path]:
+    """The files of the package ``core`` at ``root`` that a cell of ``method`` can run: those
+    this module imports, and what they import in turn (any relative import, in a function too),
+    except that the registry of methods (``methods``), which imports every learner, is followed
+    into ``method``'s own modules only (those of its record's functions)."""
+    registry = root / 'methods.py'
+    record = get_method(method)
+    own = [root.joinpath(*f.__module__.removeprefix(f'{__package__}.').split('.'))
+           for f in (record.run_trial, record.summarize_extra, record.write_extra,
+                     record.draw_figures)
+           if f is not None and f.__module__.startswith(f'{__package__}.')]
+    seen: set[Path] = set()
+    todo = [root / '__init__.py', root / 'sweep.py', registry,
+            *(p.with_suffix('.py') for p in own), *(p / '__init__.py' for p in own)]
+    while todo:
+        path = todo.pop()
+        if path in seen or not path.is_file():
+            continue
+        seen.add(path)
+        if path != registry:
+            todo.extend(_imported(path, root))
+    return sorted(seen)
+
+
+def _imported(path: Path, root: Path) -> list[Path]:
+    """The files under ``root`` that the relative imports of ``path`` name (a package's
+    ``__init__.py`` with each of its modules)."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+        if not isinstance(node, ast.ImportFrom) or node.level == 0:
+            continue
+        base = path.parent
+        for _ in range(node.level - 1):
+            base = base.parent
+        names = ([node.module] if node.module
+                 else [alias.name for alias in node.names])  # from . import x
+        for name in names:
+            parts = name.split('.')
+            for i in range(1, len(parts) + 1):  # a.b imports a/__init__.py, then a/b
+                target = base.joinpath(*parts[:i])
+                found += [target / '__init__.py', target.with_suffix('.py')]
+            if node.module:  # from .a import b: b may be a module of package a
+                found += [base.joinpath(*parts, alias.name).with_suffix('.py')
+                          for alias in node.names]
+    return [p.resolve() for p in found if p.resolve().is_relative_to(root) and p.is_file()]
 
 
 def _version(lib: str) -> str:
@@ -435,7 +486,7 @@ def run_cell(cell: Cell) -> dict:
     """
     t0 = time.perf_counter()
     where = {'host': socket.gethostname(), 'pid': os.getpid(), 'node': _node_id(),
-             'code': code_digest()}
+             'code': code_digest(cell.method)}
     try:
         summary, digest = _run(cell)
     except Exception as exc:  # noqa: BLE001 - any failure of the learner is the cell's result

@@ -10,11 +10,11 @@ A cell's file is written (atomically) as soon as the driver receives its result,
 rewritten (atomically) after it, so a crash or a kill loses at most the cells still running, and
 a reader never finds half a file. The cell files are the record: the table is rebuilt from them,
 so a rerun of the same sweep skips every cell whose file holds a result for the same inputs (the
-cell's fingerprint) and the same code (``sweep.code_digest``: the package's source and library
-versions) and adds no row twice; a changed sweep runs only the cells whose inputs changed or are
-new, and a changed learner runs every cell again (``reuse_any_code`` keeps the results of other
-code instead, each row naming its code). A failed cell is recorded with its error, and run again
-by the next run.
+cell's fingerprint) and the same code (``sweep.code_digest``: the source the cell's method can
+run, and library versions) and adds no row twice; a changed sweep runs only the cells whose
+inputs changed or are new, and a changed learner runs its cells again (``reuse_any_code`` keeps
+the results of other code instead, each row naming its code). A failed cell is recorded with
+its error, and run again by the next run.
 """
 
 from __future__ import annotations
@@ -84,7 +84,8 @@ class SweepStore:
         self.sweep = sweep
         self.cells = sweep.cells()
         self.rows: dict[tuple, dict] = {}  # key -> row, for the cells of this sweep
-        self.code = code_digest()  # the driver's: what a finished cell's code is compared with
+        # The driver's code per method: what a finished cell's code is compared with.
+        self.code = {method: code_digest(method) for method in sweep.methods}
         self.reuse_any_code = reuse_any_code
         self.other_code = 0  # finished cells that ``open`` found run by other code
         if self.out.exists() and not self.out.is_dir():
@@ -101,7 +102,7 @@ class SweepStore:
         for cell in self.cells:
             doc = self._read(cell)
             if (doc is not None and doc['row']['status'] == 'ok' and not self.reuse_any_code
-                    and doc['row']['code'] != self.code):
+                    and doc['row']['code'] != self.code[cell.method]):
                 self.other_code += 1
                 doc = None
             if doc is not None:
