@@ -9,7 +9,8 @@
 # Defaults: 10 trials, seed 0, results/any_world, the paper map and the whole suite.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$ROOT/launch_scripts/setup.sh"
+source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
+child "$ROOT/launch_scripts/setup.sh"
 TRIALS=10; SEED=0; OUT="$ROOT/results/any_world"; MAPS=""; FLAT=1; LONG=1
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -30,18 +31,18 @@ start=$(date +%s)
 for map in $MAPS; do
   name="$(basename "$map" .txt)"
   echo "== $name: prospective, $TRIALS trials" >&2
-  "$EXP" --method prospective --trials "$TRIALS" --seed "$SEED" --map "$map" \
+  child "$EXP" --method prospective --trials "$TRIALS" --seed "$SEED" --map "$map" \
     --out "$OUT/$name/prospective" --quiet > /dev/null
   if [ "$FLAT" = 1 ]; then
     echo "== $name: flat-full, $TRIALS trials" >&2
-    "$EXP" --method flat-full --trials "$TRIALS" --seed "$SEED" --map "$map" \
+    child "$EXP" --method flat-full --trials "$TRIALS" --seed "$SEED" --map "$map" \
       --out "$OUT/$name/flat-full" --quiet > /dev/null
   fi
 done
 if [ "$LONG" = 1 ]; then
   echo "== paper map: prospective for 30,000 episodes (as many as flat-full)" >&2
-  "$EXP" --method prospective --trials "$TRIALS" --seed "$SEED" --episodes 30000 \
+  child "$EXP" --method prospective --trials "$TRIALS" --seed "$SEED" --episodes 30000 \
     --out "$OUT/long/paper_30x30/prospective" --quiet > /dev/null
 fi
-"$ROOT/.venv/bin/prospective-worlds" report "$OUT" --out "$OUT/results.md"
+child "$ROOT/.venv/bin/prospective-worlds" report "$OUT" --out "$OUT/results.md"
 echo "any_world.sh: $(( $(date +%s) - start )) s in all; table: $OUT/results.md" >&2

@@ -16,6 +16,7 @@
 # the exit code is then that part's.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
 CORE=1; ROS=1; core_args=(); ros_args=()
 need() { [ $# -ge 2 ] || { echo "bench.sh: $1 needs a value" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
@@ -35,18 +36,18 @@ fi
 if [ "$CORE" = 0 ] && [ "${#core_args[@]}" -gt 0 ] && [ "${core_args[*]}" != "--quick" ]; then
   echo "bench.sh: ${core_args[*]} would go to the core part, which --ros-only skips" >&2; exit 2
 fi
-"$ROOT/launch_scripts/setup.sh" >&2
+child "$ROOT/launch_scripts/setup.sh" >&2
 export PROSPECTIVE_REPAIR_SETUP_DONE=1
 cd "$ROOT"
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 rc_core=0; rc_ros=0
 if [ "$CORE" = 1 ]; then
-  "$ROOT/.venv/bin/python" -m prospective_repair.cli.bench "${core_args[@]}" > "$TMP/core.json" \
+  child "$ROOT/.venv/bin/python" -m prospective_repair.cli.bench "${core_args[@]}" > "$TMP/core.json" \
     || rc_core=$?
 fi
 if [ "$ROS" = 1 ]; then
-  "$ROOT/launch_scripts/bench_ros.sh" "${ros_args[@]}" > "$TMP/ros.json" || rc_ros=$?
+  child "$ROOT/launch_scripts/bench_ros.sh" "${ros_args[@]}" > "$TMP/ros.json" || rc_ros=$?
 fi
 "$ROOT/.venv/bin/python" - "$TMP" "$CORE" "$ROS" <<'EOF'
 import json, os, sys

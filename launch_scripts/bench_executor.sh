@@ -7,7 +7,8 @@
 #   launch_scripts/bench_executor.sh [--trials N] [--seed S] [--map FILE] [--out DIR]
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$ROOT/launch_scripts/setup.sh"
+source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
+child "$ROOT/launch_scripts/setup.sh"
 TRIALS=100; SEED=0; OUT=""; MAP=()
 need() { [ $# -ge 2 ] || { echo "bench_executor.sh: $1 needs a value" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
@@ -23,7 +24,7 @@ done
 if [ -z "$OUT" ]; then OUT="$(mktemp -d)"; trap 'rm -rf "$OUT"' EXIT; fi
 for method in prospective flat-full; do
   echo "== $method: $TRIALS trials" >&2
-  "$ROOT/.venv/bin/prospective-experiment" --method "$method" --trials "$TRIALS" \
+  child "$ROOT/.venv/bin/prospective-experiment" --method "$method" --trials "$TRIALS" \
     --seed "$SEED" "${MAP[@]}" --out "$OUT/$method" >&2
 done
 "$ROOT/.venv/bin/python" - "$OUT" <<'PY'

@@ -4,7 +4,8 @@
 #   launch_scripts/reproduce_paper.sh [--trials N] [--seed S] [--out DIR]
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$ROOT/launch_scripts/setup.sh"
+source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
+child "$ROOT/launch_scripts/setup.sh"
 TRIALS=100; SEED=0; OUT="$ROOT/results/paper"
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -18,8 +19,8 @@ PY="$ROOT/.venv/bin/python"
 start=$(date +%s)
 for method in flat-paper flat-full prospective; do
   echo "== $method: $TRIALS trials" >&2
-  "$ROOT/.venv/bin/prospective-experiment" --method "$method" --trials "$TRIALS" --seed "$SEED" \
+  child "$ROOT/.venv/bin/prospective-experiment" --method "$method" --trials "$TRIALS" --seed "$SEED" \
     --out "$OUT/$method"
 done
-"$PY" -m prospective_repair.cli.figures --out "$OUT"
+child "$PY" -m prospective_repair.cli.figures --out "$OUT"
 echo "reproduce_paper.sh: $(( $(date +%s) - start )) s in all; table: $OUT/results.md" >&2

@@ -10,7 +10,8 @@
 # scaling.json and the three figures (*_vs_doors.png).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-"$ROOT/launch_scripts/setup.sh"
+source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
+child "$ROOT/launch_scripts/setup.sh"
 SWEEP="$ROOT/config/scaling_study.yaml"; OUT="$ROOT/results/scaling"; EXTRA=()
 need() { [ $# -ge 2 ] || { echo "scaling_study.sh: $1 needs a value" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
@@ -26,11 +27,11 @@ while [ $# -gt 0 ]; do
 done
 start=$(date +%s)
 rc=0
-"$ROOT/.venv/bin/prospective-sweep" "$SWEEP" --out "$OUT" "${EXTRA[@]}" || rc=$?
+child "$ROOT/.venv/bin/prospective-sweep" "$SWEEP" --out "$OUT" "${EXTRA[@]}" || rc=$?
 if [ "$rc" -ne 0 ] && [ "$rc" -ne 1 ]; then  # 1: some cell failed; the table still holds the rest
   echo "scaling_study.sh: the sweep stopped (exit $rc); rerun to resume" >&2
   exit "$rc"
 fi
-"$ROOT/.venv/bin/prospective-sweep-report" "$OUT" --title "Scaling study ($(basename "$SWEEP"))"
+child "$ROOT/.venv/bin/prospective-sweep-report" "$OUT" --title "Scaling study ($(basename "$SWEEP"))"
 echo "scaling_study.sh: $(( $(date +%s) - start )) s in all; table: $OUT/scaling.md" >&2
 exit "$rc"

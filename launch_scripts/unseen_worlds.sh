@@ -10,6 +10,7 @@
 # 5 trials (seed 0), results/unseen; --flat also runs flat-full on each world.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
 COUNT=12; SEED=""; MAXD=9; TRIALS=5; OUT="$ROOT/results/unseen"; FLAT=--no-flat
 need() { [ $# -ge 2 ] || { echo "unseen_worlds.sh: $1 needs a value" >&2; exit 2; }; }
 while [ $# -gt 0 ]; do
@@ -31,8 +32,8 @@ if [ -e "$OUT" ] && [ -n "$(ls -A "$OUT")" ]; then
   echo "unseen_worlds.sh: $OUT exists and is not empty; give another --out" >&2
   exit 2
 fi
-"$ROOT/launch_scripts/setup.sh"
-"$ROOT/.venv/bin/prospective-worlds" sample --count "$COUNT" ${SEED:+--seed "$SEED"} \
+child "$ROOT/launch_scripts/setup.sh"
+child "$ROOT/.venv/bin/prospective-worlds" sample --count "$COUNT" ${SEED:+--seed "$SEED"} \
   --max-doors "$MAXD" --out "$OUT/worlds"
-"$ROOT/launch_scripts/any_world.sh" --trials "$TRIALS" --out "$OUT" --no-long $FLAT \
+child "$ROOT/launch_scripts/any_world.sh" --trials "$TRIALS" --out "$OUT" --no-long $FLAT \
   --maps "$(ls "$OUT"/worlds/*.txt | tr '\n' ' ')"

@@ -3,11 +3,15 @@ the venv's Python): what it writes, reproducibility, and how it refuses bad inpu
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
+import signal
 import subprocess
+import time
 
 import numpy as np
+import psutil
 import pytest
 
 from prospective_repair.cli import experiment as cli
@@ -194,3 +198,58 @@ def test_bad_input_in_process(tmp_path, capfd, case, out_state):
     assert expected in lines[0], lines[0]
     assert captured.out == ''
     check_nothing_written(out, out_state)
+
+
+def started_workers(proc: subprocess.Popen, count: int, timeout: float = 120
+                    ) -> list[psutil.Process]:
+    """The worker processes of a running ``prospective-experiment``, once ``count`` are up."""
+    parent = psutil.Process(proc.pid)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        workers = parent.children()
+        if len(workers) >= count:
+            return workers
+        time.sleep(0.05)
+    raise AssertionError(f'no {count} workers within {timeout} s (exit {proc.poll()})')
+
+
+LONG_RUN = ('--method', 'prospective', '--trials', '20', '--workers', '2', '--quiet')
+
+
+@pytest.mark.parametrize('sig, status, said', [(signal.SIGTERM, 143, 'stopped (SIGTERM)'),
+                                               (signal.SIGINT, 130, 'interrupted')])
+def test_a_stopped_experiment_ends_its_workers_and_writes_nothing(tmp_path, sig, status, said):
+    out = tmp_path / 'out'
+    proc = subprocess.Popen(cli_command(*LONG_RUN, '--map', PAPER_MAP, '--out', out),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            cwd=REPO_ROOT)
+    workers: list[psutil.Process] = []
+    try:
+        workers = started_workers(proc, 2)
+        proc.send_signal(sig)  # to the parent alone (a kill, or a wrapper passing it on)
+        assert proc.wait(timeout=60) == status
+        assert f'prospective-experiment: {said}; nothing written' in proc.stderr.read()
+        _, alive = psutil.wait_procs(workers, timeout=10)
+        assert alive == []  # no trial runs on that no one will collect
+        assert not out.exists()
+    finally:
+        for p in [proc, *workers]:
+            with contextlib.suppress(psutil.NoSuchProcess, ProcessLookupError):
+                p.kill()
+        proc.wait(timeout=30)
+
+
+def test_the_workers_of_a_killed_experiment_end_with_it(tmp_path):
+    proc = subprocess.Popen(cli_command(*LONG_RUN, '--map', PAPER_MAP, '--out', tmp_path / 'o'),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=REPO_ROOT)
+    workers: list[psutil.Process] = []
+    try:
+        workers = started_workers(proc, 2)
+        proc.kill()  # SIGKILL: no handler runs; the kernel tells the workers (PR_SET_PDEATHSIG)
+        proc.wait(timeout=30)
+        _, alive = psutil.wait_procs(workers, timeout=10)
+        assert alive == []
+    finally:
+        for p in workers:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.kill()

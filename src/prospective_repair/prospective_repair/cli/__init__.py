@@ -46,3 +46,27 @@ def quiet_on_closed_stdout(main: Callable[..., int]) -> Callable[..., int]:
             return EXIT_STDOUT_CLOSED
 
     return wrapper
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread (``raise_terminated``), so that a program stops as
+    Ctrl-C stops it: one ``except KeyboardInterrupt`` serves both."""
+
+
+def raise_terminated(signum: int, frame: object) -> None:
+    """A SIGTERM handler: ignore further stops (``ignore_stops``), raise ``Terminated``."""
+    ignore_stops()
+    raise Terminated()
+
+
+def ignore_stops() -> None:
+    """Ignore SIGINT and SIGTERM from here on: a second Ctrl-C or kill must not cut short what
+    a program does on its way out (a table, a pool's end)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+
+
+def stopped_status(exc: KeyboardInterrupt) -> int:
+    """The exit status of a program stopped so: 143 (128 + SIGTERM) for ``Terminated``, 130
+    (128 + SIGINT) for Ctrl-C."""
+    return 128 + (signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)

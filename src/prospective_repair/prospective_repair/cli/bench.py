@@ -28,6 +28,7 @@ import os
 from pathlib import Path
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -36,7 +37,7 @@ import time
 import numba
 import numpy as np
 
-from . import quiet_on_closed_stdout
+from . import quiet_on_closed_stdout, raise_terminated, stopped_status
 from ..core import textbook
 from ..core.config import LearningConfig, load_learning_config
 from ..core.gridmap import GridMap, load_map, parse_map
@@ -376,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         print('prospective-bench: error: --min-seconds and --episodes must be positive',
               file=sys.stderr)
         return 2
+    # A kill stops it as Ctrl-C does: subprocess.run then ends the program it measures.
+    signal.signal(signal.SIGTERM, raise_terminated)
     try:
         report = run_bench(min_seconds=args.min_seconds, episodes=args.episodes,
                            quick=args.quick, seed=args.seed, cpu=args.cpu,
@@ -383,6 +386,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError, OSError, subprocess.CalledProcessError) as exc:
         print(f'prospective-bench: error: {exc}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt as exc:
+        print('prospective-bench: stopped; nothing measured', file=sys.stderr)
+        return stopped_status(exc)
     print(json.dumps(report, indent=1))
     return 0
 

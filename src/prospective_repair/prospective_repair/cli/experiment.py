@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
-from . import quiet_on_closed_stdout
+from . import (ignore_stops, quiet_on_closed_stdout, raise_terminated, stopped_status,
+               Terminated)
 from ..core import paths
 from ..core.config import ConfigError, load_learning_config
 from ..core.curriculum import load_curriculum
@@ -53,11 +55,19 @@ def main(argv: list[str] | None = None) -> int:
     except (MapError, ConfigError, ValueError) as exc:
         print(f'prospective-experiment: error: {exc}', file=sys.stderr)
         return 2
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, raise_terminated)  # a kill stops it as Ctrl-C does
     try:
         result = run_experiment(exp, workers=args.workers, show_progress=not args.quiet)
-    except KeyboardInterrupt:
-        print('prospective-experiment: interrupted; nothing written', file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        ignore_stops()  # (until the workers are gone and this is said)
+        how = 'stopped (SIGTERM)' if isinstance(exc, Terminated) else 'interrupted'
+        print(f'\nprospective-experiment: {how}; nothing written (its workers ended with it)',
+              file=sys.stderr)
+        return stopped_status(exc)
+    finally:
+        for s, handler in handlers.items():
+            signal.signal(s, handler)
     summary = write_results(result, args.out)
     learning_curve_from_npz(args.out / 'curves.npz', args.out / 'learning_curve.png',
                             f'{exp.method} on {Path(exp.map_path).name}')

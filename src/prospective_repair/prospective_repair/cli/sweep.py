@@ -34,7 +34,8 @@ from types import ModuleType
 import psutil
 from tqdm import tqdm
 
-from . import quiet_on_closed_stdout
+from . import (ignore_stops, quiet_on_closed_stdout, raise_terminated, stopped_status,
+               Terminated)
 from ..core.config import ConfigError
 from ..core.gridmap import MapError
 from ..core.sweep import Cell, failed, load_sweep, run_cell
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                            retries=args.retries, show_progress=not args.quiet)
     except KeyboardInterrupt as exc:  # before any cell ran (importing Ray, opening the folder)
         print('prospective-sweep: interrupted; nothing new run', file=sys.stderr)
-        return 143 if isinstance(exc, _Terminated) else 130
+        return stopped_status(exc)
     except (ConnectionError, RuntimeError, OSError) as exc:  # Ray, or the results folder
         where = f'--address {args.address}' if args.address else f'--out {args.out}'
         print(f'prospective-sweep: error: {where}: {type(exc).__name__}: {exc}',
@@ -147,7 +148,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
             _start_ray(ray, address, workers)
         # After Ray's start (its driver installs a SIGTERM handler that exits at once):
         # SIGTERM stops the sweep as Ctrl-C does.
-        signal.signal(signal.SIGTERM, _terminated)
+        signal.signal(signal.SIGTERM, raise_terminated)
         slots = workers or max(1, int(ray.cluster_resources().get('CPU', 1)))
         task = ray.remote(num_cpus=1, max_retries=retries)(runner)
         queue = sorted(todo, key=_heaviest_first)
@@ -179,8 +180,8 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
                 bar.refresh()  # the elapsed time and the estimate move between finishes
     except KeyboardInterrupt as exc:
         report.interrupted = True
-        report.stopped_by = 'SIGTERM' if isinstance(exc, _Terminated) else 'SIGINT'
-        _ignore_stops()  # a second Ctrl-C or kill must not cut the rest
+        report.stopped_by = 'SIGTERM' if isinstance(exc, Terminated) else 'SIGINT'
+        ignore_stops()  # a second Ctrl-C or kill must not cut the rest
         if not started_here:  # Ray is the caller's and stays up: end the running cells
             for ref in inflight:
                 ray.cancel(ref, force=True)
@@ -191,7 +192,7 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
         bar.write(f'prospective-sweep: interrupted ({report.stopped_by}); {len(inflight)} '
                   'running cells stopped, every finished cell kept', file=sys.stderr)
     finally:
-        _ignore_stops()  # the table and Ray's end are not cut short by a late signal
+        ignore_stops()  # the table and Ray's end are not cut short by a late signal
         store.write_table()
         bar.close()
         if started_here:
@@ -200,21 +201,6 @@ def run_sweep(store: SweepStore, address: str | None = None, workers: int | None
             signal.signal(s, handler)
     report.wall_s = time.perf_counter() - t0
     return report
-
-
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where the sweep's driver is, to stop as Ctrl-C stops it."""
-
-
-def _terminated(signum: int, frame: object) -> None:
-    _ignore_stops()
-    raise _Terminated()
-
-
-def _ignore_stops() -> None:
-    """Ignore SIGINT and SIGTERM from here on (``run_sweep`` puts the handlers back)."""
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_IGN)
 
 
 def _start_ray(ray: ModuleType, address: str | None, workers: int | None) -> None:
@@ -228,8 +214,8 @@ def _start_ray(ray: ModuleType, address: str | None, workers: int | None) -> Non
                      include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES, **quiet)
     except SystemExit as exc:  # Ray's own SIGTERM handler, while Ray was starting
         if exc.code == signal.SIGTERM:
-            _ignore_stops()
-            raise _Terminated() from None
+            ignore_stops()
+            raise Terminated() from None
         raise
 
 

@@ -9,9 +9,11 @@ in ``methods``, which this module follows without asking which method it runs.
 from __future__ import annotations
 
 from collections.abc import Callable
+import ctypes
 import multiprocessing as mp
 from multiprocessing.queues import SimpleQueue
 import os
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
@@ -32,6 +34,7 @@ from .results import write_json, write_npz
 CURVE_KEYS = ('reward', 'steps', 'success', 'mask', 'buttons_live')
 # Episodes per trial of a method without a curriculum, unless told otherwise (SPEC section 4).
 DEFAULT_EPISODES = 30000
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a process gets when its parent ends
 
 
 def episode_budget(method: str, episodes: int | None, curriculum: object | None) -> int:
@@ -68,9 +71,26 @@ class ExperimentResult:
 _progress_queue = None
 
 
-def _init_worker(queue: SimpleQueue) -> None:
+def _init_worker(queue: SimpleQueue, parent: int) -> None:
     global _progress_queue
     _progress_queue = queue
+    for sig in (signal.SIGINT, signal.SIGTERM):  # (not the parent's handlers, copied by fork)
+        signal.signal(sig, signal.SIG_DFL)
+    _end_with_parent(parent)
+
+
+def _end_with_parent(parent: int) -> None:
+    """Ask the kernel to send this worker SIGTERM when its parent ends (Linux's
+    ``PR_SET_PDEATHSIG``), however it ends: a trial no one will collect is not run on. Where
+    that call does not exist, the parent still ends its workers when it is stopped
+    (``run_experiment``), but not when it is SIGKILLed."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # it ended before the call: no signal will come
+        os._exit(1)
 
 
 def run_one_trial(exp: Experiment, trial: int,
@@ -149,21 +169,35 @@ def run_experiment(exp: Experiment, workers: int | None = None,
         ctx = mp.get_context('fork')
         queue = ctx.SimpleQueue()
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(queue,)) as pool:
-            pending = {pool.submit(_run_trial, job) for job in jobs}
-            while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                                 initargs=(queue, os.getpid())) as pool:
+            try:
+                pending = {pool.submit(_run_trial, job) for job in jobs}
+                while pending:
+                    finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    while not queue.empty():
+                        bar.add(episodes=queue.get())
+                    for fut in finished:
+                        trial, res = fut.result()
+                        results[trial] = res
+                        bar.add(trials=1)
                 while not queue.empty():
                     bar.add(episodes=queue.get())
-                for fut in finished:
-                    trial, res = fut.result()
-                    results[trial] = res
-                    bar.add(trials=1)
-            while not queue.empty():
-                bar.add(episodes=queue.get())
+            except BaseException:  # Ctrl-C, SIGTERM, a trial that raised: end the others now
+                _end_workers(pool)
+                raise
     bar.close()
     return ExperimentResult(exp, [results[t] for t in range(exp.trials)],
                             time.perf_counter() - t0)
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Stop the pool's workers at once (leaving the ``with`` block would wait for the trials
+    they run). ``concurrent.futures`` has no public call for this before Python 3.14
+    (``terminate_workers``); its ``_processes`` has held the worker processes since 3.2."""
+    workers = list((getattr(pool, '_processes', None) or {}).values())  # (shutdown clears it)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        proc.terminate()
 
 
 def _run_trial_inline(job: tuple[Experiment, int], bar: Progress) -> tuple[int, dict]:
