@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 import os
 from pathlib import Path
+import signal
 import sys
 
 import pytest
@@ -243,3 +244,10 @@ def map_file(tmp_path: Path) -> Path:
     path = tmp_path / 'two_doors.txt'
     path.write_text(TWO_DOOR_MAP, encoding='utf-8')
     return path
+
+
+def as_from_a_terminal() -> None:
+    """In the child before it starts: SIGINT as a terminal leaves it, not ignored. (A suite
+    started in the background, as `nohup ... &` does, hands its children SIGINT ignored; a
+    program, and a bash trap, cannot take back a signal ignored when it started.)"""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

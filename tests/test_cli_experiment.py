@@ -16,7 +16,7 @@ import pytest
 
 from prospective_repair.cli import experiment as cli
 
-from conftest import DOOR_MAP, PAPER_MAP, PYTHON, REPO_ROOT
+from conftest import as_from_a_terminal, DOOR_MAP, PAPER_MAP, PYTHON, REPO_ROOT
 
 SUMMARY_KEYS = {'method', 'map', 'trials', 'episodes', 'seed', 'episode_cap',
                 'episodes_to_convergence', 'final_mean_reward', 'final_evaluation',
@@ -213,6 +213,7 @@ def started_workers(proc: subprocess.Popen, count: int, timeout: float = 120
     raise AssertionError(f'no {count} workers within {timeout} s (exit {proc.poll()})')
 
 
+
 LONG_RUN = ('--method', 'prospective', '--trials', '20', '--workers', '2', '--quiet')
 
 
@@ -222,7 +223,8 @@ def test_a_stopped_experiment_ends_its_workers_and_writes_nothing(tmp_path, sig,
     out = tmp_path / 'out'
     proc = subprocess.Popen(cli_command(*LONG_RUN, '--map', PAPER_MAP, '--out', out),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO_ROOT)
+                            cwd=REPO_ROOT,
+                            preexec_fn=as_from_a_terminal)
     workers: list[psutil.Process] = []
     try:
         workers = started_workers(proc, 2)

@@ -12,7 +12,7 @@ import time
 import psutil
 import pytest
 
-from conftest import PAPER_MAP, REPO_ROOT
+from conftest import as_from_a_terminal, PAPER_MAP, REPO_ROOT
 
 SCRIPTS = REPO_ROOT / 'launch_scripts'
 
@@ -31,6 +31,7 @@ def running_experiment(script: psutil.Process, timeout: float = 120) -> list[psu
     raise AssertionError(f'no experiment with its workers under the script within {timeout} s')
 
 
+
 @pytest.mark.parametrize('script, sig, status', [
     ('any_world.sh', signal.SIGTERM, 143),
     ('unseen_worlds.sh', signal.SIGINT, 130),  # nested: unseen_worlds.sh runs any_world.sh
@@ -45,7 +46,8 @@ def test_a_killed_script_stops_its_job_and_exits_naming_the_signal(tmp_path, scr
     env = {**os.environ, 'OMP_NUM_THREADS': '1'}
     proc = subprocess.Popen([str(SCRIPTS / script), *args, '--out', str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO_ROOT, env=env)
+                            cwd=REPO_ROOT, env=env,
+                            preexec_fn=as_from_a_terminal)
     below: list[psutil.Process] = []
     try:
         below = running_experiment(psutil.Process(proc.pid))
