@@ -10,6 +10,7 @@
 # scaling.json and the three figures (*_vs_doors.png).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+STOP_HINT="rerun to resume"
 source "$ROOT/launch_scripts/lib/child.sh"  # (kill of this script: its job stops too)
 child "$ROOT/launch_scripts/setup.sh"
 SWEEP="$ROOT/config/scaling_study.yaml"; OUT="$ROOT/results/scaling"; EXTRA=()

@@ -248,6 +248,7 @@ def map_file(tmp_path: Path) -> Path:
 
 def as_from_a_terminal() -> None:
     """In the child before it starts: SIGINT as a terminal leaves it, not ignored. (A suite
-    started in the background, as `nohup ... &` does, hands its children SIGINT ignored; a
-    program, and a bash trap, cannot take back a signal ignored when it started.)"""
+    started in the background by a shell without job control, `bash -c '... &'` or a CI step,
+    hands its children SIGINT ignored; a program, and a bash trap, cannot take back a signal
+    ignored when it started.)"""
     signal.signal(signal.SIGINT, signal.SIG_DFL)

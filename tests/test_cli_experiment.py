@@ -229,8 +229,9 @@ def test_a_stopped_experiment_ends_its_workers_and_writes_nothing(tmp_path, sig,
     try:
         workers = started_workers(proc, 2)
         proc.send_signal(sig)  # to the parent alone (a kill, or a wrapper passing it on)
-        assert proc.wait(timeout=60) == status
-        assert f'prospective-experiment: {said}; nothing written' in proc.stderr.read()
+        _, err = proc.communicate(timeout=60)  # (a worker left running would hold stderr)
+        assert proc.returncode == status
+        assert f'prospective-experiment: {said}; nothing written' in err
         _, alive = psutil.wait_procs(workers, timeout=10)
         assert alive == []  # no trial runs on that no one will collect
         assert not out.exists()

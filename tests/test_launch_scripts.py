@@ -32,12 +32,15 @@ def running_experiment(script: psutil.Process, timeout: float = 120) -> list[psu
 
 
 
-@pytest.mark.parametrize('script, sig, status', [
-    ('any_world.sh', signal.SIGTERM, 143),
-    ('unseen_worlds.sh', signal.SIGINT, 130),  # nested: unseen_worlds.sh runs any_world.sh
+@pytest.mark.skipif((os.cpu_count() or 1) < 2,
+                    reason='the experiments run trials on workers only with two cores or more')
+@pytest.mark.parametrize('script, sig, status, group', [
+    ('any_world.sh', signal.SIGTERM, 143, False),
+    ('unseen_worlds.sh', signal.SIGINT, 130, False),  # nested: it runs any_world.sh
+    ('any_world.sh', signal.SIGINT, 130, True),  # Ctrl-C in a terminal: the whole group
 ])
 def test_a_killed_script_stops_its_job_and_exits_naming_the_signal(tmp_path, script, sig,
-                                                                   status):
+                                                                   status, group):
     out = tmp_path / 'out'
     args = {'any_world.sh': ['--maps', str(PAPER_MAP), '--trials', '20', '--no-flat',
                              '--no-long'],
@@ -46,14 +49,17 @@ def test_a_killed_script_stops_its_job_and_exits_naming_the_signal(tmp_path, scr
     env = {**os.environ, 'OMP_NUM_THREADS': '1'}
     proc = subprocess.Popen([str(SCRIPTS / script), *args, '--out', str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO_ROOT, env=env,
+                            cwd=REPO_ROOT, env=env, start_new_session=True,
                             preexec_fn=as_from_a_terminal)
     below: list[psutil.Process] = []
     try:
         below = running_experiment(psutil.Process(proc.pid))
-        proc.send_signal(sig)  # to the script alone, as `kill PID` does
-        assert proc.wait(timeout=60) == status
-        err = proc.stderr.read()
+        if group:
+            os.killpg(proc.pid, sig)  # (its own session: nothing else is in the group)
+        else:
+            proc.send_signal(sig)  # to the script alone, as `kill PID` does
+        _, err = proc.communicate(timeout=60)  # (a job left running would hold stderr)
+        assert proc.returncode == status
         assert f'{script}: stopped by {sig.name}' in err
         assert 'prospective-experiment: stopped (SIGTERM); nothing written' in err
         _, alive = psutil.wait_procs(below, timeout=10)

@@ -344,6 +344,16 @@ def test_a_cell_can_run_each_module_that_its_method_imports():
     assert {'prospective.py', 'executor.py', 'repair/__init__.py', 'repair/classifier.py',
             'repair/learner.py', 'draws.py'} <= prospective
     assert 'textbook.py' not in prospective and 'sweep_store.py' not in prospective
+    assert 'prospective_figures.py' not in prospective  # (figures: not drawn in a cell)
+
+
+def test_a_method_whose_trial_the_digest_cannot_follow_is_refused(monkeypatch):
+    import prospective_repair.core.sweep as sweep_module
+    from prospective_repair.core.methods import Method
+    root = Path(sweep_module.__file__).resolve().parent
+    monkeypatch.setattr(sweep_module, 'get_method', lambda name: Method(name, len))
+    with pytest.raises(ValueError, match="method 'mine': len is defined in builtins"):
+        cell_modules('mine', root)
 
 
 def test_a_worker_with_other_code_is_named_once_per_host_and_code(tmp_path):

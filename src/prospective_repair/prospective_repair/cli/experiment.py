@@ -62,8 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         ignore_stops()  # (until the workers are gone and this is said)
         how = 'stopped (SIGTERM)' if isinstance(exc, Terminated) else 'interrupted'
-        print(f'\nprospective-experiment: {how}; nothing written (its workers ended with it)',
-              file=sys.stderr)
+        print(f'\nprospective-experiment: {how}; nothing written', file=sys.stderr)
         return stopped_status(exc)
     finally:
         for s, handler in handlers.items():

@@ -74,8 +74,11 @@ _progress_queue = None
 def _init_worker(queue: SimpleQueue, parent: int) -> None:
     global _progress_queue
     _progress_queue = queue
-    for sig in (signal.SIGINT, signal.SIGTERM):  # (not the parent's handlers, copied by fork)
-        signal.signal(sig, signal.SIG_DFL)
+    # Not the parent's handlers (fork copies them): a Ctrl-C in a terminal reaches the whole
+    # process group, and the parent, not each worker, decides what stops (``_end_workers``);
+    # a SIGTERM ends a worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _end_with_parent(parent)
 
 
@@ -194,10 +197,9 @@ def _end_workers(pool: ProcessPoolExecutor) -> None:
     """Stop the pool's workers at once (leaving the ``with`` block would wait for the trials
     they run). ``concurrent.futures`` has no public call for this before Python 3.14
     (``terminate_workers``); its ``_processes`` has held the worker processes since 3.2."""
-    workers = list((getattr(pool, '_processes', None) or {}).values())  # (shutdown clears it)
+    for proc in list((getattr(pool, '_processes', None) or {}).values()):
+        proc.terminate()  # first: a second Ctrl-C here must not leave them running
     pool.shutdown(wait=False, cancel_futures=True)
-    for proc in workers:
-        proc.terminate()
 
 
 def _run_trial_inline(job: tuple[Experiment, int], bar: Progress) -> tuple[int, dict]:

@@ -411,10 +411,15 @@ def cell_modules(method: str, root: Path) -> list[Path]:
     into ``method``'s own modules only (those of its record's functions)."""
     registry = root / 'methods.py'
     record = get_method(method)
-    own = [root.joinpath(*f.__module__.removeprefix(f'{__package__}.').split('.'))
-           for f in (record.run_trial, record.summarize_extra, record.write_extra,
-                     record.draw_figures)
-           if f is not None and f.__module__.startswith(f'{__package__}.')]
+    own = []
+    for f in (record.run_trial, record.summarize_extra):  # (what a cell runs of the record)
+        if f is None:
+            continue
+        if not f.__module__.startswith(f'{__package__}.') or f.__module__.endswith('.methods'):
+            raise ValueError(f'method {method!r}: {f.__qualname__} is defined in '
+                             f'{f.__module__}, outside the modules of {__package__} that the '
+                             'code digest follows (define it in a module of its own there)')
+        own.append(root.joinpath(*f.__module__.removeprefix(f'{__package__}.').split('.')))
     seen: set[Path] = set()
     todo = [root / '__init__.py', root / 'sweep.py', registry,
             *(p.with_suffix('.py') for p in own), *(p / '__init__.py' for p in own)]
@@ -433,21 +438,27 @@ def _imported(path: Path, root: Path) -> list[Path]:
     ``__init__.py`` with each of its modules)."""
     found = []
     for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
-        if not isinstance(node, ast.ImportFrom) or node.level == 0:
+        if isinstance(node, ast.ImportFrom) and node.level:
+            base = path.parent
+            for _ in range(node.level - 1):
+                base = base.parent
+            module = node.module
+        elif (isinstance(node, ast.ImportFrom) and node.module
+              and (node.module + '.').startswith(f'{__package__}.')):  # this package, by name
+            base, module = root, node.module.removeprefix(__package__).lstrip('.') or None
+        else:
             continue
-        base = path.parent
-        for _ in range(node.level - 1):
-            base = base.parent
-        names = ([node.module] if node.module
+        names = ([module] if module
                  else [alias.name for alias in node.names])  # from . import x
         for name in names:
             parts = name.split('.')
             for i in range(1, len(parts) + 1):  # a.b imports a/__init__.py, then a/b
                 target = base.joinpath(*parts[:i])
                 found += [target / '__init__.py', target.with_suffix('.py')]
-            if node.module:  # from .a import b: b may be a module of package a
-                found += [base.joinpath(*parts, alias.name).with_suffix('.py')
-                          for alias in node.names]
+            if module:  # from .a import b: b may be a module or a package of package a
+                for alias in node.names:
+                    target = base.joinpath(*parts, alias.name)
+                    found += [target.with_suffix('.py'), target / '__init__.py']
     return [p.resolve() for p in found if p.resolve().is_relative_to(root) and p.is_file()]
 
 
