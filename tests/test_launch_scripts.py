@@ -1,5 +1,6 @@
 """launch_scripts/lib/child.sh, as the long-running launch scripts use it: a kill of a script
-(SIGTERM, or SIGINT passed on) stops the job it runs, and the script exits naming the signal."""
+(SIGTERM, or SIGINT passed on) stops the job it runs, and the script exits naming the signal.
+(scaling_study.sh, whose job is a Ray sweep, is killed in tests/test_sweep_ray.py.)"""
 
 from __future__ import annotations
 

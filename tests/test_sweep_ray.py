@@ -1,6 +1,7 @@
 """prospective-sweep on real Ray: a local run and its rerun, a two-node cluster on this machine,
-a worker killed mid-sweep, Ctrl-C, a failing cell. Every row is checked against the same cell
-run in this process without Ray (the determinism the sweep promises)."""
+a worker killed mid-sweep, Ctrl-C, a killed scaling_study.sh, a failing cell. Every row is
+checked against the same cell run in this process without Ray (the determinism the sweep
+promises)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import time
 
 import pytest
 
+from conftest import as_from_a_terminal, REPO_ROOT
 from prospective_repair.cli.sweep import run_sweep
 from prospective_repair.core.sweep import load_sweep, run_cell
 from prospective_repair.core.sweep_store import read_table, row, SweepStore
@@ -38,12 +40,6 @@ def sweep_env() -> dict:
     return env
 
 
-def _default_sigint() -> None:
-    # A test suite started in the background (nohup, a CI runner) ignores SIGINT, and a child
-    # inherits that; the sweep must see Ctrl-C as a terminal would send it.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def _background_sigint() -> None:
     # What a shell's `nohup sweep &` gives: SIGINT ignored.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -53,7 +49,8 @@ def start(args: list[str], log_path, background: bool = False) -> subprocess.Pop
     with open(log_path, 'w', encoding='utf-8') as log:
         return subprocess.Popen([sys.executable, '-m', 'prospective_repair.cli.sweep', *args],
                                 stdout=log, stderr=subprocess.STDOUT, env=sweep_env(),
-                                preexec_fn=_background_sigint if background else _default_sigint)
+                                preexec_fn=(_background_sigint if background
+                                            else as_from_a_terminal))
 
 
 def wait_and_watch(p: subprocess.Popen, seen: set[int], timeout: float) -> int:
@@ -196,6 +193,37 @@ def test_ctrl_c_or_kill_keeps_every_finished_cell_and_ends_ray(tmp_path, referen
         stop(p, seen)
     assert without_wall(read_table(out)) == expected
     assert f'{len(rows)} finished before' in (tmp_path / 'log2').read_text()
+
+
+def test_a_killed_scaling_study_stops_its_sweep_and_draws_no_report(tmp_path, reference):
+    """``kill PID`` of launch_scripts/scaling_study.sh reaches the sweep it runs
+    (launch_scripts/lib/child.sh): the sweep stops as on Ctrl-C, keeping its finished cells,
+    Ray ends with it, and the script exits 143 saying how to go on, without a report."""
+    path, _ = reference
+    out = tmp_path / 'out'
+    with open(tmp_path / 'log', 'w', encoding='utf-8') as log:
+        p = subprocess.Popen([str(REPO_ROOT / 'launch_scripts' / 'scaling_study.sh'), '--sweep',
+                              str(path), '--out', str(out), '--workers', '1'], stdout=log,
+                             stderr=subprocess.STDOUT, env=sweep_env(),
+                             preexec_fn=as_from_a_terminal)
+    seen: set[int] = set()
+    try:
+        wait_for(lambda: (out / 'results.parquet').exists() and len(read_table(out)) >= 1,
+                 120, 'a finished cell', p, seen)
+        seen.update(descendants(p.pid))
+        below = set(seen)
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(60)
+        left = [q for q in below if alive(q)]
+    finally:
+        stop(p, seen)
+    text = (tmp_path / 'log').read_text()
+    assert rc == 143, text
+    assert not left, [cmdline(q) for q in left]
+    assert ('scaling_study.sh: stopped by SIGTERM; prospective-sweep ended with exit 143; '
+            'rerun to resume') in text
+    assert 'interrupted (SIGTERM)' in text  # the sweep's own summary line
+    assert 1 <= len(read_table(out)) < 12 and not (out / 'scaling.md').exists()
 
 
 def test_an_address_nothing_answers_at_is_refused_at_once(tmp_path, reference):
