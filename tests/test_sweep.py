@@ -347,6 +347,22 @@ def test_a_cell_can_run_each_module_that_its_method_imports():
     assert 'prospective_figures.py' not in prospective  # (figures: not drawn in a cell)
 
 
+def test_the_walk_follows_every_form_of_import_of_the_package(tmp_path):
+    from prospective_repair.core import sweep as sweep_module
+    core = tmp_path / 'core'
+    (core / 'pkg').mkdir(parents=True)
+    for name in ('a.py', 'b.py', 'c.py', 'e.py', 'f.py', 'unused.py', 'pkg/__init__.py',
+                 'pkg/m.py'):
+        (core / name).write_text('', encoding='utf-8')
+    (core / 'x.py').write_text(
+        'import os\nimport prospective_repair.core.a\nfrom prospective_repair.core import b\n'
+        'from . import c\nfrom .f import name\ndef later():\n    from .pkg import m\n'
+        '    from prospective_repair.core.e import thing\n', encoding='utf-8')
+    found = sweep_module._imported(core / 'x.py', core.resolve())
+    assert sorted(p.relative_to(core.resolve()).as_posix() for p in set(found)) == [
+        'a.py', 'b.py', 'c.py', 'e.py', 'f.py', 'pkg/__init__.py', 'pkg/m.py']
+
+
 def test_a_method_whose_trial_the_digest_cannot_follow_is_refused(monkeypatch):
     import prospective_repair.core.sweep as sweep_module
     from prospective_repair.core.methods import Method

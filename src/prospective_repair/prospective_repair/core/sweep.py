@@ -434,10 +434,19 @@ def cell_modules(method: str, root: Path) -> list[Path]:
 
 
 def _imported(path: Path, root: Path) -> list[Path]:
-    """The files under ``root`` that the relative imports of ``path`` name (a package's
-    ``__init__.py`` with each of its modules)."""
+    """The files under ``root`` (the package ``core``) that the imports of ``path`` name: its
+    relative imports and those of the package by name (a package's ``__init__.py`` with each
+    of its modules)."""
     found = []
     for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+        if isinstance(node, ast.Import):  # import prospective_repair.core.a.b
+            for alias in node.names:
+                if alias.name.startswith(f'{__package__}.'):
+                    parts = alias.name.removeprefix(f'{__package__}.').split('.')
+                    for i in range(1, len(parts) + 1):
+                        target = root.joinpath(*parts[:i])
+                        found += [target / '__init__.py', target.with_suffix('.py')]
+            continue
         if isinstance(node, ast.ImportFrom) and node.level:
             base = path.parent
             for _ in range(node.level - 1):
