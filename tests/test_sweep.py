@@ -32,6 +32,18 @@ def edit(path, **changes):
     return path
 
 
+def flat_store(tmp_path, finish: bool = False) -> tuple[Path, SweepStore, list]:
+    """A one-trial flat-full sweep of the test maps, its store opened: (sweep file, store,
+    cells); with ``finish``, every cell run and recorded."""
+    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
+    store = SweepStore(tmp_path / 'out', load_sweep(path))
+    cells = store.open()
+    if finish:
+        for cell in cells:
+            store.record(cell, run_cell(cell))
+    return path, store, cells
+
+
 def test_a_sweep_lists_every_cell_in_map_method_trial_order(tmp_path):
     sweep = load_sweep(write_sweep(tmp_path, trials=2))
     assert [m.name for m in sweep.maps] == ['door', 'series', 'gen']
@@ -223,11 +235,7 @@ def test_the_store_records_cells_skips_them_on_resume_and_runs_only_what_changed
 
 
 def test_an_unreadable_or_failed_cell_file_runs_the_cell_again(tmp_path):
-    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
-    store = SweepStore(tmp_path / 'out', load_sweep(path))
-    cells = store.open()
-    for cell in cells:
-        store.record(cell, run_cell(cell))
+    path, store, cells = flat_store(tmp_path, finish=True)
     store.path(cells[0]).write_text('{"cell": ', encoding='utf-8')  # torn by hand
     doc = json.loads(store.path(cells[1]).read_text(encoding='utf-8'))
     doc['row']['status'] = 'failed'
@@ -237,9 +245,7 @@ def test_an_unreadable_or_failed_cell_file_runs_the_cell_again(tmp_path):
 
 
 def test_a_cell_file_of_another_cell_is_not_taken_for_it(tmp_path):
-    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
-    store = SweepStore(tmp_path / 'out', load_sweep(path))
-    cells = store.open()
+    path, store, cells = flat_store(tmp_path)
     store.record(cells[0], run_cell(cells[0]))
     doc = json.loads(store.path(cells[0]).read_text(encoding='utf-8'))
     doc['map'] = 'Door'  # what a case-insensitive file system could hand back
@@ -275,11 +281,7 @@ def test_out_must_be_a_folder(tmp_path):
 
 
 def test_a_finished_cell_of_other_code_runs_again_unless_any_code_is_reused(tmp_path):
-    path = write_sweep(tmp_path / 'in', trials=1, methods=('flat-full',))
-    store = SweepStore(tmp_path / 'out', load_sweep(path))
-    cells = store.open()
-    for cell in cells:
-        store.record(cell, run_cell(cell))
+    path, store, cells = flat_store(tmp_path, finish=True)
     store.write_table()
     assert {r['code'] for r in read_table(tmp_path / 'out')} == {code_digest('flat-full')}
     doc = json.loads(store.path(cells[1]).read_text(encoding='utf-8'))

@@ -45,9 +45,15 @@ def _background_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def start(args: list[str], log_path, background: bool = False) -> subprocess.Popen:
+SWEEP = [sys.executable, '-m', 'prospective_repair.cli.sweep']
+
+
+def start(args: list[str], log_path, background: bool = False,
+          command: list[str] = SWEEP) -> subprocess.Popen:
+    """``command`` (prospective-sweep) with ``args``, its output to ``log_path``; SIGINT as a
+    terminal leaves it, or ignored (``background``)."""
     with open(log_path, 'w', encoding='utf-8') as log:
-        return subprocess.Popen([sys.executable, '-m', 'prospective_repair.cli.sweep', *args],
+        return subprocess.Popen([*command, *args],
                                 stdout=log, stderr=subprocess.STDOUT, env=sweep_env(),
                                 preexec_fn=(_background_sigint if background
                                             else as_from_a_terminal))
@@ -201,11 +207,8 @@ def test_a_killed_scaling_study_stops_its_sweep_and_draws_no_report(tmp_path, re
     Ray ends with it, and the script exits 143 saying how to go on, without a report."""
     path, _ = reference
     out = tmp_path / 'out'
-    with open(tmp_path / 'log', 'w', encoding='utf-8') as log:
-        p = subprocess.Popen([str(REPO_ROOT / 'launch_scripts' / 'scaling_study.sh'), '--sweep',
-                              str(path), '--out', str(out), '--workers', '1'], stdout=log,
-                             stderr=subprocess.STDOUT, env=sweep_env(),
-                             preexec_fn=as_from_a_terminal)
+    p = start(['--sweep', str(path), '--out', str(out), '--workers', '1'], tmp_path / 'log',
+              command=[str(REPO_ROOT / 'launch_scripts' / 'scaling_study.sh')])
     seen: set[int] = set()
     try:
         wait_for(lambda: (out / 'results.parquet').exists() and len(read_table(out)) >= 1,

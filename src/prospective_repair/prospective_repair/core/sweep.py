@@ -406,7 +406,8 @@ def code_digest(method: str) -> str:
 
 def cell_modules(method: str, root: Path) -> list[Path]:
     """The files of the package ``core`` at ``root`` that a cell of ``method`` can run: those
-    this module imports, and what they import in turn (any relative import, in a function too),
+    this module imports, and what they import in turn (``_imported``: relative imports and
+    imports of the package by name, in a function too),
     except that the registry of methods (``methods``), which imports every learner, is followed
     into ``method``'s own modules only (those of its record's functions)."""
     registry = root / 'methods.py'
